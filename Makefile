@@ -1,0 +1,32 @@
+# The two commands: `make run` (the main job) and `make test` (the default test suite).
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test test-slow bench expert clean-venv
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+	$(BIN)/pip install -e '.[dev]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/haco train
+
+test: $(STAMP)
+	SDL_VIDEODRIVER=offscreen SDL_AUDIODRIVER=dummy JAX_PLATFORMS=cpu $(BIN)/python -m pytest
+
+test-slow: $(STAMP)
+	SDL_VIDEODRIVER=offscreen SDL_AUDIODRIVER=dummy JAX_PLATFORMS=cpu $(BIN)/python -m pytest -m slow
+
+bench: $(STAMP)
+	JAX_PLATFORMS=cpu $(BIN)/python bench/update_throughput.py
+	SDL_VIDEODRIVER=offscreen $(BIN)/python bench/env_speed.py
+
+expert: $(STAMP)
+	SDL_VIDEODRIVER=offscreen $(BIN)/python experiments/check_expert.py
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,1 @@
+"""Baselines (SAC-RS, BC) sharing HACO networks, buffer, loop and evaluation."""

@@ -1,0 +1,225 @@
+"""NumPy ring buffer of HACO transitions with takeover-aware sampling (DESIGN §2, §3).
+
+Rows (``O`` obs dim, ``A`` action dim):
+
+=================  =========  =================================================================
+field              shape      meaning
+=================  =========  =================================================================
+obs                (O,)       observation s_t
+agent_action       (A,)       the agent's proposal a_n
+behavior_action    (A,)       the executed action a_b (= a_h under takeover, else a_n)
+human_action       (A,)       the human's action a_h (zeros when the human did not act)
+takeover           ()         1.0 when the human overrode the agent at this step
+intervention_cost  ()         C_t, non-zero only on the first step of a takeover
+next_obs           (O,)       s_{t+1}
+terminated         ()         1.0 on a true terminal (bootstrap masked)
+truncated          ()         1.0 on a time-limit end (bootstrap kept)
+reward             ()         env reward (baselines / logging only; HACO never reads it)
+env_cost           ()         env safety cost (baselines / logging only)
+=================  =========  =================================================================
+
+Everything is stored as float32.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from typing import Mapping
+
+import numpy as np
+
+FIELDS = (
+    "obs",
+    "agent_action",
+    "behavior_action",
+    "human_action",
+    "takeover",
+    "intervention_cost",
+    "next_obs",
+    "terminated",
+    "truncated",
+    "reward",
+    "env_cost",
+)
+
+
+def field_shapes(obs_dim: int, act_dim: int) -> dict[str, tuple[int, ...]]:
+    """Per-row shape of every field."""
+    shapes: dict[str, tuple[int, ...]] = {}
+    for name in FIELDS:
+        if name in ("obs", "next_obs"):
+            shapes[name] = (obs_dim,)
+        elif name.endswith("action"):
+            shapes[name] = (act_dim,)
+        else:
+            shapes[name] = ()
+    return shapes
+
+
+class ReplayBuffer:
+    """Fixed-capacity ring buffer; the oldest rows are overwritten once full."""
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int):
+        if capacity < 1 or obs_dim < 1 or act_dim < 1:
+            raise ValueError(
+                f"capacity, obs_dim and act_dim must be positive, got {capacity}, {obs_dim}, {act_dim}"
+            )
+        self.capacity = int(capacity)
+        self.obs_dim = int(obs_dim)
+        self.act_dim = int(act_dim)
+        self.shapes = field_shapes(self.obs_dim, self.act_dim)
+        # np.zeros maps pages lazily: a large capacity costs memory only as rows are written.
+        self.data = {k: np.zeros((self.capacity, *s), np.float32) for k, s in self.shapes.items()}
+        self.size = 0  # rows held
+        self.pointer = 0  # next slot to write
+        self.total_added = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    # -- writing -----------------------------------------------------------------------------
+    def _validate(self, rows: Mapping[str, np.ndarray], batched: bool) -> tuple[dict, int]:
+        missing = [k for k in FIELDS if k not in rows]
+        if missing:
+            raise ValueError(f"buffer row is missing fields {missing}")
+        unknown = [k for k in rows if k not in self.shapes]
+        if unknown:
+            raise ValueError(f"unknown buffer fields {unknown}; expected {list(FIELDS)}")
+        arrays, count = {}, None
+        for name in FIELDS:
+            value = np.asarray(rows[name], dtype=np.float32)
+            expected = self.shapes[name]
+            if batched:
+                if value.ndim != len(expected) + 1 or value.shape[1:] != expected:
+                    raise ValueError(
+                        f"field {name!r} has shape {value.shape}, expected (N, *{expected})"
+                    )
+                if count is None:
+                    count = value.shape[0]
+                elif value.shape[0] != count:
+                    raise ValueError(
+                        f"field {name!r} has {value.shape[0]} rows, other fields have {count}"
+                    )
+            elif value.shape != expected:
+                raise ValueError(f"field {name!r} has shape {value.shape}, expected {expected}")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"field {name!r} holds non-finite values")
+            arrays[name] = value
+        return arrays, (count if batched else 1)
+
+    def add(self, **row: np.ndarray) -> None:
+        """Append one transition; keyword per field (see module docstring)."""
+        arrays, _ = self._validate(row, batched=False)
+        i = self.pointer
+        for name, value in arrays.items():
+            self.data[name][i] = value
+        self._advance(1)
+
+    def add_batch(self, rows: Mapping[str, np.ndarray]) -> None:
+        """Append ``N`` transitions given as arrays with a leading ``N`` axis."""
+        arrays, count = self._validate(rows, batched=True)
+        skipped = max(count - self.capacity, 0)  # only the newest `capacity` rows survive
+        idx = (self.pointer + skipped + np.arange(count - skipped)) % self.capacity
+        for name, value in arrays.items():
+            self.data[name][idx] = value[skipped:]
+        self._advance(count)
+
+    def _advance(self, count: int) -> None:
+        self.pointer = (self.pointer + count) % self.capacity
+        self.size = min(self.size + count, self.capacity)
+        self.total_added += count
+
+    # -- reading -----------------------------------------------------------------------------
+    def takeover_count(self) -> int:
+        """Rows currently held with ``takeover == 1``."""
+        return int(np.count_nonzero(self.data["takeover"][: self.size] > 0.5))
+
+    def sample_indices(
+        self, batch_size: int, rng: np.random.Generator, takeover_fraction: float = 0.0
+    ) -> np.ndarray:
+        """Row indices of one batch, drawn with replacement.
+
+        With ``takeover_fraction = f > 0``: ``round(f * batch_size)`` rows come uniformly from
+        the takeover rows and the rest uniformly from the agent rows, as the official release
+        samples its human and agent buffers (so the conservative term sees a steady share of
+        takeover rows however rare they are); if one side is empty the whole batch comes from
+        the other. ``f = 0`` samples uniformly over all rows.
+        """
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty buffer")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        if not 0.0 <= takeover_fraction <= 1.0:
+            raise ValueError(f"takeover_fraction must lie in [0, 1], got {takeover_fraction}")
+        if takeover_fraction == 0.0:
+            return rng.integers(0, self.size, size=batch_size)
+        is_takeover = self.data["takeover"][: self.size] > 0.5
+        takeover_rows = np.flatnonzero(is_takeover)
+        agent_rows = np.flatnonzero(~is_takeover)
+        if len(agent_rows) == 0:
+            n_takeover = batch_size
+        elif len(takeover_rows) == 0:
+            n_takeover = 0
+        else:
+            n_takeover = int(round(takeover_fraction * batch_size))
+        parts = []
+        if n_takeover:
+            parts.append(takeover_rows[rng.integers(0, len(takeover_rows), size=n_takeover)])
+        if batch_size - n_takeover:
+            parts.append(agent_rows[rng.integers(0, len(agent_rows), size=batch_size - n_takeover)])
+        return np.concatenate(parts)
+
+    def gather(self, indices: np.ndarray) -> dict[str, np.ndarray]:
+        """The rows at ``indices`` as a dict of arrays with a leading batch axis."""
+        return {name: values[indices] for name, values in self.data.items()}
+
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, takeover_fraction: float = 0.0
+    ) -> dict[str, np.ndarray]:
+        """A batch dict (every field) drawn as in :meth:`sample_indices`."""
+        return self.gather(self.sample_indices(batch_size, rng, takeover_fraction))
+
+    def sample_many(
+        self, count: int, batch_size: int, rng: np.random.Generator, takeover_fraction: float = 0.0
+    ) -> dict[str, np.ndarray]:
+        """``count`` batches stacked on a leading axis (for ``update_many``)."""
+        idx = np.stack([self.sample_indices(batch_size, rng, takeover_fraction) for _ in range(count)])
+        return {name: values[idx] for name, values in self.data.items()}
+
+    # -- persistence -------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the held rows to ``path`` (``.npz``) atomically: temp file + rename."""
+        path = os.fspath(path)
+        directory = os.path.dirname(os.path.abspath(path))
+        os.makedirs(directory, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp.npz")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(
+                    f,
+                    capacity=self.capacity, obs_dim=self.obs_dim, act_dim=self.act_dim,
+                    size=self.size, pointer=self.pointer, total_added=self.total_added,
+                    **{name: values[: self.size] for name, values in self.data.items()},
+                )
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "ReplayBuffer":
+        """Inverse of :meth:`save`: the same rows, pointer and counters."""
+        with np.load(os.fspath(path)) as f:
+            buffer = cls(int(f["capacity"]), int(f["obs_dim"]), int(f["act_dim"]))
+            size = int(f["size"])
+            for name in FIELDS:
+                values = f[name]
+                if values.shape != (size, *buffer.shapes[name]):
+                    raise ValueError(f"saved field {name!r} has shape {values.shape}")
+                buffer.data[name][:size] = values
+            buffer.size = size
+            buffer.pointer = int(f["pointer"])
+            buffer.total_added = int(f["total_added"])
+        return buffer

@@ -1,0 +1,126 @@
+"""Configuration dataclasses: the single source of truth for every hyper-parameter.
+
+Defaults are the paper's values (appendix, "HACO" hyper-parameter table) or, where the paper is
+silent or ambiguous, the authors' public release (marked *official* in ``DESIGN.md`` §3).
+Environment and gate knobs live in :mod:`haco_jax.envs.env_config` and
+:mod:`haco_jax.human.gate_config` and are re-exported here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+AGGREGATIONS = ("min", "max")
+COST_FNS = ("cosine", "constant")
+
+
+def _check_range(obj: Any, name: str, lo: float, hi: float, lo_open: bool = False,
+                 hi_open: bool = False) -> None:
+    """Raise ``ValueError`` naming ``name`` if ``getattr(obj, name)`` is outside ``[lo, hi]``."""
+    value = getattr(obj, name)
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok:
+        ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
+    if not ok:
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        raise ValueError(
+            f"{type(obj).__name__}.{name}={value!r} is invalid: expected a number in "
+            f"{left}{lo}, {hi}{right}"
+        )
+
+
+def _check_choice(obj: Any, name: str, choices: tuple) -> None:
+    value = getattr(obj, name)
+    if value not in choices:
+        raise ValueError(f"{type(obj).__name__}.{name}={value!r} is invalid: expected one of {choices}")
+
+
+@dataclasses.dataclass(frozen=True)
+class HACOConfig:
+    """Learner hyper-parameters (DESIGN §3).
+
+    Attributes:
+        gamma: discount factor.
+        tau: Polyak factor for every target network, applied after each update.
+        actor_lr, critic_lr, alpha_lr: Adam learning rates.
+        batch_size: rows per gradient update.
+        learning_starts: env steps collected before the first update.
+        updates_per_step: gradient updates per env step once learning has started.
+        update_block: the loop runs updates in blocks of this many (``update_many``); 1 = one
+            jitted ``update`` per env step.
+        cql_weight: weight of the conservative term ("CQL loss temperature" = 10).
+        target_entropy: ``None`` means ``-dim(A)`` (*official*; the paper's table prints 2.0).
+        initial_alpha: initial entropy temperature.
+        hidden_sizes: hidden widths of every MLP (actor and each critic).
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        takeover_fraction: up to this share of each batch comes from takeover rows (0 = uniform).
+        cost_fn: intervention cost, ``"cosine"`` = ``1 - cos(a_n, a_h)`` or ``"constant"`` = 1
+            (ablation b). Applied by the human gate, on the first step of a takeover only.
+        use_intervention_q: ``False`` drops Q_int from the policy loss and stops its updates
+            (ablation c).
+        q_int_aggregation: how the twin intervention critics combine (``"min"`` *official*).
+        buffer_capacity: replay buffer rows.
+    """
+
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-4
+    alpha_lr: float = 1e-4
+    batch_size: int = 1024
+    learning_starts: int = 100
+    updates_per_step: int = 1
+    update_block: int = 1
+    cql_weight: float = 10.0
+    target_entropy: Optional[float] = None
+    initial_alpha: float = 1.0
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    takeover_fraction: float = 0.5
+    cost_fn: str = "cosine"
+    use_intervention_q: bool = True
+    q_int_aggregation: str = "min"
+    buffer_capacity: int = 1_000_000
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
+        _check_range(self, "tau", 0.0, 1.0, lo_open=True)
+        for name in ("actor_lr", "critic_lr", "alpha_lr"):
+            _check_range(self, name, 0.0, 1.0, lo_open=True)
+        _check_range(self, "batch_size", 1, 1 << 20)
+        _check_range(self, "learning_starts", 0, 1 << 40)
+        _check_range(self, "updates_per_step", 0, 1000)
+        _check_range(self, "update_block", 1, 10_000)
+        _check_range(self, "cql_weight", 0.0, 1e6)
+        if self.target_entropy is not None:
+            _check_range(self, "target_entropy", -1e6, 1e6)
+        _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
+        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
+            raise ValueError(
+                f"HACOConfig.hidden_sizes={self.hidden_sizes!r} is invalid: expected a non-empty "
+                "tuple of positive widths"
+            )
+        _check_range(self, "log_std_min", -100.0, 100.0)
+        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        _check_range(self, "takeover_fraction", 0.0, 1.0)
+        _check_choice(self, "cost_fn", COST_FNS)
+        if not isinstance(self.use_intervention_q, bool):
+            raise ValueError(
+                f"HACOConfig.use_intervention_q={self.use_intervention_q!r} is invalid: expected a bool"
+            )
+        _check_choice(self, "q_int_aggregation", AGGREGATIONS)
+        _check_range(self, "buffer_capacity", 1, 1 << 40)
+
+    def resolved_target_entropy(self, act_dim: int) -> float:
+        """The target entropy actually used: ``-act_dim`` unless set explicitly."""
+        return -float(act_dim) if self.target_entropy is None else float(self.target_entropy)
+
+
+def to_dict(config: Any) -> dict:
+    """A JSON-ready dict of a (possibly nested) config dataclass."""
+    return dataclasses.asdict(config)

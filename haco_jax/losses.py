@@ -1,0 +1,163 @@
+"""HACO objectives as pure functions (DESIGN §3).
+
+Every loss takes parameters, a batch and pre-drawn noise/samples, and returns
+``(loss, metrics)`` where ``metrics`` is a dict of scalar diagnostics. Nothing here reads the
+environment reward or cost: HACO is reward-free.
+
+Batch fields used (``B`` rows, ``O`` obs dim, ``A`` action dim):
+    obs (B, O), agent_action a_n (B, A), behavior_action a_b (B, A) (= a_h when takeover),
+    takeover I (B,) in {0, 1}, intervention_cost C (B,), next_obs (B, O), terminated d (B,).
+
+Notation follows DESIGN §3; ``sg`` is ``jax.lax.stop_gradient``. The twin critics are a
+:class:`~haco_jax.networks.CriticEnsemble` whose output has the member axis first.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import jax
+import jax.numpy as jnp
+
+from haco_jax.networks import CriticEnsemble, TanhGaussianActor, gaussian_log_prob, tanh_log_det
+
+Params = Any
+Batch = Mapping[str, jax.Array]
+
+sg = jax.lax.stop_gradient
+
+
+def aggregate_members(q: jax.Array, how: str) -> jax.Array:
+    """Combine the critic ensemble over its member axis 0: ``"min"`` or ``"max"``."""
+    if how == "min":
+        return jnp.min(q, axis=0)
+    if how == "max":
+        return jnp.max(q, axis=0)
+    raise ValueError(f"unknown aggregation {how!r}; expected 'min' or 'max'")
+
+
+def policy_action(
+    actor: TanhGaussianActor, actor_params: Params, obs: jax.Array, noise: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Reparameterised ``a = tanh(mu + sigma * noise)`` and ``log pi(a|s)``.
+
+    obs (B, O), noise (B, A) standard normal -> action (B, A), log_prob (B,).
+    """
+    mean, log_std = actor.apply(actor_params, obs)
+    pre_tanh = mean + jnp.exp(log_std) * noise
+    log_prob = gaussian_log_prob(pre_tanh, mean, log_std) - tanh_log_det(pre_tanh)
+    return jnp.tanh(pre_tanh), log_prob
+
+
+def proxy_q_loss(
+    q_params: Params,
+    q_target_params: Params,
+    critic: CriticEnsemble,
+    batch: Batch,
+    next_action: jax.Array,
+    next_log_prob: jax.Array,
+    alpha: jax.Array,
+    gamma: float,
+    cql_weight: float,
+) -> tuple[jax.Array, dict]:
+    """Twin proxy-Q loss: reward-free soft TD backup + conservative takeover ranking.
+
+    ``y = gamma * (1 - d) * (min_j Qtarg_j(s', a') - alpha * log pi(a'|s'))`` (no reward),
+    ``L = sum_i [0.5 * mean((Q_i(s, a_b) - y)^2) + w * mean(I * (Q_i(s, a_n) - Q_i(s, a_b)))]``.
+
+    Args:
+        next_action: ``a' ~ pi(.|s')`` (B, A); next_log_prob: ``log pi(a'|s')`` (B,).
+        alpha: entropy temperature (scalar; treated as a constant).
+    """
+    not_done = 1.0 - batch["terminated"].astype(jnp.float32)
+    takeover = batch["takeover"].astype(jnp.float32)
+    actions = jnp.stack([batch["behavior_action"], batch["agent_action"]])  # (2, B, A)
+    q = critic.apply(q_params, batch["obs"], actions)  # (M, 2, B)
+    q_behavior, q_agent = q[:, 0], q[:, 1]
+    q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
+    target = sg(gamma * not_done * (q_next - alpha * next_log_prob))  # (B,)
+    td_loss = jnp.sum(0.5 * jnp.mean((q_behavior - target) ** 2, axis=-1))
+    cql_gap = jnp.mean(takeover * (q_agent - q_behavior), axis=-1)  # (M,)
+    cql_loss = cql_weight * jnp.sum(cql_gap)
+    n_takeover = jnp.maximum(jnp.sum(takeover), 1.0)
+    metrics = {
+        "proxy_q/td_loss": td_loss,
+        "proxy_q/cql_loss": cql_loss,
+        "proxy_q/q_behavior": jnp.mean(q_behavior),
+        "proxy_q/target": jnp.mean(target),
+        "proxy_q/human_minus_agent": jnp.mean(
+            jnp.sum(takeover * (q_behavior - q_agent), axis=-1) / n_takeover
+        ),
+    }
+    return td_loss + cql_loss, metrics
+
+
+def intervention_q_loss(
+    qc_params: Params,
+    qc_target_params: Params,
+    critic: CriticEnsemble,
+    batch: Batch,
+    next_action: jax.Array,
+    gamma: float,
+    aggregation: str,
+) -> tuple[jax.Array, dict]:
+    """Twin intervention-Q loss at the **agent** action (official).
+
+    ``y_c = C + gamma * (1 - d) * agg_j Qctarg_j(s', a')``,
+    ``L_C = sum_i 0.5 * mean((Qc_i(s, a_n) - y_c)^2)``.
+    """
+    not_done = 1.0 - batch["terminated"].astype(jnp.float32)
+    qc = critic.apply(qc_params, batch["obs"], batch["agent_action"])  # (M, B)
+    qc_next = aggregate_members(
+        critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation
+    )
+    target = sg(batch["intervention_cost"].astype(jnp.float32) + gamma * not_done * qc_next)
+    loss = jnp.sum(0.5 * jnp.mean((qc - target) ** 2, axis=-1))
+    metrics = {
+        "int_q/loss": loss,
+        "int_q/q_agent": jnp.mean(qc),
+        "int_q/target": jnp.mean(target),
+    }
+    return loss, metrics
+
+
+def policy_loss(
+    actor_params: Params,
+    q_params: Params,
+    qc_params: Params | None,
+    actor: TanhGaussianActor,
+    critic: CriticEnsemble,
+    obs: jax.Array,
+    noise: jax.Array,
+    alpha: jax.Array,
+    aggregation: str,
+) -> tuple[jax.Array, dict]:
+    """``L_pi = mean(alpha * log pi(a|s) - min_i Q_i(s, a) + agg_i Qc_i(s, a))``, a ~ pi(.|s).
+
+    Critic parameters are held constant (stop-gradient): only the actor gets a gradient.
+    ``qc_params=None`` drops the intervention term (ablation: no Q_int).
+    ``metrics["policy/log_prob"]`` is the mean ``log pi(a|s)`` used by the temperature loss.
+    """
+    action, log_prob = policy_action(actor, actor_params, obs, noise)
+    q = jnp.min(critic.apply(sg(q_params), obs, action), axis=0)  # (B,)
+    objective = alpha * log_prob - q
+    metrics = {"policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q)}
+    if qc_params is not None:
+        qc = aggregate_members(critic.apply(sg(qc_params), obs, action), aggregation)
+        objective = objective + qc
+        metrics["policy/q_int"] = jnp.mean(qc)
+    loss = jnp.mean(objective)
+    metrics["policy/loss"] = loss
+    return loss, metrics
+
+
+def temperature_loss(
+    temperature_params: Params, log_prob: jax.Array, target_entropy: float
+) -> tuple[jax.Array, dict]:
+    """``L_alpha = -mean(log_alpha * sg(log pi(a|s) + target_entropy))``.
+
+    ``log_prob`` may be per-row (B,) or its mean (a scalar): the loss is linear in it.
+    """
+    log_alpha = temperature_params["params"]["log_alpha"]
+    loss = -jnp.mean(log_alpha * sg(log_prob + target_entropy))
+    return loss, {"alpha/loss": loss, "alpha/value": jnp.exp(log_alpha)}

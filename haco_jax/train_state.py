@@ -1,0 +1,253 @@
+"""HACO train state and its jitted update (DESIGN §3).
+
+Public API:
+    create(config, obs_dim, act_dim, seed) -> HACOState
+    update(state, batch) -> (state, metrics)            one jitted gradient step
+    update_many(state, batches) -> (state, metrics)     K steps in one ``lax.scan``
+    act(state, obs, key, deterministic=False) -> (action, key)
+
+All four losses are evaluated at the parameters the step starts from and differentiated in one
+``value_and_grad`` over the sum (each loss only depends on its own parameters: the policy loss
+sees stop-gradient critics), so XLA compiles the whole step, including the state projection
+that the proxy-Q and policy terms share, into one program. The ablation switches in
+:class:`~haco_jax.config.HACOConfig` are static: they change the compiled function.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Mapping
+
+import flax.struct as struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from haco_jax import losses
+from haco_jax.config import HACOConfig
+from haco_jax.networks import CriticEnsemble, TanhGaussianActor, Temperature
+
+BATCH_KEYS = (
+    "obs",
+    "agent_action",
+    "behavior_action",
+    "takeover",
+    "intervention_cost",
+    "next_obs",
+    "terminated",
+    "truncated",
+)
+
+Params = Any
+
+
+@struct.dataclass
+class Model:
+    """Parameters of one trainable component and its optimizer state."""
+
+    params: Params
+    opt_state: Any
+
+
+@struct.dataclass
+class HACOState:
+    """Everything the learner carries between updates (a pytree; ``config`` is static)."""
+
+    step: jax.Array  # int32 scalar: gradient updates done
+    rng: jax.Array  # uint32 (2,) PRNG key for the update's policy samples
+    actor: Model
+    proxy_q: Model
+    proxy_q_target: Params
+    int_q: Model
+    int_q_target: Params
+    temperature: Model
+    config: HACOConfig = struct.field(pytree_node=False)
+    obs_dim: int = struct.field(pytree_node=False)
+    act_dim: int = struct.field(pytree_node=False)
+
+
+@functools.lru_cache(maxsize=None)
+def networks(config: HACOConfig, act_dim: int):
+    """The (actor, critic ensemble, temperature) modules for a config; cached."""
+    actor = TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max)
+    critic = CriticEnsemble(config.hidden_sizes, num_members=2)
+    temperature = Temperature(config.initial_alpha)
+    return actor, critic, temperature
+
+
+def optimizers(config: HACOConfig):
+    """Adam for the actor, each critic pair and the temperature."""
+    return (
+        optax.adam(config.actor_lr),
+        optax.adam(config.critic_lr),
+        optax.adam(config.alpha_lr),
+    )
+
+
+def create(config: HACOConfig, obs_dim: int, act_dim: int, seed: int) -> HACOState:
+    """Initialise a fresh state: random networks, targets equal to their online critics."""
+    if obs_dim < 1 or act_dim < 1:
+        raise ValueError(f"obs_dim and act_dim must be positive, got {obs_dim}, {act_dim}")
+    actor, critic, temperature = networks(config, act_dim)
+    actor_opt, critic_opt, alpha_opt = optimizers(config)
+    k_actor, k_q, k_qc, k_rng = jax.random.split(jax.random.PRNGKey(seed), 4)
+    obs = jnp.zeros((1, obs_dim), jnp.float32)
+    action = jnp.zeros((1, act_dim), jnp.float32)
+    actor_params = actor.init(k_actor, obs)
+    q_params = critic.init(k_q, obs, action)
+    qc_params = critic.init(k_qc, obs, action)
+    temp_params = temperature.init(jax.random.PRNGKey(0))
+    return HACOState(
+        step=jnp.zeros((), jnp.int32),
+        rng=k_rng,
+        actor=Model(actor_params, actor_opt.init(actor_params)),
+        proxy_q=Model(q_params, critic_opt.init(q_params)),
+        proxy_q_target=jax.tree_util.tree_map(jnp.copy, q_params),
+        int_q=Model(qc_params, critic_opt.init(qc_params)),
+        int_q_target=jax.tree_util.tree_map(jnp.copy, qc_params),
+        temperature=Model(temp_params, alpha_opt.init(temp_params)),
+        config=config,
+        obs_dim=int(obs_dim),
+        act_dim=int(act_dim),
+    )
+
+
+def _apply_adam(opt: optax.GradientTransformation, model: Model, grads: Params) -> Model:
+    updates, opt_state = opt.update(grads, model.opt_state, model.params)
+    return Model(optax.apply_updates(model.params, updates), opt_state)
+
+
+def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACOState, dict]:
+    """One HACO gradient step (traced; see :func:`update`)."""
+    config = state.config
+    actor, critic, _ = networks(config, state.act_dim)
+    actor_opt, critic_opt, alpha_opt = optimizers(config)
+    use_int = config.use_intervention_q
+    batch_size = batch["obs"].shape[0]
+
+    rng, k_next, k_now = jax.random.split(state.rng, 3)
+    noise_next = jax.random.normal(k_next, (batch_size, state.act_dim), jnp.float32)
+    noise_now = jax.random.normal(k_now, (batch_size, state.act_dim), jnp.float32)
+    log_alpha = state.temperature.params["params"]["log_alpha"]
+    alpha = jnp.exp(log_alpha)
+    next_action, next_log_prob = losses.policy_action(
+        actor, state.actor.params, batch["next_obs"], noise_next
+    )
+    next_action, next_log_prob = losses.sg(next_action), losses.sg(next_log_prob)
+
+    def total_loss(trainable):
+        q_loss, metrics = losses.proxy_q_loss(
+            trainable["proxy_q"], state.proxy_q_target, critic, batch, next_action,
+            next_log_prob, alpha, config.gamma, config.cql_weight,
+        )
+        loss = q_loss
+        if use_int:
+            qc_loss, qc_metrics = losses.intervention_q_loss(
+                trainable["int_q"], state.int_q_target, critic, batch, next_action,
+                config.gamma, config.q_int_aggregation,
+            )
+            loss = loss + qc_loss
+            metrics = {**metrics, **qc_metrics}
+        pi_loss, pi_metrics = losses.policy_loss(
+            trainable["actor"], trainable["proxy_q"], trainable["int_q"] if use_int else None,
+            actor, critic, batch["obs"], noise_now, alpha, config.q_int_aggregation,
+        )
+        alpha_loss, alpha_metrics = losses.temperature_loss(
+            trainable["temperature"], pi_metrics["policy/log_prob"],
+            config.resolved_target_entropy(state.act_dim),
+        )
+        metrics = {**metrics, **pi_metrics, **alpha_metrics}
+        return loss + pi_loss + alpha_loss, metrics
+
+    trainable = {
+        "actor": state.actor.params,
+        "proxy_q": state.proxy_q.params,
+        "temperature": state.temperature.params,
+    }
+    if use_int:
+        trainable["int_q"] = state.int_q.params
+    (_, metrics), grads = jax.value_and_grad(total_loss, has_aux=True)(trainable)
+
+    proxy_q = _apply_adam(critic_opt, state.proxy_q, grads["proxy_q"])
+    new_state = state.replace(
+        step=state.step + 1,
+        rng=rng,
+        actor=_apply_adam(actor_opt, state.actor, grads["actor"]),
+        proxy_q=proxy_q,
+        proxy_q_target=optax.incremental_update(proxy_q.params, state.proxy_q_target, config.tau),
+        temperature=_apply_adam(alpha_opt, state.temperature, grads["temperature"]),
+    )
+    if use_int:
+        int_q = _apply_adam(critic_opt, state.int_q, grads["int_q"])
+        new_state = new_state.replace(
+            int_q=int_q,
+            int_q_target=optax.incremental_update(int_q.params, state.int_q_target, config.tau),
+        )
+    metrics["takeover_fraction"] = jnp.mean(batch["takeover"].astype(jnp.float32))
+    return new_state, metrics
+
+
+_update_jit = jax.jit(_update_step)
+
+
+@jax.jit
+def _update_many_jit(state: HACOState, batches: Mapping[str, jax.Array]):
+    return jax.lax.scan(_update_step, state, batches)
+
+
+def _select_batch(batch: Mapping[str, Any], leading: int) -> dict:
+    """Keep only the keys HACO reads (reward/env_cost are dropped) and check shapes."""
+    missing = [k for k in BATCH_KEYS if k not in batch]
+    if missing:
+        raise KeyError(f"batch is missing keys {missing}; expected {list(BATCH_KEYS)}")
+    selected = {k: jnp.asarray(batch[k]) for k in BATCH_KEYS}
+    rows = selected["obs"].shape[: leading + 1]
+    for k, v in selected.items():
+        if v.shape[: leading + 1] != rows:
+            raise ValueError(f"batch[{k!r}] has leading shape {v.shape[:leading + 1]}, expected {rows}")
+    return selected
+
+
+def update(state: HACOState, batch: Mapping[str, Any]) -> tuple[HACOState, dict]:
+    """One jitted HACO update on a batch dict (keys :data:`BATCH_KEYS`; extras ignored).
+
+    Returns the new state and a dict of scalar metrics (device arrays).
+    """
+    return _update_jit(state, _select_batch(batch, leading=0))
+
+
+def update_many(state: HACOState, batches: Mapping[str, Any]) -> tuple[HACOState, dict]:
+    """``K`` updates in one ``lax.scan``; every array in ``batches`` has a leading ``K`` axis.
+
+    Equal to ``K`` calls of :func:`update`; metrics come back stacked with shape ``(K,)``.
+    """
+    return _update_many_jit(state, _select_batch(batches, leading=1))
+
+
+@functools.partial(jax.jit, static_argnames=("deterministic",))
+def _act_jit(state: HACOState, obs: jax.Array, key: jax.Array, deterministic: bool):
+    actor, _, _ = networks(state.config, state.act_dim)
+    mean, log_std = actor.apply(state.actor.params, obs)
+    key, sample_key = jax.random.split(key)
+    if deterministic:
+        return jnp.tanh(mean), key
+    noise = jax.random.normal(sample_key, mean.shape, mean.dtype)
+    return jnp.tanh(mean + jnp.exp(log_std) * noise), key
+
+
+def act(state: HACOState, obs, key: jax.Array, deterministic: bool = False):
+    """Policy action(s) for one observation ``(O,)`` or many ``(N, O)``.
+
+    Returns ``(action, key)``: ``action`` has shape ``(A,)`` or ``(N, A)`` in (-1, 1) (the mode
+    ``tanh(mu)`` when ``deterministic``), and ``key`` is the advanced PRNG key.
+    """
+    obs = jnp.asarray(obs, jnp.float32)
+    if obs.shape[-1] != state.obs_dim or obs.ndim not in (1, 2):
+        raise ValueError(f"obs has shape {obs.shape}; expected ({state.obs_dim},) or (N, {state.obs_dim})")
+    return _act_jit(state, obs, key, deterministic)
+
+
+def params_to_numpy(tree: Params) -> Params:
+    """Host copy of a parameter pytree (for tests, references and logging)."""
+    return jax.tree_util.tree_map(np.asarray, tree)

@@ -1,0 +1,88 @@
+"""Float64 NumPy references of the HACO networks and losses, written from DESIGN §3."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def f64(tree):
+    if isinstance(tree, dict):
+        return {k: f64(v) for k, v in tree.items()}
+    return np.asarray(tree, np.float64)
+
+
+def relu(x):
+    return np.maximum(x, 0.0)
+
+
+def actor_forward(params, obs, log_std_min=-20.0, log_std_max=2.0):
+    """Mean and clipped log-std of the tanh-Gaussian actor."""
+    mlp = f64(params)["params"]["MLP_0"]
+    layers = sorted(mlp, key=lambda name: int(name.split("_")[-1]))
+    x = np.asarray(obs, np.float64)
+    for i, name in enumerate(layers):
+        x = x @ mlp[name]["kernel"] + mlp[name]["bias"]
+        if i < len(layers) - 1:
+            x = relu(x)
+    act_dim = x.shape[-1] // 2
+    return x[..., :act_dim], np.clip(x[..., act_dim:], log_std_min, log_std_max)
+
+
+def policy_sample(params, obs, noise):
+    """a = tanh(mu + sigma * noise) and log pi(a|s) with the change-of-variables term."""
+    mean, log_std = actor_forward(params, obs)
+    pre = mean + np.exp(log_std) * np.asarray(noise, np.float64)
+    z = (pre - mean) / np.exp(log_std)
+    log_gauss = np.sum(-0.5 * z**2 - log_std - 0.5 * np.log(2 * np.pi), axis=-1)
+    action = np.tanh(pre)
+    return action, log_gauss - np.sum(np.log(1.0 - action**2), axis=-1)
+
+
+def critic_forward(params, obs, action):
+    """Q_i(s, a) for every member i, as a plain MLP on the concatenation [s, a]: (M, B)."""
+    p = f64(params)["params"]["members"]
+    x_in = np.concatenate([np.asarray(obs, np.float64), np.asarray(action, np.float64)], -1)
+    out = []
+    for i in range(p["state_proj"]["kernel"].shape[0]):
+        w1 = np.concatenate([p["state_proj"]["kernel"][i], p["action_proj"]["kernel"][i]], 0)
+        x = relu(x_in @ w1 + p["state_proj"]["bias"][i])
+        hidden = sorted((k for k in p if k.startswith("hidden_")), key=lambda k: int(k.split("_")[1]))
+        for name in hidden:
+            x = relu(x @ p[name]["kernel"][i] + p[name]["bias"][i])
+        out.append((x @ p["out"]["kernel"][i] + p["out"]["bias"][i])[:, 0])
+    return np.stack(out)
+
+
+def proxy_q_loss(q, q_target, batch, next_action, next_log_prob, alpha, gamma, w_cql):
+    d = np.asarray(batch["terminated"], np.float64)
+    I = np.asarray(batch["takeover"], np.float64)
+    q_next = critic_forward(q_target, batch["next_obs"], next_action).min(0)
+    y = gamma * (1 - d) * (q_next - alpha * np.asarray(next_log_prob, np.float64))
+    q_b = critic_forward(q, batch["obs"], batch["behavior_action"])
+    q_n = critic_forward(q, batch["obs"], batch["agent_action"])
+    loss = 0.0
+    for i in range(q_b.shape[0]):
+        loss += 0.5 * np.mean((q_b[i] - y) ** 2) + w_cql * np.mean(I * (q_n[i] - q_b[i]))
+    return loss
+
+
+def intervention_q_loss(qc, qc_target, batch, next_action, gamma, agg):
+    d = np.asarray(batch["terminated"], np.float64)
+    nxt = critic_forward(qc_target, batch["next_obs"], next_action)
+    nxt = nxt.min(0) if agg == "min" else nxt.max(0)
+    y = np.asarray(batch["intervention_cost"], np.float64) + gamma * (1 - d) * nxt
+    qc_n = critic_forward(qc, batch["obs"], batch["agent_action"])
+    return sum(0.5 * np.mean((qc_n[i] - y) ** 2) for i in range(qc_n.shape[0]))
+
+
+def policy_loss(actor, q, qc, obs, noise, alpha, agg):
+    action, log_prob = policy_sample(actor, obs, noise)
+    objective = alpha * log_prob - critic_forward(q, obs, action).min(0)
+    if qc is not None:
+        c = critic_forward(qc, obs, action)
+        objective = objective + (c.min(0) if agg == "min" else c.max(0))
+    return np.mean(objective), np.mean(log_prob)
+
+
+def temperature_loss(log_alpha, log_prob, target_entropy):
+    return -np.mean(log_alpha * (np.asarray(log_prob, np.float64) + target_entropy))

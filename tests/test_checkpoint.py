@@ -1,0 +1,42 @@
+import jax
+import numpy as np
+
+from haco_jax import train_state as ts
+from haco_jax.checkpoint import Checkpointer
+from haco_jax.config import HACOConfig
+from tests.conftest import make_batch
+
+OBS, ACT, B = 7, 2, 16
+CONFIG = HACOConfig(hidden_sizes=(16, 16), batch_size=B)
+
+
+def leaves_equal(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+
+
+def test_round_trip_keeps_last_n_and_continues_bit_identically(tmp_path, rng):
+    batches = [make_batch(rng, B, OBS, ACT) for _ in range(4)]
+    state = ts.create(CONFIG, OBS, ACT, seed=0)
+    ckpt = Checkpointer(tmp_path / "ckpt", max_to_keep=2)
+    for i in range(2):
+        state, _ = ts.update(state, batches[i])
+        ckpt.save(i + 1, state, {"env_steps": 10 * (i + 1), "note": "x"})
+    ckpt.save(3, state, {"env_steps": 30})
+    assert ckpt.steps() == [2, 3] and ckpt.latest_step() == 3
+
+    template = ts.create(CONFIG, OBS, ACT, seed=99)  # different values, same structure
+    restored, counters = ckpt.restore(template)
+    assert counters == {"env_steps": 30}
+    assert isinstance(restored, ts.HACOState) and restored.config == CONFIG
+    assert leaves_equal(restored, state)
+    assert int(restored.step) == 2
+
+    a, b = state, restored
+    for batch in batches[2:]:
+        a, _ = ts.update(a, batch)
+        b, _ = ts.update(b, batch)
+    assert leaves_equal(a, b)
+
+    older, counters = ckpt.restore(template, step=2)
+    assert counters["env_steps"] == 20 and leaves_equal(older, state)
+    ckpt.close()

@@ -1,0 +1,25 @@
+import pytest
+
+from haco_jax.config import HACOConfig
+
+
+def test_defaults_are_the_papers_values():
+    c = HACOConfig()
+    assert (c.gamma, c.tau, c.actor_lr, c.critic_lr, c.alpha_lr) == (0.99, 0.005, 1e-4, 1e-4, 1e-4)
+    assert (c.batch_size, c.learning_starts, c.cql_weight, c.initial_alpha) == (1024, 100, 10.0, 1.0)
+    assert c.hidden_sizes == (256, 256) and c.takeover_fraction == 0.5
+    assert c.cost_fn == "cosine" and c.use_intervention_q is True and c.q_int_aggregation == "min"
+    assert c.resolved_target_entropy(2) == -2.0
+    assert HACOConfig(target_entropy=-1.5).resolved_target_entropy(2) == -1.5
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [("gamma", 1.0), ("gamma", -0.1), ("tau", 0.0), ("actor_lr", -1e-4), ("batch_size", 0),
+     ("takeover_fraction", 1.5), ("cost_fn", "cos"), ("q_int_aggregation", "mean"),
+     ("hidden_sizes", ()), ("initial_alpha", 0.0), ("use_intervention_q", "yes"),
+     ("gamma", float("nan")), ("log_std_max", -30.0)],
+)
+def test_invalid_values_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        HACOConfig(**{field: value})

@@ -1,0 +1,175 @@
+"""Each HACO loss equals a float64 NumPy reference written from DESIGN §3."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from haco_jax import losses
+from haco_jax import train_state as ts
+from haco_jax.config import HACOConfig
+from haco_jax.networks import tanh_log_det
+from tests import reference as ref
+from tests.conftest import make_batch
+
+OBS, ACT, B = 11, 2, 48
+CONFIG = HACOConfig(hidden_sizes=(32, 24), batch_size=B)
+
+
+def perturbed(tree, rng, scale=0.3):
+    """Random parameters (biases non-zero, targets different from online networks)."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.asarray(np.asarray(x) + scale * rng.normal(size=np.shape(x)), jnp.float32), tree
+    )
+
+
+@pytest.fixture
+def setup(rng):
+    state = ts.create(CONFIG, OBS, ACT, seed=3)
+    actor, critic, _ = ts.networks(CONFIG, ACT)
+    params = {
+        "actor": perturbed(state.actor.params, rng),
+        "q": perturbed(state.proxy_q.params, rng),
+        "q_t": perturbed(state.proxy_q.params, rng),
+        "qc": perturbed(state.int_q.params, rng),
+        "qc_t": perturbed(state.int_q.params, rng),
+    }
+    batch = make_batch(rng, B, OBS, ACT)
+    noise = rng.normal(size=(B, ACT)).astype(np.float32)
+    return actor, critic, params, batch, noise
+
+
+def test_batch_covers_every_row_kind(setup):
+    *_, batch, _ = setup
+    kinds = {(t, d, tr) for t, d, tr in zip(batch["takeover"], batch["terminated"], batch["truncated"])}
+    assert {(1, 1, 0), (0, 1, 0), (1, 0, 1), (0, 0, 1), (1, 0, 0), (0, 0, 0)} <= kinds
+
+
+def test_policy_action_matches_reference(setup):
+    actor, _, params, batch, noise = setup
+    action, log_prob = losses.policy_action(actor, params["actor"], batch["obs"], noise)
+    ref_action, ref_log_prob = ref.policy_sample(params["actor"], batch["obs"], noise)
+    chex.assert_shape(action, (B, ACT))
+    chex.assert_shape(log_prob, (B,))
+    np.testing.assert_allclose(action, ref_action, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(log_prob, ref_log_prob, rtol=1e-4, atol=1e-4)
+
+
+def test_split_critic_equals_concatenated_mlp(setup):
+    _, critic, params, batch, _ = setup
+    actions = jnp.stack([batch["agent_action"], batch["behavior_action"], -batch["agent_action"]])
+    q_many = critic.apply(params["q"], batch["obs"], actions)
+    chex.assert_shape(q_many, (2, 3, B))
+    for k in range(3):
+        np.testing.assert_allclose(
+            q_many[:, k], ref.critic_forward(params["q"], batch["obs"], actions[k]), rtol=1e-4, atol=1e-5
+        )
+        np.testing.assert_allclose(
+            q_many[:, k], critic.apply(params["q"], batch["obs"], actions[k]), rtol=1e-6, atol=1e-6
+        )
+
+
+def test_split_critic_gradient_equals_reference_structure(setup):
+    """The custom backward of the shared state projection equals autodiff of the plain form."""
+    _, critic, params, batch, _ = setup
+    actions = jnp.stack([batch["agent_action"], batch["behavior_action"]])
+
+    def via_split(p):
+        return jnp.sum(jnp.sin(critic.apply(p, batch["obs"], actions)))
+
+    def via_separate(p):
+        return sum(jnp.sum(jnp.sin(critic.apply(p, batch["obs"], actions[k]))) for k in range(2))
+
+    chex.assert_trees_all_close(
+        jax.grad(via_split)(params["q"]), jax.grad(via_separate)(params["q"]), rtol=1e-5, atol=1e-6
+    )
+
+
+def test_proxy_q_loss_matches_reference(setup):
+    _, critic, params, batch, noise = setup
+    next_action, next_log_prob = ref.policy_sample(params["actor"], batch["next_obs"], noise)
+    next_action = next_action.astype(np.float32)
+    next_log_prob = next_log_prob.astype(np.float32)
+    loss, metrics = losses.proxy_q_loss(
+        params["q"], params["q_t"], critic, batch, next_action, next_log_prob, 0.37, 0.99, 10.0
+    )
+    expected = ref.proxy_q_loss(params["q"], params["q_t"], batch, next_action, next_log_prob, 0.37, 0.99, 10.0)
+    np.testing.assert_allclose(loss, expected, rtol=1e-4)
+    np.testing.assert_allclose(metrics["proxy_q/td_loss"] + metrics["proxy_q/cql_loss"], expected, rtol=1e-4)
+
+
+def test_proxy_q_loss_ignores_truncation_but_not_termination(setup):
+    _, critic, params, batch, noise = setup
+    na, nl = (x.astype(np.float32) for x in ref.policy_sample(params["actor"], batch["next_obs"], noise))
+    base, _ = losses.proxy_q_loss(params["q"], params["q_t"], critic, batch, na, nl, 0.5, 0.99, 10.0)
+    no_trunc = dict(batch, truncated=np.zeros(B, np.float32))
+    same, _ = losses.proxy_q_loss(params["q"], params["q_t"], critic, no_trunc, na, nl, 0.5, 0.99, 10.0)
+    no_term = dict(batch, terminated=np.zeros(B, np.float32))
+    other, _ = losses.proxy_q_loss(params["q"], params["q_t"], critic, no_term, na, nl, 0.5, 0.99, 10.0)
+    assert float(base) == float(same)
+    assert abs(float(base) - float(other)) > 1e-4
+
+
+@pytest.mark.parametrize("agg", ["min", "max"])
+def test_intervention_q_loss_matches_reference(setup, agg):
+    _, critic, params, batch, noise = setup
+    na, _ = ref.policy_sample(params["actor"], batch["next_obs"], noise)
+    na = na.astype(np.float32)
+    loss, _ = losses.intervention_q_loss(params["qc"], params["qc_t"], critic, batch, na, 0.99, agg)
+    expected = ref.intervention_q_loss(params["qc"], params["qc_t"], batch, na, 0.99, agg)
+    np.testing.assert_allclose(loss, expected, rtol=1e-4)
+
+
+@pytest.mark.parametrize("use_int,agg", [(True, "min"), (True, "max"), (False, "min")])
+def test_policy_loss_matches_reference(setup, use_int, agg):
+    actor, critic, params, batch, noise = setup
+    qc = params["qc"] if use_int else None
+    loss, metrics = losses.policy_loss(params["actor"], params["q"], qc, actor, critic, batch["obs"], noise, 0.2, agg)
+    expected, expected_log_prob = ref.policy_loss(params["actor"], params["q"], qc, batch["obs"], noise, 0.2, agg)
+    np.testing.assert_allclose(loss, expected, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(metrics["policy/log_prob"], expected_log_prob, rtol=1e-4, atol=1e-5)
+    assert ("policy/q_int" in metrics) == use_int
+
+
+def test_policy_loss_gradient_only_reaches_the_actor(setup):
+    actor, critic, params, batch, noise = setup
+    grads = jax.grad(
+        lambda q, qc: losses.policy_loss(params["actor"], q, qc, actor, critic, batch["obs"], noise, 0.2, "min")[0],
+        argnums=(0, 1),
+    )(params["q"], params["qc"])
+    for leaf in jax.tree_util.tree_leaves(grads):
+        assert not np.any(np.asarray(leaf))
+
+
+def test_temperature_loss_matches_reference():
+    log_prob = np.linspace(-3, 1, 17).astype(np.float32)
+    params = {"params": {"log_alpha": jnp.asarray(0.3, jnp.float32)}}
+    loss, metrics = losses.temperature_loss(params, log_prob, -2.0)
+    np.testing.assert_allclose(loss, ref.temperature_loss(0.3, log_prob, -2.0), rtol=1e-6)
+    np.testing.assert_allclose(metrics["alpha/value"], np.exp(0.3), rtol=1e-6)
+    # Entropy below target (log_prob + target > 0) must push log_alpha up.
+    grad = jax.grad(lambda p: losses.temperature_loss(p, jnp.full(4, 3.0), -2.0)[0])(params)
+    assert float(grad["params"]["log_alpha"]) < 0
+
+
+def test_tanh_log_det_is_exact_and_stable():
+    u = np.linspace(-4, 4, 41)[:, None]
+    np.testing.assert_allclose(tanh_log_det(jnp.asarray(u, jnp.float32)), np.log(1 - np.tanh(u[:, 0]) ** 2), rtol=1e-4, atol=1e-4)
+    big = tanh_log_det(jnp.asarray([[40.0], [-40.0]], jnp.float32))
+    assert np.all(np.isfinite(big)) and np.all(np.asarray(big) < -70)
+
+
+def test_one_sgd_step_raises_human_over_agent_gap(setup):
+    _, critic, params, batch, noise = setup
+    na, nl = (x.astype(np.float32) for x in ref.policy_sample(params["actor"], batch["next_obs"], noise))
+    takeover = batch["takeover"] > 0
+
+    def gap(q):
+        q_h = critic.apply(q, batch["obs"], batch["behavior_action"])[:, takeover]
+        q_n = critic.apply(q, batch["obs"], batch["agent_action"])[:, takeover]
+        return float(jnp.mean(q_h - q_n))
+
+    grads = jax.grad(lambda q: losses.proxy_q_loss(q, params["q_t"], critic, batch, na, nl, 0.2, 0.99, 10.0)[0])(params["q"])
+    stepped = jax.tree_util.tree_map(lambda p, g: p - 1e-3 * g, params["q"], grads)
+    assert gap(stepped) > gap(params["q"]) + 1e-4

@@ -1,0 +1,134 @@
+"""The jitted HACO update: reward-free, ablation switches, scan equivalence, determinism."""
+
+import dataclasses
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from haco_jax import train_state as ts
+from haco_jax.config import HACOConfig
+from tests.conftest import make_batch
+
+OBS, ACT, B = 9, 2, 32
+CONFIG = HACOConfig(hidden_sizes=(32, 32), batch_size=B)
+
+
+def params_of(state):
+    return {
+        "actor": state.actor.params, "q": state.proxy_q.params, "q_t": state.proxy_q_target,
+        "qc": state.int_q.params, "qc_t": state.int_q_target, "alpha": state.temperature.params,
+    }
+
+
+def assert_trees_bit_equal(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_update_changes_every_trained_component(rng):
+    state = ts.create(CONFIG, OBS, ACT, seed=0)
+    new, metrics = ts.update(state, make_batch(rng, B, OBS, ACT))
+    assert int(new.step) == 1
+    for name in ("actor", "q", "q_t", "qc", "qc_t", "alpha"):
+        before, after = params_of(state)[name], params_of(new)[name]
+        diffs = [float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(after))]
+        assert max(diffs) > 0, name
+    for key, value in metrics.items():
+        chex.assert_shape(value, ())
+        assert np.isfinite(float(value)), key
+
+
+def test_update_is_reward_free(rng):
+    """Permuting reward and env_cost leaves the update bit-identical."""
+    state = ts.create(CONFIG, OBS, ACT, seed=0)
+    batch = make_batch(rng, B, OBS, ACT)
+    shuffled = dict(batch, reward=rng.permutation(batch["reward"]) * 100.0, env_cost=rng.permutation(batch["env_cost"]) + 5.0)
+    assert not np.array_equal(shuffled["reward"], batch["reward"])
+    a, ma = ts.update(state, batch)
+    b, mb = ts.update(state, shuffled)
+    assert_trees_bit_equal(params_of(a), params_of(b))
+    assert_trees_bit_equal(ma, mb)
+
+
+def test_update_rejects_missing_keys_and_ragged_batches(rng):
+    state = ts.create(CONFIG, OBS, ACT, seed=0)
+    batch = make_batch(rng, B, OBS, ACT)
+    with pytest.raises(KeyError, match="takeover"):
+        ts.update(state, {k: v for k, v in batch.items() if k != "takeover"})
+    with pytest.raises(ValueError, match="terminated"):
+        ts.update(state, dict(batch, terminated=batch["terminated"][:-1]))
+
+
+def test_no_intervention_q_freezes_q_int_and_changes_policy_gradient(rng):
+    batch = make_batch(rng, B, OBS, ACT)
+    with_int = ts.create(CONFIG, OBS, ACT, seed=0)
+    without = ts.create(dataclasses.replace(CONFIG, use_intervention_q=False), OBS, ACT, seed=0)
+    assert_trees_bit_equal(params_of(with_int), params_of(without))
+    a, ma = ts.update(with_int, batch)
+    b, mb = ts.update(without, batch)
+    assert_trees_bit_equal(b.int_q.params, without.int_q.params)
+    assert_trees_bit_equal(b.int_q_target, without.int_q_target)
+    assert_trees_bit_equal(b.int_q.opt_state, without.int_q.opt_state)
+    assert "int_q/loss" in ma and "int_q/loss" not in mb and "policy/q_int" not in mb
+    # Same critics, same noise: only the Q_int term differs, so the actor step must differ.
+    assert_trees_bit_equal(a.proxy_q.params, b.proxy_q.params)
+    diff = max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree_util.tree_leaves(a.actor.params), jax.tree_util.tree_leaves(b.actor.params)))
+    assert diff > 1e-7
+
+
+def test_update_many_equals_repeated_update(rng):
+    k = 4
+    batches = [make_batch(rng, B, OBS, ACT) for _ in range(k)]
+    stacked = {key: np.stack([b[key] for b in batches]) for key in batches[0]}
+    state = ts.create(CONFIG, OBS, ACT, seed=5)
+    looped = state
+    looped_metrics = []
+    for b in batches:
+        looped, m = ts.update(looped, b)
+        looped_metrics.append(m)
+    scanned, scanned_metrics = ts.update_many(state, stacked)
+    assert int(scanned.step) == k
+    chex.assert_trees_all_close(params_of(scanned), params_of(looped), rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(scanned.rng), np.asarray(looped.rng))
+    for key in looped_metrics[0]:
+        chex.assert_shape(scanned_metrics[key], (k,))
+        np.testing.assert_allclose(scanned_metrics[key], [float(m[key]) for m in looped_metrics], rtol=1e-5, atol=1e-6)
+
+
+def test_same_seed_same_parameters(rng):
+    batch = make_batch(rng, B, OBS, ACT)
+    a = ts.update(ts.create(CONFIG, OBS, ACT, seed=11), batch)[0]
+    b = ts.update(ts.create(CONFIG, OBS, ACT, seed=11), batch)[0]
+    c = ts.update(ts.create(CONFIG, OBS, ACT, seed=12), batch)[0]
+    assert_trees_bit_equal(params_of(a), params_of(b))
+    assert not np.array_equal(np.asarray(jax.tree_util.tree_leaves(a.actor.params)[0]), np.asarray(jax.tree_util.tree_leaves(c.actor.params)[0]))
+
+
+def test_targets_follow_polyak_average(rng):
+    cfg = dataclasses.replace(CONFIG, tau=0.25)
+    state = ts.create(cfg, OBS, ACT, seed=0)
+    new, _ = ts.update(state, make_batch(rng, B, OBS, ACT))
+    expected = jax.tree_util.tree_map(lambda o, t: 0.25 * o + 0.75 * t, new.proxy_q.params, state.proxy_q_target)
+    chex.assert_trees_all_close(new.proxy_q_target, expected, rtol=1e-6, atol=1e-7)
+
+
+def test_act_shapes_bounds_and_determinism(rng):
+    state = ts.create(CONFIG, OBS, ACT, seed=0)
+    key = jax.random.PRNGKey(0)
+    one, key2 = ts.act(state, np.zeros(OBS, np.float32), key)
+    chex.assert_shape(one, (ACT,))
+    assert not np.array_equal(np.asarray(key), np.asarray(key2))
+    many, _ = ts.act(state, rng.normal(size=(7, OBS)), key)
+    chex.assert_shape(many, (7, ACT))
+    assert np.all(np.abs(np.asarray(many)) < 1)
+    d1, _ = ts.act(state, np.ones(OBS), key, deterministic=True)
+    d2, _ = ts.act(state, np.ones(OBS), jax.random.PRNGKey(9), deterministic=True)
+    np.testing.assert_array_equal(np.asarray(d1), np.asarray(d2))
+    s1, _ = ts.act(state, np.ones(OBS), key)
+    s2, _ = ts.act(state, np.ones(OBS), jax.random.PRNGKey(9))
+    assert not np.array_equal(np.asarray(s1), np.asarray(s2))
+    with pytest.raises(ValueError, match="obs has shape"):
+        ts.act(state, np.zeros(OBS + 1), key)
