@@ -124,3 +124,43 @@ class HACOConfig:
 def to_dict(config: Any) -> dict:
     """A JSON-ready dict of a (possibly nested) config dataclass."""
     return dataclasses.asdict(config)
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """SAC(-RS) baseline (paper appendix, "SAC/SAC-Lag/CQL" table).
+
+    The reward-shaped variant trains on ``reward - cost_penalty * env_cost``.
+    """
+
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-4
+    alpha_lr: float = 1e-4
+    batch_size: int = 256
+    learning_starts: int = 10_000
+    updates_per_step: int = 1
+    target_entropy: Optional[float] = None
+    initial_alpha: float = 1.0
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    cost_penalty: float = 1.0
+    buffer_capacity: int = 1_000_000
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
+        _check_range(self, "tau", 0.0, 1.0, lo_open=True)
+        for name in ("actor_lr", "critic_lr", "alpha_lr"):
+            _check_range(self, name, 0.0, 1.0, lo_open=True)
+        _check_range(self, "batch_size", 1, 1 << 20)
+        _check_range(self, "learning_starts", 0, 1 << 40)
+        _check_range(self, "updates_per_step", 0, 1000)
+        _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
+        _check_range(self, "cost_penalty", 0.0, 1e6)
+        _check_range(self, "buffer_capacity", 1, 1 << 40)
+
+    def resolved_target_entropy(self, act_dim: int) -> float:
+        return -float(act_dim) if self.target_entropy is None else float(self.target_entropy)

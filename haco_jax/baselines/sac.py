@@ -1,0 +1,130 @@
+"""SAC with reward shaping (SAC-RS): the RL reference, on HACO's networks and losses.
+
+The critic regresses onto ``r - cost_penalty * c_env + gamma (1 - d)(min Qtarg - alpha log pi)``;
+the actor and temperature reuse :func:`haco_jax.losses.policy_loss` (without Q_int) and
+:func:`haco_jax.losses.temperature_loss`. Same state layout as HACO (``Model`` pieces), so the
+loop, checkpoints and ``act`` work unchanged.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Mapping
+
+import flax.struct as struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from haco_jax import losses
+from haco_jax.config import SACConfig
+from haco_jax.networks import CriticEnsemble, TanhGaussianActor, Temperature
+from haco_jax.train_state import Model, _apply_adam
+
+BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated")
+
+
+@struct.dataclass
+class SACState:
+    step: jax.Array
+    rng: jax.Array
+    actor: Model
+    q: Model
+    q_target: Any
+    temperature: Model
+    config: SACConfig = struct.field(pytree_node=False)
+    obs_dim: int = struct.field(pytree_node=False)
+    act_dim: int = struct.field(pytree_node=False)
+
+
+@functools.lru_cache(maxsize=None)
+def networks(config: SACConfig, act_dim: int):
+    actor = TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max)
+    return actor, CriticEnsemble(config.hidden_sizes, 2), Temperature(config.initial_alpha)
+
+
+def create(config: SACConfig, obs_dim: int, act_dim: int, seed: int) -> SACState:
+    actor, critic, temperature = networks(config, act_dim)
+    k_actor, k_q, k_rng = jax.random.split(jax.random.PRNGKey(seed), 3)
+    obs = jnp.zeros((1, obs_dim), jnp.float32)
+    action = jnp.zeros((1, act_dim), jnp.float32)
+    actor_params = actor.init(k_actor, obs)
+    q_params = critic.init(k_q, obs, action)
+    temp_params = temperature.init(jax.random.PRNGKey(0))
+    return SACState(
+        step=jnp.zeros((), jnp.int32),
+        rng=k_rng,
+        actor=Model(actor_params, optax.adam(config.actor_lr).init(actor_params)),
+        q=Model(q_params, optax.adam(config.critic_lr).init(q_params)),
+        q_target=jax.tree_util.tree_map(jnp.copy, q_params),
+        temperature=Model(temp_params, optax.adam(config.alpha_lr).init(temp_params)),
+        config=config,
+        obs_dim=int(obs_dim),
+        act_dim=int(act_dim),
+    )
+
+
+def critic_loss(q_params, q_target_params, critic, batch, next_action, next_log_prob, alpha,
+                gamma: float, cost_penalty: float):
+    """Soft TD loss on the shaped reward ``r - cost_penalty * c_env``; returns (loss, metrics)."""
+    not_done = 1.0 - batch["terminated"]
+    reward = batch["reward"] - cost_penalty * batch["env_cost"]
+    q = critic.apply(q_params, batch["obs"], batch["behavior_action"])  # (M, B)
+    q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
+    target = losses.sg(reward + gamma * not_done * (q_next - alpha * next_log_prob))
+    loss = jnp.sum(0.5 * jnp.mean((q - target) ** 2, axis=-1))
+    return loss, {"sac/q_loss": loss, "sac/q": jnp.mean(q)}
+
+
+def _update_step(state: SACState, batch: Mapping[str, jax.Array]):
+    config = state.config
+    actor, critic, _ = networks(config, state.act_dim)
+    batch_size = batch["obs"].shape[0]
+    rng, k_next, k_now = jax.random.split(state.rng, 3)
+    noise_next = jax.random.normal(k_next, (batch_size, state.act_dim))
+    noise_now = jax.random.normal(k_now, (batch_size, state.act_dim))
+    alpha = jnp.exp(state.temperature.params["params"]["log_alpha"])
+    next_action, next_log_prob = losses.policy_action(actor, state.actor.params, batch["next_obs"], noise_next)
+    next_action, next_log_prob = losses.sg(next_action), losses.sg(next_log_prob)
+
+    def total(trainable):
+        q_loss, metrics = critic_loss(trainable["q"], state.q_target, critic, batch, next_action,
+                                      next_log_prob, alpha, config.gamma, config.cost_penalty)
+        pi_loss, pi_metrics = losses.policy_loss(trainable["actor"], trainable["q"], None, actor, critic,
+                                                 batch["obs"], noise_now, alpha, "min")
+        a_loss, a_metrics = losses.temperature_loss(trainable["temperature"], pi_metrics["policy/log_prob"],
+                                                    config.resolved_target_entropy(state.act_dim))
+        return q_loss + pi_loss + a_loss, {**metrics, **pi_metrics, **a_metrics}
+
+    trainable = {"actor": state.actor.params, "q": state.q.params, "temperature": state.temperature.params}
+    (_, metrics), grads = jax.value_and_grad(total, has_aux=True)(trainable)
+    q = _apply_adam(optax.adam(config.critic_lr), state.q, grads["q"])
+    return state.replace(
+        step=state.step + 1,
+        rng=rng,
+        actor=_apply_adam(optax.adam(config.actor_lr), state.actor, grads["actor"]),
+        q=q,
+        q_target=optax.incremental_update(q.params, state.q_target, config.tau),
+        temperature=_apply_adam(optax.adam(config.alpha_lr), state.temperature, grads["temperature"]),
+    ), metrics
+
+
+_update_jit = jax.jit(_update_step)
+
+
+@jax.jit
+def _update_many_jit(state, batches):
+    return jax.lax.scan(_update_step, state, batches)
+
+
+def _select(batch: Mapping[str, Any]) -> dict:
+    return {k: jnp.asarray(batch[k], jnp.float32) for k in BATCH_KEYS}
+
+
+def update(state: SACState, batch: Mapping[str, Any]):
+    """One jitted SAC-RS update (keys ``BATCH_KEYS``; extras ignored)."""
+    return _update_jit(state, _select(batch))
+
+
+def update_many(state: SACState, batches: Mapping[str, Any]):
+    return _update_many_jit(state, _select(batches))

@@ -1,0 +1,48 @@
+"""Human gates: protocol, intervention costs, simulated human, keyboard / joystick gates, HUD.
+
+The pygame-based names (``KeyboardGate``, ``JoystickGate``, ``DrivingWindow``, ``HudState``) are
+imported lazily so that ``import haco_jax.human`` does not import pygame; submodules such as
+``haco_jax.human.expert`` import without side effects.
+"""
+
+from haco_jax.human.costs import constant_cost, cosine_cost, get_cost_fn
+from haco_jax.human.gate import GateDecision, HumanGate, ScriptedGate
+from haco_jax.human.gate_config import STYLE_PRESETS, GateConfig
+from haco_jax.human.simulated import SimulatedHuman, weighted_deviation
+
+_LAZY = {
+    "KeyboardGate": "haco_jax.human.keyboard",
+    "JoystickGate": "haco_jax.human.joystick",
+    "DrivingWindow": "haco_jax.human.display",
+    "HudState": "haco_jax.human.display",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'haco_jax.human' has no attribute {name!r}")
+
+
+def make_gate(config: GateConfig, **kwargs) -> HumanGate:
+    """Build the gate named by ``config.kind`` (kwargs go to its constructor)."""
+    if config.kind == "simulated":
+        return SimulatedHuman(config, **kwargs)
+    if config.kind == "keyboard":
+        from haco_jax.human.keyboard import KeyboardGate
+
+        return KeyboardGate(config, **kwargs)
+    if config.kind == "joystick":
+        from haco_jax.human.joystick import JoystickGate
+
+        return JoystickGate(config, **kwargs)
+    raise ValueError(f"unknown gate kind {config.kind!r}")
+
+
+__all__ = [
+    "GateConfig", "STYLE_PRESETS", "GateDecision", "HumanGate", "ScriptedGate", "SimulatedHuman",
+    "KeyboardGate", "JoystickGate", "DrivingWindow", "HudState", "cosine_cost", "constant_cost",
+    "get_cost_fn", "weighted_deviation", "make_gate",
+]

@@ -1,0 +1,233 @@
+"""`GateConfig`: the single source of truth for every human-gate knob.
+
+`haco_jax.config` re-exports this class. All fields are plain Python values so the config can be
+written to / read from ``config.json``.
+
+Simulated-human knobs that depend on the intervention *style* default to ``None`` and are filled
+from :data:`STYLE_PRESETS` by :meth:`GateConfig.resolved` -- the one place where presets become
+effective values. Setting such a field explicitly overrides the preset.
+
+Units: ``*_steps`` fields count policy steps (0.1 s each at the benchmark's 10 Hz); actions are
+``[acceleration, steering]`` in ``[-1, 1]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping, Optional
+
+GATE_KINDS = ("simulated", "keyboard", "joystick")
+STYLES = ("frequent-short", "rare-long")
+
+#: Style presets of the simulated human (paper ablation (a)). Keys are GateConfig field names.
+#:
+#: * ``frequent-short`` (default): intervene as soon as the agent strays (one step over a moderate
+#:   deviation), forecast danger 1 s ahead, hold briefly, hand back quickly -> dense, short takeovers.
+#: * ``rare-long``: tolerate larger / longer deviations and look less far ahead (intervene later),
+#:   then hold for 3 s and hand back only after a longer agreement -> sparse, long takeovers.
+STYLE_PRESETS: dict[str, dict[str, Any]] = {
+    "frequent-short": dict(
+        deviation_threshold=0.6,
+        deviation_patience_steps=1,
+        release_threshold=0.5,
+        min_takeover_steps=5,
+        release_agreement_steps=2,
+        forecast_horizon_steps=10,
+    ),
+    "rare-long": dict(
+        deviation_threshold=1.0,
+        deviation_patience_steps=3,
+        release_threshold=0.6,
+        min_takeover_steps=30,
+        release_agreement_steps=3,
+        forecast_horizon_steps=7,
+    ),
+}
+
+_PRESET_FIELDS = tuple(STYLE_PRESETS["frequent-short"].keys())
+
+
+def _err(field: str, value: Any, allowed: str) -> ValueError:
+    return ValueError(f"GateConfig.{field}={value!r} is invalid: expected {allowed}")
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """Knobs of the human gate (which gate, cost function, simulated-human behaviour, devices).
+
+    General:
+        kind: ``"simulated"`` (rule-based expert + intervention policy), ``"keyboard"`` or
+            ``"joystick"`` (a real person through pygame).
+        seed: seed of the simulated human's ``np.random.default_rng`` (noise, misses).
+
+    Simulated human -- style and thresholds (``None`` = take the value of ``style``'s preset):
+        style: ``"frequent-short"`` | ``"rare-long"``.
+        deviation_threshold: takeover when the weighted distance between agent and expert action
+            (see ``steer_weight`` / ``accel_weight``) exceeds this. Range (0, inf).
+        deviation_patience_steps: ... for this many consecutive steps (>= 1).
+        release_threshold: the agent "agrees" when its weighted distance is <= this (>= 0).
+        min_takeover_steps: a takeover lasts at least this many steps (>= 1).
+        release_agreement_steps: after the minimum hold, release once the agent has agreed (and its
+            action is forecast safe) for this many consecutive steps (>= 1).
+        forecast_horizon_steps: horizon of the safety forecast of the agent's action (>= 1).
+        steer_weight, accel_weight: weights of the steering / acceleration difference in the
+            deviation ``sqrt((accel_weight*da)^2 + (steer_weight*ds)^2)`` (>= 0, not both 0).
+
+    Simulated human -- imperfection (all seeded by ``seed``):
+        reaction_delay_steps: a takeover decision is acted on this many steps later (>= 0), for
+            deviation triggers and for danger that is not imminent (see ``simulated.py``).
+        urgent_horizon_steps: danger forecast within this many steps (>= 0; 0 = never) is
+            imminent: it is acted on at once, bypassing the reaction delay (a reflex).
+        action_noise_std: std of Gaussian noise added to the expert action; result clipped to
+            [-1, 1] (>= 0).
+        miss_probability: probability, each step, that a needed *deviation* takeover is not noticed;
+            forecast danger is never missed. In [0, 1].
+
+    Keyboard (per policy step):
+        kb_steer_increment: steering change per step while A/D (left/right) is held, in (0, 1].
+        kb_steer_decay: steering magnitude removed per step when no steering key is held, [0, 1].
+        kb_throttle: acceleration command while W/Up is held, in [0, 1].
+        kb_brake: acceleration command while S/Down is held, in [-1, 0].
+        kb_invert_steer: flip the steering sign (default: left key -> negative steering, which is a
+            left turn in highway-env's screen frame; set if the env uses the opposite convention).
+
+    Joystick / wheel (axis / button indices of pygame's joystick API; -1 = not used):
+        joy_device_index: which joystick to open (>= 0).
+        joy_steer_axis: steering axis (>= 0).
+        joy_throttle_axis: throttle axis (>= 0). With ``joy_brake_axis == -1`` this axis is
+            bipolar (positive = accelerate, negative = brake, after inversion; e.g. a gamepad stick).
+        joy_brake_axis: brake axis or -1.
+        joy_invert_steer / joy_invert_throttle / joy_invert_brake: negate the raw axis value.
+            (``joy_invert_throttle`` defaults to True: a gamepad stick pushed up reads -1.)
+        joy_pedals_rest_at_minus_one: pedal axes rest at -1 and read +1 fully pressed; they are
+            mapped to [0, 1] before the dead-zone (typical for wheels / triggers).
+        joy_dead_zone: deflection below this is ignored; beyond it the axis takes over, in [0, 1).
+        joy_takeover_button: button that takes over while held (a paddle), or -1.
+        joy_pause_button: button that toggles pause, or -1.
+    """
+
+    kind: str = "simulated"
+    seed: int = 0
+
+    # simulated human: style + preset-resolved thresholds
+    style: str = "frequent-short"
+    deviation_threshold: Optional[float] = None
+    deviation_patience_steps: Optional[int] = None
+    release_threshold: Optional[float] = None
+    min_takeover_steps: Optional[int] = None
+    release_agreement_steps: Optional[int] = None
+    forecast_horizon_steps: Optional[int] = None
+    steer_weight: float = 2.0
+    accel_weight: float = 0.5
+
+    # simulated human: imperfection
+    reaction_delay_steps: int = 2
+    urgent_horizon_steps: int = 5
+    action_noise_std: float = 0.05
+    miss_probability: float = 0.0
+
+    # keyboard
+    kb_steer_increment: float = 0.15
+    kb_steer_decay: float = 0.25
+    kb_throttle: float = 0.8
+    kb_brake: float = -1.0
+    kb_invert_steer: bool = False
+
+    # joystick / wheel
+    joy_device_index: int = 0
+    joy_steer_axis: int = 0
+    joy_throttle_axis: int = 1
+    joy_brake_axis: int = -1
+    joy_invert_steer: bool = False
+    joy_invert_throttle: bool = True
+    joy_invert_brake: bool = False
+    joy_pedals_rest_at_minus_one: bool = False
+    joy_dead_zone: float = 0.1
+    joy_takeover_button: int = 0
+    joy_pause_button: int = -1
+
+    def __post_init__(self) -> None:
+        if self.kind not in GATE_KINDS:
+            raise _err("kind", self.kind, f"one of {GATE_KINDS}")
+        if self.style not in STYLES:
+            raise _err("style", self.style, f"one of {STYLES}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise _err("seed", self.seed, "an int")
+
+        def num(name: str, lo: float, hi: float, lo_open=False, hi_open=False, optional=False):
+            v = getattr(self, name)
+            if v is None and optional:
+                return
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+            if ok:
+                ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+            if not ok:
+                lb = "(" if lo_open else "["
+                rb = ")" if hi_open else "]"
+                raise _err(name, v, f"a number in {lb}{lo}, {hi}{rb}" + (" or None" if optional else ""))
+
+        def integer(name: str, lo: int, optional=False):
+            v = getattr(self, name)
+            if v is None and optional:
+                return
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                raise _err(name, v, f"an int >= {lo}" + (" or None" if optional else ""))
+
+        inf = float("inf")
+        num("deviation_threshold", 0.0, inf, lo_open=True, optional=True)
+        integer("deviation_patience_steps", 1, optional=True)
+        num("release_threshold", 0.0, inf, optional=True)
+        integer("min_takeover_steps", 1, optional=True)
+        integer("release_agreement_steps", 1, optional=True)
+        integer("forecast_horizon_steps", 1, optional=True)
+        num("steer_weight", 0.0, inf)
+        num("accel_weight", 0.0, inf)
+        if self.steer_weight == 0 and self.accel_weight == 0:
+            raise _err("steer_weight", self.steer_weight, "steer_weight or accel_weight > 0")
+        integer("reaction_delay_steps", 0)
+        integer("urgent_horizon_steps", 0)
+        num("action_noise_std", 0.0, inf)
+        num("miss_probability", 0.0, 1.0)
+
+        num("kb_steer_increment", 0.0, 1.0, lo_open=True)
+        num("kb_steer_decay", 0.0, 1.0)
+        num("kb_throttle", 0.0, 1.0)
+        num("kb_brake", -1.0, 0.0)
+
+        integer("joy_device_index", 0)
+        integer("joy_steer_axis", 0)
+        integer("joy_throttle_axis", 0)
+        integer("joy_brake_axis", -1)
+        integer("joy_takeover_button", -1)
+        integer("joy_pause_button", -1)
+        num("joy_dead_zone", 0.0, 1.0, hi_open=True)
+        for b in ("kb_invert_steer", "joy_invert_steer", "joy_invert_throttle",
+                  "joy_invert_brake", "joy_pedals_rest_at_minus_one"):
+            if not isinstance(getattr(self, b), bool):
+                raise _err(b, getattr(self, b), "a bool")
+
+    # ------------------------------------------------------------------ presets
+    def resolved(self) -> "GateConfig":
+        """Return a copy whose ``None`` preset fields hold the values of ``self.style``'s preset.
+
+        Explicitly set fields are kept. This is the only place where presets take effect.
+        """
+        preset = STYLE_PRESETS[self.style]
+        fill = {k: v for k, v in preset.items() if getattr(self, k) is None}
+        return dataclasses.replace(self, **fill) if fill else self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "GateConfig":
+        """Build from a mapping, rejecting unknown keys (with their names)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"GateConfig: unknown field(s) {unknown}")
+        return cls(**dict(d))
+
+
+__all__ = ["GateConfig", "STYLE_PRESETS", "GATE_KINDS", "STYLES"]
