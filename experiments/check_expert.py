@@ -1,0 +1,100 @@
+"""Measure the rule-based ExpertDriver on the SafeDriving test scenes (issue 3 acceptance bar:
+>= 95% success, <= 0.2 mean episode cost; the paper's human expert: 98% / 0.16).
+
+    SDL_VIDEODRIVER=offscreen python experiments/check_expert.py [--split test] [--scenes 50]
+
+Prints a table (one row per scene + summary) and writes ``results/expert.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from haco_jax.envs import EnvConfig, make_env
+from haco_jax.human.expert import ExpertDriver
+
+
+def run_episode(env, expert, scene_seed: int) -> dict:
+    obs, info = env.reset(options={"scene_seed": scene_seed})
+    expert.reset(env)
+    ret, cost, n, speeds = 0.0, 0.0, 0, []
+    done = False
+    while not done:
+        obs, r, term, trunc, info = env.step(expert.act(env))
+        ret += r
+        cost += info["cost"]
+        n += 1
+        speeds.append(info["speed"])
+        done = term or trunc
+    return {"scene_seed": scene_seed, "success": bool(info["arrived"]), "cost": cost,
+            "crashed": bool(info["crashed"]), "out_of_road": bool(info["out_of_road"]),
+            "route_completion": info["route_completion"], "return": ret, "length": n,
+            "mean_speed": float(np.mean(speeds)), "route_length": float(env.unwrapped.route.length),
+            "lanes": int(env.unwrapped.route.num_lanes)}
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--split", default="test", choices=["train", "test"])
+    p.add_argument("--scenes", type=int, default=50)
+    p.add_argument("--target-speed", type=float, default=16.0)
+    p.add_argument("--out", default="results/expert.json")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    cfg = EnvConfig(split=args.split, num_scenes_per_split=max(args.scenes, 1))
+    env = make_env(cfg)
+    expert = ExpertDriver(target_speed=args.target_speed)
+    rows = []
+    t0 = time.time()
+    steps = 0
+    for seed in cfg.seeds[: args.scenes]:
+        row = run_episode(env, expert, seed)
+        steps += row["length"]
+        rows.append(row)
+        if not args.quiet:
+            flag = "OK " if row["success"] else ("CRASH" if row["crashed"] else
+                                                 "OFFRD" if row["out_of_road"] else "TIMEOUT")
+            print(f"scene {seed:>7d} lanes {row['lanes']} len {row['route_length']:6.0f}m  "
+                  f"{flag:7s} cost {row['cost']:.0f} compl {row['route_completion']:.2f} "
+                  f"speed {row['mean_speed']:5.1f} steps {row['length']:4d}", flush=True)
+    wall = time.time() - t0
+    summary = {
+        "success_rate": float(np.mean([r["success"] for r in rows])),
+        "mean_episode_cost": float(np.mean([r["cost"] for r in rows])),
+        "crash_rate": float(np.mean([r["crashed"] for r in rows])),
+        "out_of_road_rate": float(np.mean([r["out_of_road"] for r in rows])),
+        "route_completion": float(np.mean([r["route_completion"] for r in rows])),
+        "mean_speed_mps": float(np.mean([r["mean_speed"] for r in rows])),
+        "mean_episode_length": float(np.mean([r["length"] for r in rows])),
+        "mean_return": float(np.mean([r["return"] for r in rows])),
+        "episodes": len(rows),
+        "steps_per_s": steps / wall,
+        "wall_s": wall,
+    }
+    print()
+    print("| split | episodes | success | mean cost | route completion | mean speed (m/s) "
+          "| episode length |")
+    print("|---|---|---|---|---|---|---|")
+    print(f"| {args.split} | {summary['episodes']} | {summary['success_rate']:.2%} | "
+          f"{summary['mean_episode_cost']:.3f} | {summary['route_completion']:.3f} | "
+          f"{summary['mean_speed_mps']:.2f} | {summary['mean_episode_length']:.1f} |")
+    bar = summary["success_rate"] >= 0.95 and summary["mean_episode_cost"] <= 0.2
+    print(f"acceptance (>=95% success, <=0.2 cost): {'PASS' if bar else 'FAIL'}")
+    out = {"summary": summary, "meets_bar": bool(bar), "episodes": rows,
+           "env_config": cfg.to_dict(), "expert": {"target_speed": args.target_speed},
+           "command": " ".join([os.path.basename(sys.executable), "experiments/check_expert.py"]
+                               + (argv if argv is not None else sys.argv[1:]))}
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(out, f, indent=1)
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,217 @@
+"""`EnvConfig`: every knob of the SafeDriving benchmark, with documented defaults.
+
+This dataclass is the single source of truth for environment settings (``haco_jax.config``
+re-exports it). It is frozen; derive variants with ``dataclasses.replace(cfg, field=value)`` or
+``make_env(cfg, field=value)``. ``__post_init__`` validates every field and raises ``ValueError``
+naming the field and its allowed range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Optional
+
+__all__ = ["EnvConfig"]
+
+
+def _check(cond: bool, field: str, allowed: str, value) -> None:
+    if not cond:
+        raise ValueError(f"EnvConfig.{field} must be {allowed}; got {value!r}")
+
+
+def _check_range(field: str, value, lo: float, hi: float) -> None:
+    ok = (isinstance(value, tuple) and len(value) == 2
+          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+          and lo <= value[0] <= value[1] <= hi)
+    _check(ok, field, f"a (min, max) tuple with {lo} <= min <= max <= {hi}", value)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    # ----- scenes / splits -------------------------------------------------------------------
+    split: str = "train"
+    """``"train"`` or ``"test"``: which 50-scene set ``reset`` draws from."""
+    scene_seeds: Optional[tuple[int, ...]] = None
+    """Explicit scene seeds; overrides ``split``/``num_scenes_per_split`` when given."""
+    num_scenes_per_split: int = 50
+    """Scenes per split (the paper: 50 train, 50 test). Allowed 1..10000."""
+    train_seed_start: int = 0
+    """Train scene seeds are ``train_seed_start + [0, num_scenes_per_split)``."""
+    test_seed_start: int = 100_000
+    """Test scene seeds are ``test_seed_start + [0, num_scenes_per_split)`` (disjoint from train)."""
+
+    # ----- road geometry (drawn per scene) ---------------------------------------------------
+    num_blocks_range: tuple[int, int] = (3, 5)
+    """Number of blocks after the initial straight (straight, curve L/R, S-bend; an S-bend counts
+    once). 1..12."""
+    lanes_range: tuple[int, int] = (2, 4)
+    """Lane count range; within the range, 3 lanes is weighted x3 ("mostly 3", as in the paper)."""
+    lane_width_range: tuple[float, float] = (3.5, 4.0)
+    """Lane width [m], uniform per scene. Allowed within [2.5, 5]."""
+    curve_radius_range: tuple[float, float] = (40.0, 120.0)
+    """Curve radius of the road centre line [m]. Allowed within [20, 1000]."""
+    curve_angle_range: tuple[float, float] = (30.0, 90.0)
+    """Curve angle [deg] of single curves (S-bends use 0.6x per half). Allowed within [5, 120]."""
+    straight_length_range: tuple[float, float] = (40.0, 100.0)
+    """Length of straight blocks [m]. Allowed within [10, 1000]."""
+    start_straight_length: float = 50.0
+    """Length of the first (spawn) straight [m]. Allowed 20..500."""
+
+    # ----- traffic and obstacles -------------------------------------------------------------
+    traffic_density: float = 0.2
+    """Probability that each 25-m slot of each lane holds an IDM/MOBIL vehicle. Allowed [0, 1]."""
+    traffic_speed_range: tuple[float, float] = (9.0, 14.0)
+    """Traffic target (and initial) speed [m/s]. Allowed within [0, max_speed]."""
+    obstacle_probability: float = 0.3
+    """Per-block probability (blocks after the first) of a static obstacle (broken-down car or a
+    row of cones) on one lane. Allowed [0, 1]."""
+    randomize_traffic: bool = False
+    """If True, traffic placement is re-drawn every episode (from the reset RNG) instead of being
+    fixed by the scene seed."""
+
+    # ----- ego / timing ----------------------------------------------------------------------
+    horizon: int = 1000
+    """Policy steps before truncation. Allowed >= 1."""
+    policy_frequency: int = 10
+    """Policy (decision) rate [Hz]; 10 Hz = 0.1 s a step, as in the paper. Allowed 1..100."""
+    simulation_frequency: int = 10
+    """Physics rate [Hz]; must be a multiple of ``policy_frequency``. 10 Hz (one physics step per
+    decision) is stable for these speeds and steering limits; raise it for finer physics."""
+    spawn_lane_index: Optional[int] = None
+    """Ego spawn lane (0 = leftmost, clipped to the lane count); None = drawn from the scene seed."""
+    initial_speed: float = 8.0
+    """Ego initial speed [m/s]. Allowed [0, max_speed]."""
+    ego_target_speed: float = 16.0
+    """Desired speed attribute given to the ego (used by traffic MOBIL predictions and the expert)."""
+    max_speed: float = 25.0
+    """Ego max speed [m/s]; also the lanes' speed limit and the speed normaliser. Allowed (0, 40]."""
+    max_accel: float = 5.0
+    """accel [m/s^2] = action[0] * max_accel. Allowed (0, 20]."""
+    max_steer: float = 0.35
+    """steering [rad] = action[1] * max_steer (front-wheel angle; > 0 steers to the right, i.e.
+    towards higher lane indices). Allowed (0, pi/3]."""
+
+    # ----- episode logic ---------------------------------------------------------------------
+    crash_terminates: bool = True
+    """Collisions end the episode (otherwise each colliding step costs 1 and the ego continues)."""
+    out_of_road_terminates: bool = True
+    """Road departure ends the episode."""
+    out_of_road_margin: float = 0.0
+    """The ego is out of the road when its centre is more than half the road width +
+    this margin [m] from the road centre line. Allowed [-1, 3]."""
+    arrival_distance: float = 5.0
+    """Arrival when the ego is within this many metres (along the route) of the end. Allowed
+    [0.5, 50]."""
+    speed_reward: float = 0.1
+    """Per-step reward weight of speed / max_speed."""
+    arrival_reward: float = 10.0
+    """Bonus on arrival."""
+    crash_penalty: float = 5.0
+    """Penalty (subtracted) on collision or road departure."""
+
+    # ----- observation -----------------------------------------------------------------------
+    lidar_beams: int = 240
+    """Number of lidar beams over 360 deg (the paper: 240). Allowed 4..1024."""
+    lidar_range: float = 50.0
+    """Lidar range [m]. Allowed (0, 200]."""
+
+    # ----- rendering -------------------------------------------------------------------------
+    screen_width: int = 800
+    screen_height: int = 600
+    scaling: float = 5.5
+    """Pixels per metre of the rendered view."""
+
+    def __post_init__(self) -> None:
+        _check(self.split in ("train", "test"), "split", "'train' or 'test'", self.split)
+        if self.scene_seeds is not None:
+            if isinstance(self.scene_seeds, list):
+                object.__setattr__(self, "scene_seeds", tuple(self.scene_seeds))
+            ok = (isinstance(self.scene_seeds, tuple) and len(self.scene_seeds) > 0
+                  and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                          for s in self.scene_seeds))
+            _check(ok, "scene_seeds", "None or a non-empty tuple of non-negative ints",
+                   self.scene_seeds)
+        _check(isinstance(self.num_scenes_per_split, int) and 1 <= self.num_scenes_per_split
+               <= 10_000, "num_scenes_per_split", "an int in [1, 10000]",
+               self.num_scenes_per_split)
+        for f in ("train_seed_start", "test_seed_start"):
+            v = getattr(self, f)
+            _check(isinstance(v, int) and v >= 0, f, "a non-negative int", v)
+        a0, a1 = self.train_seed_start, self.train_seed_start + self.num_scenes_per_split
+        b0, b1 = self.test_seed_start, self.test_seed_start + self.num_scenes_per_split
+        _check(a1 <= b0 or b1 <= a0, "test_seed_start",
+               "such that train and test seed ranges do not overlap", self.test_seed_start)
+        for f in ("num_blocks_range", "lanes_range", "lane_width_range",
+                  "curve_radius_range", "curve_angle_range", "straight_length_range",
+                  "traffic_speed_range"):
+            v = getattr(self, f)
+            if isinstance(v, list):
+                object.__setattr__(self, f, tuple(v))
+        _check_range("num_blocks_range", self.num_blocks_range, 1, 12)
+        _check(all(isinstance(v, int) for v in self.num_blocks_range), "num_blocks_range",
+               "a tuple of ints", self.num_blocks_range)
+        _check_range("lanes_range", self.lanes_range, 1, 6)
+        _check(all(isinstance(v, int) for v in self.lanes_range), "lanes_range",
+               "a tuple of ints", self.lanes_range)
+        _check_range("lane_width_range", self.lane_width_range, 2.5, 5.0)
+        _check_range("curve_radius_range", self.curve_radius_range, 20.0, 1000.0)
+        _check_range("curve_angle_range", self.curve_angle_range, 5.0, 120.0)
+        _check_range("straight_length_range", self.straight_length_range, 10.0, 1000.0)
+        _check(20.0 <= self.start_straight_length <= 500.0, "start_straight_length",
+               "in [20, 500]", self.start_straight_length)
+        _check(0.0 <= self.traffic_density <= 1.0, "traffic_density", "in [0, 1]",
+               self.traffic_density)
+        _check(0.0 <= self.obstacle_probability <= 1.0, "obstacle_probability", "in [0, 1]",
+               self.obstacle_probability)
+        _check(0.0 < self.max_speed <= 40.0, "max_speed", "in (0, 40]", self.max_speed)
+        _check_range("traffic_speed_range", self.traffic_speed_range, 0.0, self.max_speed)
+        _check(isinstance(self.horizon, int) and self.horizon >= 1, "horizon", "an int >= 1",
+               self.horizon)
+        _check(isinstance(self.policy_frequency, int) and 1 <= self.policy_frequency <= 100,
+               "policy_frequency", "an int in [1, 100]", self.policy_frequency)
+        _check(isinstance(self.simulation_frequency, int)
+               and self.simulation_frequency >= self.policy_frequency
+               and self.simulation_frequency % self.policy_frequency == 0
+               and self.simulation_frequency <= 200,
+               "simulation_frequency", "an int multiple of policy_frequency, <= 200",
+               self.simulation_frequency)
+        _check(self.spawn_lane_index is None or (isinstance(self.spawn_lane_index, int)
+                                                 and self.spawn_lane_index >= 0),
+               "spawn_lane_index", "None or an int >= 0", self.spawn_lane_index)
+        _check(0.0 <= self.initial_speed <= self.max_speed, "initial_speed",
+               "in [0, max_speed]", self.initial_speed)
+        _check(0.0 < self.ego_target_speed <= self.max_speed, "ego_target_speed",
+               "in (0, max_speed]", self.ego_target_speed)
+        _check(0.0 < self.max_accel <= 20.0, "max_accel", "in (0, 20]", self.max_accel)
+        _check(0.0 < self.max_steer <= 1.0472, "max_steer", "in (0, pi/3]", self.max_steer)
+        _check(-1.0 <= self.out_of_road_margin <= 3.0, "out_of_road_margin", "in [-1, 3]",
+               self.out_of_road_margin)
+        _check(0.5 <= self.arrival_distance <= 50.0, "arrival_distance", "in [0.5, 50]",
+               self.arrival_distance)
+        for f in ("speed_reward", "arrival_reward", "crash_penalty"):
+            v = getattr(self, f)
+            _check(isinstance(v, (int, float)) and v >= 0, f, "a float >= 0", v)
+        _check(isinstance(self.lidar_beams, int) and 4 <= self.lidar_beams <= 1024,
+               "lidar_beams", "an int in [4, 1024]", self.lidar_beams)
+        _check(0.0 < self.lidar_range <= 200.0, "lidar_range", "in (0, 200]", self.lidar_range)
+        _check(isinstance(self.screen_width, int) and 64 <= self.screen_width <= 4096,
+               "screen_width", "an int in [64, 4096]", self.screen_width)
+        _check(isinstance(self.screen_height, int) and 64 <= self.screen_height <= 4096,
+               "screen_height", "an int in [64, 4096]", self.screen_height)
+        _check(0.5 <= self.scaling <= 50.0, "scaling", "in [0.5, 50]", self.scaling)
+
+    # -------------------------------------------------------------------------------------
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        """The scene seeds ``reset`` draws from (``scene_seeds`` or the split's range)."""
+        if self.scene_seeds is not None:
+            return tuple(self.scene_seeds)
+        start = self.train_seed_start if self.split == "train" else self.test_seed_start
+        return tuple(range(start, start + self.num_scenes_per_split))
+
+    def replace(self, **overrides) -> "EnvConfig":
+        return dataclasses.replace(self, **overrides)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)

@@ -1,0 +1,410 @@
+"""SafeDriving: HACO's safe-driving benchmark on highway-env's engine (DESIGN §5).
+
+Scenes
+    A scene seed deterministically draws a route (``route.py``): an initial straight then 3-5
+    blocks (straights, left/right curves of radius 40-120 m and angle 30-90 deg, S-bends), 2-4
+    lanes (mostly 3) of width 3.5-4 m, a few hundred metres long, the destination at the end;
+    static obstacles (broken-down car or a row of cones, on one lane) with probability
+    ``obstacle_probability`` per block; IDM/MOBIL traffic with ``traffic_density``. The ego spawns
+    5 m after the start. ``split="train"`` / ``"test"`` select 50 disjoint seeds each
+    (``EnvConfig.seeds``). ``reset(seed=k)`` picks scene ``seeds[k % n]``; ``reset(options=
+    {"scene_seed": s})`` selects scene seed ``s`` directly; a plain ``reset()`` draws from the
+    env's RNG.
+
+Action ``Box(-1, 1, (2,))`` = ``[acceleration, steering]``, clipped to [-1, 1]:
+    acceleration [m/s^2] = action[0] * max_accel (5);  steering [rad] = action[1] * max_steer
+    (0.35), front-wheel angle of highway-env's kinematic bicycle model, > 0 turns right (towards
+    higher lane indices / the right road edge). Speed is clipped to [0, max_speed] (no reverse).
+    Rates: policy 10 Hz (0.1 s a step); physics ``simulation_frequency`` (10 Hz default).
+
+Observation float32 ``(20 + lidar_beams,)`` = 260 by default, every entry in fixed bounds (see
+    ``observation.py`` for the table): ego state [0:8] (speed, heading error, lane offset, left /
+    right road-edge distances, last action, centre-line offset), navigation [8:20] (4 centre-line
+    checkpoints 10/20/40/80 m ahead in the ego frame, curvature at 0/25/50 m, remaining
+    fraction), lidar [20:] (240 beams, 50 m, over vehicles and obstacles).
+
+Reward (baselines / test return only)
+    ``progress along the route [m] + 0.1 * speed / max_speed`` per step, ``+10`` on arrival,
+    ``-5`` on collision or road departure.
+
+Termination / info
+    ``terminated`` on arrival (``info["arrived"]``), road departure (``info["out_of_road"]``: the
+    ego centre is more than half the road width (+``out_of_road_margin``) from the centre line,
+    or behind the start) and collision (``info["crashed"]``; terminal unless
+    ``crash_terminates=False``, in which case the ego is stopped and every colliding step costs
+    1). ``truncated`` at
+    ``horizon`` (1000) steps. ``info["cost"]`` = 1 for a collision or road departure else 0;
+    also ``route_completion`` in [0, 1], ``speed`` [m/s], ``scene_seed``, ``progress``,
+    ``steps``.
+
+For other components
+    ``env.unwrapped.vehicle`` (ego, ``EgoVehicle``: position, heading, speed, route_s, route_d,
+    lane_index), ``env.unwrapped.route`` (``Route``: blocks, lanes, frenet(), polyline, lane
+    centres), ``env.unwrapped.road`` (highway-env road: ``vehicles``, ``objects``),
+    ``env.unwrapped.road_state()`` (lane offset, edge distances, heading error...),
+    ``env.unwrapped.action_to_controls(a)`` (the exact action mapping), ``env.unwrapped.dt``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Optional
+
+import numpy as np
+from gymnasium import spaces
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.envs.common.graphics import EnvViewer
+from highway_env.road.graphics import RoadGraphics
+
+from haco_jax.envs.env_config import EnvConfig
+from haco_jax.envs.observation import N_EGO_NAV, Lidar, ego_nav_features, observation_space
+from haco_jax.envs.route import Route, generate_route
+from haco_jax.envs.vehicles import (BrokenDownCar, Cone, DestinationMarker, EgoVehicle, FastRoad,
+                                    TrafficVehicle)
+
+__all__ = ["SafeDrivingEnv"]
+
+EGO_START_S = 5.0
+SLOT = 25.0
+
+
+class _Viewer(EnvViewer):
+    """highway-env viewer that draws offscreen even with SDL ``dummy`` and looks ahead."""
+
+    ROUTE_COLOR = (90, 160, 255)
+
+    def __init__(self, env, config=None):
+        super().__init__(env, config)
+        if self.offscreen:
+            self.enabled = True  # highway-env disables drawing under SDL_VIDEODRIVER=dummy
+
+    def window_position(self) -> np.ndarray:
+        env = self.env
+        ego = env.vehicle
+        if ego is None or env.route is None:
+            return np.zeros(2)
+        ahead = env.route.point_at(ego.route_s + 30.0)
+        return 0.5 * (ego.position + ahead) if np.linalg.norm(ahead - ego.position) < 80 \
+            else ego.position
+
+    def display(self) -> None:
+        if not self.enabled:
+            return
+        import pygame
+        env = self.env
+        surf = self.sim_surface
+        surf.move_display_window_to(self.window_position())
+        RoadGraphics.display(env.road, surf)
+        ego = env.vehicle
+        r = env.route
+        ss = np.arange(ego.route_s, min(ego.route_s + 150.0, r.length), 5.0)
+        if len(ss) >= 2:
+            pts = [surf.vec2pix(r.point_at(s)) for s in ss]
+            pygame.draw.lines(surf, self.ROUTE_COLOR, False, pts, 2)
+        RoadGraphics.display_road_objects(env.road, surf, offscreen=self.offscreen)
+        RoadGraphics.display_traffic(env.road, surf,
+                                     simulation_frequency=env.config["simulation_frequency"],
+                                     offscreen=self.offscreen)
+        if not self.offscreen:
+            self.screen.blit(surf, (0, 0))
+            pygame.display.flip()
+
+
+class SafeDrivingEnv(AbstractEnv):
+    """HACO's SafeDriving benchmark (see the module docstring)."""
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(self, config: EnvConfig | dict | None = None, render_mode: Optional[str] = None,
+                 **overrides):
+        if config is None:
+            config = EnvConfig()
+        elif isinstance(config, dict):
+            config = EnvConfig(**config)
+        if overrides:
+            config = config.replace(**overrides)
+        self.env_config: EnvConfig = config
+        self.route: Route | None = None
+        self.scene_seed: int = -1
+        self._route_cache: dict[int, Route] = {}
+        self._lidar = Lidar(config.lidar_beams, config.lidar_range)
+        self._t = 0
+        self._last_obs = None
+        if render_mode == "rgb_array" and "SDL_VIDEODRIVER" not in os.environ \
+                and not os.environ.get("DISPLAY"):
+            os.environ["SDL_VIDEODRIVER"] = "offscreen"
+        super().__init__(config=None, render_mode=render_mode)
+
+    # ----------------------------------------------------------------- highway-env plumbing
+    def default_config(self) -> dict:  # type: ignore[override]
+        c = self.env_config
+        return {
+            "observation": {"type": "none"},
+            "action": {"type": "ContinuousAction"},
+            "simulation_frequency": c.simulation_frequency,
+            "policy_frequency": c.policy_frequency,
+            "screen_width": c.screen_width,
+            "screen_height": c.screen_height,
+            "centering_position": [0.5, 0.5],
+            "scaling": c.scaling,
+            "show_trajectories": False,
+            "render_agent": True,
+            "offscreen_rendering": None,
+            "manual_control": False,
+            "real_time_rendering": False,
+            "neighbour_vehicles_connected_lanes": False,
+        }
+
+    def define_spaces(self) -> None:
+        self.observation_type = None
+        self.action_type = None
+        self.observation_space = observation_space(self.env_config.lidar_beams)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def update_metadata(self, video_real_time_ratio=1):
+        self.metadata["render_fps"] = self.env_config.policy_frequency
+
+    @property
+    def dt(self) -> float:
+        """Seconds per policy step."""
+        return 1.0 / self.env_config.policy_frequency
+
+    @property
+    def frames_per_step(self) -> int:
+        return self.env_config.simulation_frequency // self.env_config.policy_frequency
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        return self.env_config.seeds
+
+    def action_to_controls(self, action) -> tuple[float, float]:
+        """``action`` (2,) in [-1, 1] -> ``(acceleration m/s^2, steering rad)`` (clipped)."""
+        a0 = min(max(float(action[0]), -1.0), 1.0)
+        a1 = min(max(float(action[1]), -1.0), 1.0)
+        return a0 * self.env_config.max_accel, a1 * self.env_config.max_steer
+
+    # ----------------------------------------------------------------- scene construction
+    def _get_route(self, scene_seed: int) -> Route:
+        r = self._route_cache.get(scene_seed)
+        if r is None:
+            r, _ = generate_route(scene_seed, self.env_config)
+            if len(self._route_cache) > 256:
+                self._route_cache.clear()
+            self._route_cache[scene_seed] = r
+        return r
+
+    def _build_scene(self, scene_seed: int) -> None:
+        cfg = self.env_config
+        route = self._get_route(scene_seed)
+        self.route = route
+        road = FastRoad(route, np_random=np.random.RandomState(scene_seed % (2**32)))
+        self.road = road
+        srng = np.random.default_rng(np.random.SeedSequence([int(scene_seed), 1]))
+        if cfg.randomize_traffic:
+            trng = np.random.default_rng(int(self.np_random.integers(2**63 - 1)))
+        else:
+            trng = np.random.default_rng(np.random.SeedSequence([int(scene_seed), 2]))
+
+        def place(s: float, d: float):
+            p = route.point_at(s)
+            h = route.heading_at(s)
+            return p + d * np.array([-math.sin(h), math.cos(h)]), h
+
+        # obstacles: (s, lane) list, at most one per block, >= 70 m apart
+        obstacles: list[tuple[float, int]] = []
+        last_s = -1e9
+        for k in range(1, route.num_blocks):
+            blk_s0 = route.block_s0[k]
+            blk = route.blocks[k]
+            u_present = srng.random()
+            u_lane = int(srng.integers(route.num_lanes))
+            u_pos = srng.uniform(0.15, 0.85)
+            u_kind = srng.random()
+            u_ang = srng.uniform(-0.2, 0.2)
+            if u_present >= cfg.obstacle_probability:
+                continue
+            s = blk_s0 + u_pos * blk.length
+            if s - last_s < 70.0 or s > route.length - 25.0 or s < 40.0:
+                continue
+            last_s = s
+            obstacles.append((s, u_lane))
+            c = route.lane_center(u_lane)
+            if u_kind < 0.5:
+                p, h = place(s, c)
+                road.objects.append(BrokenDownCar(road, p, h + u_ang))
+            else:
+                for j, dd in enumerate((-0.35, 0.0, 0.35)):
+                    p, h = place(s + 2.0 * j, c + dd * route.lane_width)
+                    road.objects.append(Cone(road, p, h))
+        end_p, end_h = place(route.length, 0.0)
+        road.objects.append(DestinationMarker(road, end_p, end_h))
+
+        # ego
+        if cfg.spawn_lane_index is None:
+            lane = int(srng.integers(route.num_lanes))
+        else:
+            lane = min(cfg.spawn_lane_index, route.num_lanes - 1)
+        p, h = place(EGO_START_S, route.lane_center(lane))
+        ego = EgoVehicle(road, p, h, cfg.initial_speed, target_speed=cfg.ego_target_speed)
+        ego.MAX_SPEED = cfg.max_speed
+        road.vehicles.append(ego)
+        road.ego = ego
+        self.vehicle = ego
+
+        # traffic
+        s = EGO_START_S + 30.0
+        while s < route.length - 30.0:
+            for lane_id in range(route.num_lanes):
+                u_fill = trng.random()
+                u_jit = trng.uniform(-4.0, 4.0)
+                u_speed = trng.uniform(*cfg.traffic_speed_range)
+                if u_fill >= cfg.traffic_density:
+                    continue
+                sv = s + u_jit
+                if any(lane_id == ol and os_ - 50.0 < sv < os_ + 15.0 for os_, ol in obstacles):
+                    continue
+                p, h = place(sv, route.lane_center(lane_id))
+                v = TrafficVehicle(road, p, h, u_speed, target_speed=u_speed)
+                road.vehicles.append(v)
+            s += SLOT
+        road.refresh_cache()
+
+    # ----------------------------------------------------------------- gym API
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super(AbstractEnv, self).reset(seed=seed)  # gym.Env.reset: seeds self.np_random
+        seeds = self.env_config.seeds
+        if options and "scene_seed" in options:
+            scene = int(options["scene_seed"])
+        elif options and "scene_index" in options:
+            scene = seeds[int(options["scene_index"]) % len(seeds)]
+        elif seed is not None:
+            scene = seeds[int(seed) % len(seeds)]
+        else:
+            scene = seeds[int(self.np_random.integers(len(seeds)))]
+        self.scene_seed = scene
+        self.time = 0.0
+        self.steps = 0
+        self._t = 0
+        self.done = False
+        self._build_scene(scene)
+        obs = self._observe()
+        info = self._make_info(False, False, False, 0.0)
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def _reset(self) -> None:  # pragma: no cover - required by AbstractEnv, unused
+        self._build_scene(self.env_config.seeds[0])
+
+    def step(self, action):
+        if self.road is None or self.vehicle is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 2 finite numbers, got {action!r}")
+        cfg = self.env_config
+        ego: EgoVehicle = self.vehicle
+        acc, steer = self.action_to_controls(a)
+        ego.action = {"acceleration": acc, "steering": steer}
+        ego.last_action = np.clip(a, -1.0, 1.0).astype(np.float32)
+        if not cfg.crash_terminates:
+            ego.crashed = False
+        s0 = ego.route_s
+        dt = 1.0 / cfg.simulation_frequency
+        road = self.road
+        for _ in range(self.frames_per_step):
+            road.act()
+            road.step(dt)
+            self.steps += 1
+            self.time += dt
+        self._t += 1
+
+        route = self.route
+        progress = ego.route_s - s0
+        crashed = bool(ego.crashed)
+        if crashed and not cfg.crash_terminates:
+            ego.speed = 0.0  # a non-terminal collision stops the car
+        out_of_road = bool(abs(ego.route_d) > route.half_width + cfg.out_of_road_margin
+                           or ego.route_s < -2.0)
+        arrived = bool(ego.route_s >= route.length - cfg.arrival_distance and not out_of_road
+                       and not crashed)
+        unsafe = crashed or out_of_road
+        reward = progress + cfg.speed_reward * ego.speed / cfg.max_speed
+        if arrived:
+            reward += cfg.arrival_reward
+        if unsafe:
+            reward -= cfg.crash_penalty
+        terminated = bool(arrived or (out_of_road and cfg.out_of_road_terminates)
+                          or (crashed and cfg.crash_terminates))
+        truncated = bool(self._t >= cfg.horizon and not terminated)
+        obs = self._observe()
+        info = self._make_info(crashed, out_of_road, arrived, 1.0 if unsafe else 0.0)
+        info["progress"] = float(progress)
+        self.done = terminated or truncated
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), terminated, truncated, info
+
+    def _make_info(self, crashed, out_of_road, arrived, cost) -> dict:
+        ego = self.vehicle
+        r = self.route
+        comp = 1.0 if arrived else min(max(ego.route_s / (r.length - self.env_config
+                                                            .arrival_distance), 0.0), 1.0)
+        return {
+            "crashed": bool(crashed),
+            "out_of_road": bool(out_of_road),
+            "arrived": bool(arrived),
+            "cost": float(cost),
+            "route_completion": float(comp),
+            "speed": float(ego.speed),
+            "scene_seed": int(self.scene_seed),
+            "steps": int(self._t),
+            "progress": 0.0,
+        }
+
+    def _observe(self) -> np.ndarray:
+        ego = self.vehicle
+        road = self.road
+        out = np.empty(N_EGO_NAV + self.env_config.lidar_beams, dtype=np.float32)
+        ego_nav_features(out, ego, self.route, self.env_config.max_speed, ego.last_action)
+        keep = road._not_ego
+        self._lidar.scan(ego, road._pos[keep], road._hd[keep], road._hl[keep], road._hw[keep],
+                         out[N_EGO_NAV:])
+        self._last_obs = out
+        return out
+
+    # ----------------------------------------------------------------- helpers for others
+    def road_state(self) -> dict:
+        """Ground-truth ego road geometry (metres / radians)."""
+        ego = self.vehicle
+        r = self.route
+        d = ego.route_d
+        lane_id = r.lane_id_at(d)
+        herr = (ego.heading - r.heading_at(ego.route_s) + math.pi) % (2 * math.pi) - math.pi
+        return {
+            "s": float(ego.route_s),
+            "d": float(d),
+            "lane_id": lane_id,
+            "lane_offset": float(d - r.lane_center(lane_id)),
+            "dist_left_edge": float(d + r.half_width),
+            "dist_right_edge": float(r.half_width - d),
+            "heading_error": float(herr),
+            "half_width": float(r.half_width),
+            "lane_width": float(r.lane_width),
+            "num_lanes": int(r.num_lanes),
+            "route_length": float(r.length),
+            "curvature": float(r.curvature_at(ego.route_s)),
+        }
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        if self.viewer is None:
+            self.viewer = _Viewer(self)
+        self.viewer.display()
+        if not self.viewer.offscreen:
+            self.viewer.handle_events()
+        if self.render_mode == "rgb_array":
+            return self.viewer.get_image()
+        return None
