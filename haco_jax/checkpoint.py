@@ -33,8 +33,11 @@ class Checkpointer:
         )
 
     def save(self, step: int, state: Any, counters: Optional[dict] = None) -> None:
-        """Write ``state`` (a pytree) and ``counters`` (JSON-serialisable) as checkpoint ``step``."""
+        """Write ``state`` (a pytree) and ``counters`` (JSON-serialisable) as checkpoint ``step``
+        (replacing an existing checkpoint of that step)."""
         host_state = jax.tree_util.tree_map(np.asarray, state)
+        if int(step) in self._manager.all_steps():  # e.g. a periodic and a final save at one step
+            self._manager.delete(int(step))
         self._manager.save(
             int(step),
             args=ocp.args.Composite(

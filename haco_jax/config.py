@@ -164,3 +164,106 @@ class SACConfig:
 
     def resolved_target_entropy(self, act_dim: int) -> float:
         return -float(act_dim) if self.target_entropy is None else float(self.target_entropy)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """How a training run is driven, logged and evaluated (the loop's knobs).
+
+    Attributes:
+        name: run folder name under ``run_root`` (``runs/<name>/``).
+        seed: seeds the networks, the policy noise, batch sampling, episode scenes and the gate.
+        total_steps: env steps to collect (the paper: 30K, about 50 minutes of a person's time).
+        eval_every: env steps between evaluations on test scenes (0 disables periodic eval).
+        eval_episodes: test scenes per periodic evaluation.
+        final_eval_episodes: test scenes in the final evaluation (the whole test split: 50).
+        checkpoint_every: env steps between checkpoints (0 = only on exit).
+        keep_checkpoints: how many checkpoints to keep.
+        realtime: a person copilots: hold the policy rate in wall-clock time and train in a
+            background thread. ``False`` (simulated human): as fast as possible, single-threaded
+            and deterministic.
+        policy_hz: wall-clock policy rate in real-time mode.
+        render: show the driving window (real-time mode always renders).
+        progress: show a progress bar.
+        tensorboard: write TensorBoard event files.
+    """
+
+    name: str = "haco"
+    run_root: str = "runs"
+    seed: int = 0
+    total_steps: int = 30_000
+    eval_every: int = 2_000
+    eval_episodes: int = 10
+    final_eval_episodes: int = 50
+    checkpoint_every: int = 5_000
+    keep_checkpoints: int = 3
+    realtime: bool = False
+    policy_hz: float = 10.0
+    render: bool = False
+    progress: bool = True
+    tensorboard: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.name or "/" in self.name or self.name in (".", ".."):
+            raise ValueError(f"RunConfig.name={self.name!r} is invalid: expected a plain folder name")
+        _check_range(self, "seed", 0, 2**31 - 1)
+        _check_range(self, "total_steps", 1, 1 << 40)
+        _check_range(self, "eval_every", 0, 1 << 40)
+        _check_range(self, "eval_episodes", 1, 100_000)
+        _check_range(self, "final_eval_episodes", 0, 100_000)
+        _check_range(self, "checkpoint_every", 0, 1 << 40)
+        _check_range(self, "keep_checkpoints", 1, 1000)
+        _check_range(self, "policy_hz", 0.1, 1000.0)
+
+
+def _lazy_env_gate():
+    from haco_jax.envs.env_config import EnvConfig
+    from haco_jax.human.gate_config import GateConfig
+
+    return EnvConfig, GateConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything one run needs: learner, environment, human gate and loop settings."""
+
+    haco: HACOConfig = dataclasses.field(default_factory=HACOConfig)
+    env: Any = None  # EnvConfig (filled in __post_init__ to keep imports light)
+    gate: Any = None  # GateConfig
+    run: RunConfig = dataclasses.field(default_factory=RunConfig)
+
+    def __post_init__(self) -> None:
+        EnvConfig, GateConfig = _lazy_env_gate()
+        if self.env is None:
+            object.__setattr__(self, "env", EnvConfig())
+        if self.gate is None:
+            object.__setattr__(self, "gate", GateConfig())
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ExperimentConfig":
+        EnvConfig, GateConfig = _lazy_env_gate()
+        sections = {"haco": HACOConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}
+        unknown = set(data) - set(sections)
+        if unknown:
+            raise ValueError(f"unknown config sections {sorted(unknown)}")
+        kwargs = {}
+        for key, section in sections.items():
+            values = dict(data.get(key, {}))
+            names = {f.name for f in dataclasses.fields(section)}
+            bad = set(values) - names
+            if bad:
+                raise ValueError(f"unknown {key} config fields {sorted(bad)}")
+            for f in dataclasses.fields(section):  # JSON gives lists where tuples are declared
+                if isinstance(values.get(f.name), list):
+                    values[f.name] = tuple(values[f.name])
+            kwargs[key] = section(**values)
+        return cls(**kwargs)
+
+
+def __getattr__(name):  # re-export EnvConfig / GateConfig without importing them eagerly
+    if name in ("EnvConfig", "GateConfig"):
+        return dict(zip(("EnvConfig", "GateConfig"), _lazy_env_gate()))[name]
+    raise AttributeError(name)

@@ -1,0 +1,86 @@
+"""Evaluation without the guardian: the deterministic policy drives test scenes alone (DESIGN §6).
+
+``evaluate(policy_fn, env, episodes)`` runs ``episodes`` episodes, episode ``k`` on
+``env.reset(seed=seed_offset + k)`` (SafeDriving maps seed ``k`` to test scene ``k mod 50``), and
+returns success rate, mean episode cost (safety violation), mean return, route completion, mean
+speed and length, plus the per-episode records.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+
+def run_episode(policy_fn: PolicyFn, env, seed: int) -> dict:
+    """One episode with ``policy_fn(obs) -> action``; returns its summary record."""
+    obs, info = env.reset(seed=seed)
+    episode_return, episode_cost, length, speeds = 0.0, 0.0, 0, []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, reward, terminated, truncated, info = env.step(policy_fn(obs))
+        episode_return += float(reward)
+        episode_cost += float(info.get("cost", 0.0))
+        speeds.append(float(info.get("speed", 0.0)))
+        length += 1
+    return {
+        "seed": int(seed),
+        "scene_seed": int(info.get("scene_seed", -1)),
+        "success": bool(info.get("arrived", False)),
+        "crashed": bool(info.get("crashed", False)),
+        "out_of_road": bool(info.get("out_of_road", False)),
+        "cost": episode_cost,
+        "return": episode_return,
+        "route_completion": float(info.get("route_completion", 0.0)),
+        "mean_speed": float(np.mean(speeds)) if speeds else 0.0,
+        "length": length,
+    }
+
+
+def summarize(records: list[dict]) -> dict:
+    """Aggregate episode records into the test metrics of DESIGN §6."""
+    def mean(key):
+        return float(np.mean([r[key] for r in records])) if records else float("nan")
+
+    return {
+        "episodes": len(records),
+        "success_rate": mean("success"),
+        "mean_cost": mean("cost"),
+        "mean_return": mean("return"),
+        "route_completion": mean("route_completion"),
+        "crash_rate": mean("crashed"),
+        "out_of_road_rate": mean("out_of_road"),
+        "mean_speed": mean("mean_speed"),
+        "mean_length": mean("length"),
+    }
+
+
+def evaluate(policy_fn: PolicyFn, env, episodes: int, seed_offset: int = 0) -> dict:
+    """Summary metrics over ``episodes`` episodes plus ``"episodes_detail"`` and wall time."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    start = time.perf_counter()
+    records = [run_episode(policy_fn, env, seed_offset + k) for k in range(episodes)]
+    summary = summarize(records)
+    summary["wall_s"] = time.perf_counter() - start
+    summary["episodes_detail"] = records
+    return summary
+
+
+def haco_policy(state) -> PolicyFn:
+    """The deterministic (mode) policy of a HACO/SAC train state as ``obs -> action``."""
+    import jax
+
+    from haco_jax.train_state import act
+
+    key = jax.random.PRNGKey(0)  # unused by the deterministic policy
+
+    def policy(obs):
+        action, _ = act(state, obs, key, deterministic=True)
+        return np.asarray(action)
+
+    return policy
