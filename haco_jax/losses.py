@@ -161,3 +161,73 @@ def temperature_loss(
     log_alpha = temperature_params["params"]["log_alpha"]
     loss = -jnp.mean(log_alpha * sg(log_prob + target_entropy))
     return loss, {"alpha/loss": loss, "alpha/value": jnp.exp(log_alpha)}
+
+
+def haco_objective(
+    params: Mapping[str, Params],
+    q_target_params: Params,
+    qc_target_params: Params,
+    actor: TanhGaussianActor,
+    critic: CriticEnsemble,
+    batch: Batch,
+    next_action: jax.Array,
+    next_log_prob: jax.Array,
+    noise: jax.Array,
+    alpha: jax.Array,
+    gamma: float,
+    cql_weight: float,
+    aggregation: str,
+    target_entropy: float,
+    use_intervention_q: bool = True,
+) -> tuple[jax.Array, dict]:
+    """All four HACO objectives in one pass: ``L_Q + L_C + L_pi + L_alpha``.
+
+    Equal in value and in gradient to the sum of :func:`proxy_q_loss`,
+    :func:`intervention_q_loss`, :func:`policy_loss` and :func:`temperature_loss` (tested), but
+    each critic scores all its actions in **one** call, so the state projection of ``s`` is
+    computed once: the proxy Q at ``[a_b, a_n, a_pi]`` and Q_int at ``[a_n, a_pi]``, where the
+    ``a_pi`` slot is scored with frozen critic parameters (``trainable`` slots of
+    :class:`~haco_jax.networks.CriticEnsemble`).
+
+    ``params`` holds ``actor``, ``proxy_q``, ``temperature`` and (if ``use_intervention_q``)
+    ``int_q``.
+    """
+    obs = batch["obs"]
+    not_done = 1.0 - batch["terminated"].astype(jnp.float32)
+    takeover = batch["takeover"].astype(jnp.float32)
+    action, log_prob = policy_action(actor, params["actor"], obs, noise)
+
+    q = critic.apply(
+        params["proxy_q"], obs, jnp.stack([batch["behavior_action"], batch["agent_action"], action]), trainable=2
+    )  # (M, 3, B)
+    q_behavior, q_agent, q_policy = q[:, 0], q[:, 1], jnp.min(q[:, 2], axis=0)
+    q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
+    target = sg(gamma * not_done * (q_next - alpha * next_log_prob))
+    td_loss = jnp.sum(0.5 * jnp.mean((q_behavior - target) ** 2, axis=-1))
+    cql_loss = cql_weight * jnp.sum(jnp.mean(takeover * (q_agent - q_behavior), axis=-1))
+    n_takeover = jnp.maximum(jnp.sum(takeover), 1.0)
+    objective = alpha * log_prob - q_policy
+    metrics = {
+        "proxy_q/td_loss": td_loss,
+        "proxy_q/cql_loss": cql_loss,
+        "proxy_q/q_behavior": jnp.mean(q_behavior),
+        "proxy_q/target": jnp.mean(target),
+        "proxy_q/human_minus_agent": jnp.mean(jnp.sum(takeover * (q_behavior - q_agent), axis=-1) / n_takeover),
+        "policy/log_prob": jnp.mean(log_prob),
+        "policy/q": jnp.mean(q_policy),
+    }
+    total = td_loss + cql_loss
+    if use_intervention_q:
+        qc = critic.apply(params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1)
+        qc_agent, qc_policy = qc[:, 0], aggregate_members(qc[:, 1], aggregation)
+        qc_next = aggregate_members(critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation)
+        qc_target = sg(batch["intervention_cost"].astype(jnp.float32) + gamma * not_done * qc_next)
+        qc_loss = jnp.sum(0.5 * jnp.mean((qc_agent - qc_target) ** 2, axis=-1))
+        objective = objective + qc_policy
+        total = total + qc_loss
+        metrics.update({"int_q/loss": qc_loss, "int_q/q_agent": jnp.mean(qc_agent),
+                        "int_q/target": jnp.mean(qc_target), "policy/q_int": jnp.mean(qc_policy)})
+    pi_loss = jnp.mean(objective)
+    alpha_loss, alpha_metrics = temperature_loss(params["temperature"], sg(jnp.mean(log_prob)), target_entropy)
+    metrics.update({"policy/loss": pi_loss, **alpha_metrics})
+    return total + pi_loss + alpha_loss, metrics

@@ -7,9 +7,9 @@ Public API:
     act(state, obs, key, deterministic=False) -> (action, key)
 
 All four losses are evaluated at the parameters the step starts from and differentiated in one
-``value_and_grad`` over the sum (each loss only depends on its own parameters: the policy loss
-sees stop-gradient critics), so XLA compiles the whole step, including the state projection
-that the proxy-Q and policy terms share, into one program. The ablation switches in
+``value_and_grad`` of :func:`haco_jax.losses.haco_objective` (their sum, with each critic
+scoring all its actions in one call so the state projection of ``s`` is computed once; the
+policy's action is scored with frozen critic parameters). The whole step is one XLA program. The ablation switches in
 :class:`~haco_jax.config.HACOConfig` are static: they change the compiled function.
 """
 
@@ -136,30 +136,6 @@ def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACO
     )
     next_action, next_log_prob = losses.sg(next_action), losses.sg(next_log_prob)
 
-    def total_loss(trainable):
-        q_loss, metrics = losses.proxy_q_loss(
-            trainable["proxy_q"], state.proxy_q_target, critic, batch, next_action,
-            next_log_prob, alpha, config.gamma, config.cql_weight,
-        )
-        loss = q_loss
-        if use_int:
-            qc_loss, qc_metrics = losses.intervention_q_loss(
-                trainable["int_q"], state.int_q_target, critic, batch, next_action,
-                config.gamma, config.q_int_aggregation,
-            )
-            loss = loss + qc_loss
-            metrics = {**metrics, **qc_metrics}
-        pi_loss, pi_metrics = losses.policy_loss(
-            trainable["actor"], trainable["proxy_q"], trainable["int_q"] if use_int else None,
-            actor, critic, batch["obs"], noise_now, alpha, config.q_int_aggregation,
-        )
-        alpha_loss, alpha_metrics = losses.temperature_loss(
-            trainable["temperature"], pi_metrics["policy/log_prob"],
-            config.resolved_target_entropy(state.act_dim),
-        )
-        metrics = {**metrics, **pi_metrics, **alpha_metrics}
-        return loss + pi_loss + alpha_loss, metrics
-
     trainable = {
         "actor": state.actor.params,
         "proxy_q": state.proxy_q.params,
@@ -167,7 +143,11 @@ def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACO
     }
     if use_int:
         trainable["int_q"] = state.int_q.params
-    (_, metrics), grads = jax.value_and_grad(total_loss, has_aux=True)(trainable)
+    (_, metrics), grads = jax.value_and_grad(losses.haco_objective, has_aux=True)(
+        trainable, state.proxy_q_target, state.int_q_target, actor, critic, batch, next_action,
+        next_log_prob, noise_now, alpha, config.gamma, config.cql_weight,
+        config.q_int_aggregation, config.resolved_target_entropy(state.act_dim), use_int,
+    )
 
     proxy_q = _apply_adam(critic_opt, state.proxy_q, grads["proxy_q"])
     new_state = state.replace(

@@ -173,3 +173,31 @@ def test_one_sgd_step_raises_human_over_agent_gap(setup):
     grads = jax.grad(lambda q: losses.proxy_q_loss(q, params["q_t"], critic, batch, na, nl, 0.2, 0.99, 10.0)[0])(params["q"])
     stepped = jax.tree_util.tree_map(lambda p, g: p - 1e-3 * g, params["q"], grads)
     assert gap(stepped) > gap(params["q"]) + 1e-4
+
+
+@pytest.mark.parametrize("use_int", [True, False])
+def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_int):
+    actor, critic, params, batch, noise = setup
+    rng = np.random.default_rng(7)
+    next_noise = rng.normal(size=noise.shape).astype(np.float32)
+    na, nl = losses.policy_action(actor, params["actor"], batch["next_obs"], next_noise)
+    temp = {"params": {"log_alpha": jnp.asarray(-0.4, jnp.float32)}}
+    alpha = float(np.exp(-0.4))
+    trainable = {"actor": params["actor"], "proxy_q": params["q"], "temperature": temp}
+    if use_int:
+        trainable["int_q"] = params["qc"]
+
+    def separate(p):
+        total, _ = losses.proxy_q_loss(p["proxy_q"], params["q_t"], critic, batch, na, nl, alpha, 0.99, 10.0)
+        if use_int:
+            total += losses.intervention_q_loss(p["int_q"], params["qc_t"], critic, batch, na, 0.99, "min")[0]
+        pi, m = losses.policy_loss(p["actor"], p["proxy_q"], p["int_q"] if use_int else None, actor, critic,
+                                   batch["obs"], noise, alpha, "min")
+        return total + pi + losses.temperature_loss(p["temperature"], losses.sg(m["policy/log_prob"]), -2.0)[0]
+
+    def fused(p):
+        return losses.haco_objective(p, params["q_t"], params["qc_t"], actor, critic, batch, na, nl, noise,
+                                     alpha, 0.99, 10.0, "min", -2.0, use_int)[0]
+
+    np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)
+    chex.assert_trees_all_close(jax.grad(fused)(trainable), jax.grad(separate)(trainable), rtol=2e-4, atol=1e-5)
