@@ -555,6 +555,10 @@ class Trainer:
             except BaseException as err:  # surfaced in the main thread
                 errors.append(err)
 
+        # Compile the update before the person starts driving, so the first takeovers do not
+        # wait seconds for XLA (the result of this dummy update is discarded).
+        dummy = {k: np.zeros((hc.batch_size, *shape), np.float32) for k, shape in self.buffer.shapes.items()}
+        jax.block_until_ready(ts.update(self.state, dummy)[1])
         thread = threading.Thread(target=learner, name="haco-learner", daemon=True)
         frame_times, late_frames = [], 0
         interrupted = False

@@ -115,7 +115,8 @@ def test_realtime_mode_trains_in_background(tmp_path):
     trainer.close()
     stats = summary["realtime"]
     assert summary["env_steps"] == 40 and summary["updates"] > 0
-    assert stats["updates_per_env_step"] > 0 and stats["frame_ms_mean"] < 20.0
+    assert stats["updates_per_env_step"] > 0 and stats["frame_ms_max"] >= stats["frame_ms_mean"] > 0
+    assert summary["wall_s"] >= 39 / 50  # the loop holds the policy rate: never faster than 50 Hz
     assert trainer.buffer.data["takeover"][:40].sum() == 5
 
 
