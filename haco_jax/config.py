@@ -38,8 +38,37 @@ def _check_choice(obj: Any, name: str, choices: tuple) -> None:
         raise ValueError(f"{type(obj).__name__}.{name}={value!r} is invalid: expected one of {choices}")
 
 
+class _SoftActorCriticChecks:
+    """Validation and helpers shared by the configs of the SAC-family learners."""
+
+    def _check_common(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
+        _check_range(self, "tau", 0.0, 1.0, lo_open=True)
+        for name in ("actor_lr", "critic_lr", "alpha_lr"):
+            _check_range(self, name, 0.0, 1.0, lo_open=True)
+        _check_range(self, "batch_size", 1, 1 << 20)
+        _check_range(self, "learning_starts", 0, 1 << 40)
+        _check_range(self, "updates_per_step", 0, 1000)
+        if self.target_entropy is not None:
+            _check_range(self, "target_entropy", -1e6, 1e6)
+        _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
+        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
+            raise ValueError(
+                f"{type(self).__name__}.hidden_sizes={self.hidden_sizes!r} is invalid: expected a "
+                "non-empty tuple of positive widths"
+            )
+        _check_range(self, "log_std_min", -100.0, 100.0)
+        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        _check_range(self, "buffer_capacity", 1, 1 << 40)
+
+    def resolved_target_entropy(self, act_dim: int) -> float:
+        """The target entropy actually used: ``-act_dim`` unless set explicitly."""
+        return -float(act_dim) if self.target_entropy is None else float(self.target_entropy)
+
+
 @dataclasses.dataclass(frozen=True)
-class HACOConfig:
+class HACOConfig(_SoftActorCriticChecks):
     """Learner hyper-parameters (DESIGN §3).
 
     Attributes:
@@ -87,26 +116,9 @@ class HACOConfig:
     buffer_capacity: int = 1_000_000
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-        _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
-        _check_range(self, "tau", 0.0, 1.0, lo_open=True)
-        for name in ("actor_lr", "critic_lr", "alpha_lr"):
-            _check_range(self, name, 0.0, 1.0, lo_open=True)
-        _check_range(self, "batch_size", 1, 1 << 20)
-        _check_range(self, "learning_starts", 0, 1 << 40)
-        _check_range(self, "updates_per_step", 0, 1000)
+        self._check_common()
         _check_range(self, "update_block", 1, 10_000)
         _check_range(self, "cql_weight", 0.0, 1e6)
-        if self.target_entropy is not None:
-            _check_range(self, "target_entropy", -1e6, 1e6)
-        _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
-        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
-            raise ValueError(
-                f"HACOConfig.hidden_sizes={self.hidden_sizes!r} is invalid: expected a non-empty "
-                "tuple of positive widths"
-            )
-        _check_range(self, "log_std_min", -100.0, 100.0)
-        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
         _check_range(self, "takeover_fraction", 0.0, 1.0)
         _check_choice(self, "cost_fn", COST_FNS)
         if not isinstance(self.use_intervention_q, bool):
@@ -114,11 +126,6 @@ class HACOConfig:
                 f"HACOConfig.use_intervention_q={self.use_intervention_q!r} is invalid: expected a bool"
             )
         _check_choice(self, "q_int_aggregation", AGGREGATIONS)
-        _check_range(self, "buffer_capacity", 1, 1 << 40)
-
-    def resolved_target_entropy(self, act_dim: int) -> float:
-        """The target entropy actually used: ``-act_dim`` unless set explicitly."""
-        return -float(act_dim) if self.target_entropy is None else float(self.target_entropy)
 
 
 def to_dict(config: Any) -> dict:
@@ -127,7 +134,7 @@ def to_dict(config: Any) -> dict:
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig:
+class SACConfig(_SoftActorCriticChecks):
     """SAC(-RS) baseline (paper appendix, "SAC/SAC-Lag/CQL" table).
 
     The reward-shaped variant trains on ``reward - cost_penalty * env_cost``.
@@ -150,20 +157,8 @@ class SACConfig:
     buffer_capacity: int = 1_000_000
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-        _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
-        _check_range(self, "tau", 0.0, 1.0, lo_open=True)
-        for name in ("actor_lr", "critic_lr", "alpha_lr"):
-            _check_range(self, name, 0.0, 1.0, lo_open=True)
-        _check_range(self, "batch_size", 1, 1 << 20)
-        _check_range(self, "learning_starts", 0, 1 << 40)
-        _check_range(self, "updates_per_step", 0, 1000)
-        _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
+        self._check_common()
         _check_range(self, "cost_penalty", 0.0, 1e6)
-        _check_range(self, "buffer_capacity", 1, 1 << 40)
-
-    def resolved_target_entropy(self, act_dim: int) -> float:
-        return -float(act_dim) if self.target_entropy is None else float(self.target_entropy)
 
 
 @dataclasses.dataclass(frozen=True)
