@@ -161,6 +161,39 @@ class SACConfig(_SoftActorCriticChecks):
         _check_range(self, "cost_penalty", 0.0, 1e6)
 
 
+BC_LOSSES = ("mle", "mse")
+
+
+@dataclasses.dataclass(frozen=True)
+class BCConfig:
+    """BC hyper-parameters (paper appendix "BC" table; network as HACO's actor).
+
+    ``initial_alpha`` is unused by BC; it is there so that ``train_state.networks`` (which
+    :func:`haco_jax.train_state.act` calls) can build the modules from this config.
+    """
+
+    lr: float = 1e-4
+    batch_size: int = 32
+    steps: int = 200_000
+    loss: str = "mle"
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    initial_alpha: float = 1.0
+    scan_block: int = 1000  # gradient steps per jitted scan call
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        if not (0.0 < self.lr < 1.0):
+            raise ValueError(f"BCConfig.lr={self.lr!r} is invalid: expected a number in (0, 1)")
+        if self.batch_size < 1 or self.steps < 0 or self.scan_block < 1:
+            raise ValueError("BCConfig.batch_size and scan_block must be >= 1, steps >= 0")
+        if self.loss not in BC_LOSSES:
+            raise ValueError(f"BCConfig.loss={self.loss!r} is invalid: expected one of {BC_LOSSES}")
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError("BCConfig.hidden_sizes must be a non-empty tuple of positive widths")
+
+
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
     """How a training run is driven, logged and evaluated (the loop's knobs).

@@ -1,0 +1,129 @@
+"""Reproduce the paper's ablations (Table 2) with the simulated human.
+
+    SDL_VIDEODRIVER=offscreen JAX_PLATFORMS=cpu python experiments/ablations.py \
+        [--seeds 3] [--steps 30000] [--only rare-long,constant-cost,no-int-q,haco] \
+        [--parallel 1] [--out results/ablations] [--main-out results/main] [--tiny] [--extra "..."]
+
+Variants (each ``haco train`` with the paper's defaults plus):
+
+* (a) ``rare-long``: ``--gate.style rare-long`` (the human intervenes less often, for longer);
+* (b) ``constant-cost``: ``--haco.cost_fn constant`` (no cosine-similarity intervention cost);
+* (c) ``no-int-q``: ``--haco.use_intervention_q false`` (no intervention minimisation);
+* ``haco``: the baseline row. Reuses ``<main-out>/runs/haco-s<k>`` when it finished with the same
+  ``--steps`` (from ``experiments/main.py``); otherwise runs it under ``<out>/runs``.
+
+Same seeds / budget / skip-if-done / ``--parallel`` behaviour as ``main.py``. Writes
+``<out>/table.md``, ``<out>/table.json`` (test return, test cost, test success; mean ± std over
+seeds, the paper's numbers beside) and ``<out>/commands.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common  # noqa: E402
+
+VARIANTS = {
+    "rare-long": ("(a) Human intervenes less frequently", ["--gate.style", "rare-long"]),
+    "constant-cost": ("(b) W/o cosine similarity intervention cost", ["--haco.cost_fn", "constant"]),
+    "no-int-q": ("(c) W/o intervention minimization", ["--haco.use_intervention_q", "false"]),
+    "haco": ("HACO", []),
+}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seed-start", type=int, default=0)
+    p.add_argument("--steps", type=int, default=30_000)
+    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--only", default=",".join(VARIANTS), help=f"comma-separated subset of {tuple(VARIANTS)}")
+    p.add_argument("--parallel", type=int, default=1)
+    p.add_argument("--out", default="results/ablations")
+    p.add_argument("--main-out", default="results/main", help="where main.py's HACO runs live (reused)")
+    p.add_argument("--extra", default="", help="extra flags for every `haco train` (one quoted string)")
+    p.add_argument("--tiny", action="store_true")
+    p.add_argument("--table-only", action="store_true")
+    args = p.parse_args(argv)
+    args.only = [v.strip() for v in args.only.split(",") if v.strip()]
+    bad = sorted(set(args.only) - set(VARIANTS))
+    if bad:
+        p.error(f"--only: unknown variants {bad}; choose from {tuple(VARIANTS)}")
+    return args
+
+
+def reusable_main_run(args, seed: int):
+    """``<main-out>/runs/haco-s<seed>`` if finished with ``--steps`` env steps, else None."""
+    run_dir = common.haco_run_dir(args.main_out, "haco", seed)
+    summary = common.load_summary(run_dir)
+    if summary is None:
+        return None
+    config = common.read_json(os.path.join(run_dir, "config.json")) or {}
+    if config.get("run", {}).get("total_steps") != args.steps or summary.get("env_steps") != args.steps:
+        return None
+    return run_dir
+
+
+def run_dir_for(args, variant: str, seed: int) -> str:
+    if variant == "haco":
+        reused = reusable_main_run(args, seed)
+        if reused is not None:
+            return reused
+    return common.haco_run_dir(args.out, variant, seed)
+
+
+def build_jobs(args, seeds) -> list:
+    flags = (common.TINY_HACO if args.tiny else []) + common.split_flags(args.extra)
+    eval_episodes = None if args.tiny else args.eval_episodes
+    jobs = []
+    for variant in args.only:
+        for s in seeds:
+            if variant == "haco" and reusable_main_run(args, s) is not None:
+                continue
+            jobs.append(common.haco_job(args.out, variant, s, args.steps, VARIANTS[variant][1] + flags, eval_episodes))
+    return jobs
+
+
+def build_rows(args, seeds) -> list:
+    rows = []
+    for variant in VARIANTS:
+        label = VARIANTS[variant][0]
+        found = [common.load_summary(run_dir_for(args, variant, s)) for s in seeds]
+        found = [f for f in found if f is not None]
+        rows.append(common.Row(label, "ours", common.aggregate(found, common.TABLE2_COLUMNS), len(found)))
+        rows.append(common.paper_row(variant, common.PAPER_TABLE2, label))
+    return rows
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    seeds = common.seeds_from_args(args.seeds, args.seed_start)
+    os.makedirs(os.path.join(args.out, "runs"), exist_ok=True)
+    jobs = build_jobs(args, seeds)
+    common.write_commands(os.path.join(args.out, "commands.md"),
+                          common.commands_intro("experiments/ablations.py", argv), [j.cmd for j in jobs])
+    if not args.table_only:
+        status = common.run_jobs(jobs, args.parallel)
+        failed = {k: v for k, v in status.items() if v not in ("ok", "skipped")}
+        if failed:
+            print(f"some runs did not finish: {failed}", file=sys.stderr)
+    rows = build_rows(args, seeds)
+    reused = [s for s in seeds if reusable_main_run(args, s)]
+    footer = ("Test columns: the deterministic policy alone on the test scenes. Mean ± population std "
+              "over seeds. The paper reports single numbers for (a)-(c).")
+    if reused:
+        footer += f"\nHACO row reuses {args.main_out}/runs/haco-s{{{','.join(map(str, reused))}}}."
+    md = common.write_table(args.out, rows, common.TABLE2_COLUMNS, "Table 2: ablations, simulated human", footer)
+    with open(os.path.join(args.out, "runs.json"), "w") as f:
+        json.dump({v: [run_dir_for(args, v, s) for s in seeds] for v in VARIANTS}, f, indent=2)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

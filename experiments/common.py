@@ -1,0 +1,383 @@
+"""Shared pieces of the reproduction scripts (main.py, ablations.py, figures.py).
+
+* the paper's reference numbers (Table 1, Table 2),
+* run folders, summaries and mean ± std aggregation over seeds,
+* markdown / JSON table writing,
+* a small subprocess pool with dependencies and skip-if-done (``run_jobs``),
+* HACO / SAC-RS / BC command builders and the ``--tiny`` flag sets used by the smoke tests,
+* the expert reference row and curve aggregation (mean ± std band on a common step grid).
+
+Standard deviations are population std (``ddof=0``) over seeds; ``n`` is reported beside them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+import warnings
+from typing import Callable, Iterable, Optional, Sequence
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PY = sys.executable
+DEFAULT_DEMOS = os.path.join("runs", "demos", "expert_36k.npz")
+
+# ------------------------------------------------------------------------------ paper numbers
+# Table 1 (mean, std); None = "-" in the paper. Training data usage in env steps.
+PAPER_TABLE1 = {
+    "Expert": {"train_violations": None, "env_steps": None, "takeover_steps": None,
+               "test_return": (358.19, 86.00), "test_cost": (0.16, 0.61), "test_success": (0.98, None)},
+    "SAC-RS": {"train_violations": (2760.0, 950.0), "env_steps": (1_000_000, None), "takeover_steps": None,
+               "test_return": (386.77, 35.1), "test_cost": (0.73, 1.18), "test_success": (0.82, 0.18)},
+    "BC": {"train_violations": None, "env_steps": (36_000, None), "takeover_steps": None,
+           "test_return": (101.63, 16.06), "test_cost": (1.00, 0.45), "test_success": (0.01, 0.03)},
+    "HACO": {"train_violations": (30.14, 11.36), "env_steps": (30_000, None), "takeover_steps": (8316, 497.90),
+             "test_return": (349.25, 11.45), "test_cost": (0.79, 0.31), "test_success": (0.83, 0.04)},
+}
+# Table 2 (single numbers except the HACO row).
+PAPER_TABLE2 = {
+    "rare-long": {"test_return": (220.03, None), "test_cost": (0.867, None), "test_success": (0.397, None)},
+    "constant-cost": {"test_return": (23.23, None), "test_cost": (0.42, None), "test_success": (0.00, None)},
+    "no-int-q": {"test_return": (84.77, None), "test_cost": (1.07, None), "test_success": (0.00, None)},
+    "haco": PAPER_TABLE1["HACO"],
+}
+
+# (key, header, dotted path into summary.json, format)
+TABLE1_COLUMNS = (
+    ("train_violations", "Total training safety violations", "total_safety_violations", ".2f"),
+    ("env_steps", "Training data usage (env steps)", "env_steps", ",.0f"),
+    ("takeover_steps", "Human takeover steps", "takeover_steps", ",.0f"),
+    ("test_return", "Test return", "test.mean_return", ".2f"),
+    ("test_cost", "Test safety violation", "test.mean_cost", ".2f"),
+    ("test_success", "Test success rate", "test.success_rate", ".2f"),
+)
+TABLE2_COLUMNS = tuple(c for c in TABLE1_COLUMNS if c[0] in ("test_return", "test_cost", "test_success"))
+
+
+# ------------------------------------------------------------------------------ summaries
+def read_json(path: str) -> Optional[dict]:
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def load_summary(run_dir: str) -> Optional[dict]:
+    """``summary.json`` of a finished (not interrupted) run, else None."""
+    s = read_json(os.path.join(run_dir, "summary.json"))
+    return None if s is None or s.get("interrupted") else s
+
+
+def get_path(d: Optional[dict], dotted: str):
+    for part in dotted.split("."):
+        if not isinstance(d, dict) or part not in d:
+            return None
+        d = d[part]
+    return d
+
+
+def sac_report_view(summary: dict, step: Optional[int]) -> Optional[dict]:
+    """A SAC-RS summary seen at report step ``step`` (None: the end of training)."""
+    if step is None:
+        return summary
+    rep = (summary.get("reports") or {}).get(str(step))
+    if rep is None:
+        return None
+    return {**rep, "takeover_steps": 0, "env_steps": rep["env_steps"]}
+
+
+def mean_std(values: Iterable) -> dict:
+    """``{"mean", "std", "n", "values"}`` over the non-None values (population std)."""
+    vals = [float(v) for v in values if v is not None]
+    if not vals:
+        return {"mean": None, "std": None, "n": 0, "values": []}
+    arr = np.asarray(vals)
+    return {"mean": float(arr.mean()), "std": float(arr.std()), "n": len(vals), "values": vals}
+
+
+def aggregate(summaries: Sequence[dict], columns=TABLE1_COLUMNS) -> dict:
+    """Per column mean ± std over a list of summaries."""
+    return {key: mean_std(get_path(s, path) for s in summaries) for key, _, path, _ in columns}
+
+
+def format_cell(stat, fmt: str) -> str:
+    """``mean ± std`` (``-`` when missing). ``stat`` is a mean_std dict or a (mean, std) pair."""
+    if stat is None:
+        return "-"
+    if isinstance(stat, dict):
+        mean, std, n = stat["mean"], stat["std"], stat["n"]
+    else:
+        (mean, std), n = stat, 0
+    if mean is None:
+        return "-"
+    text = format(mean, fmt)
+    if std is not None and (n != 1):
+        text += f" ± {format(std, fmt)}"
+    return text
+
+
+@dataclasses.dataclass
+class Row:
+    method: str
+    source: str  # "ours" or "paper"
+    stats: dict  # key -> mean_std dict (ours) or (mean, std) / None (paper)
+    n: int = 0
+    note: str = ""
+
+
+def markdown_table(rows: Sequence[Row], columns=TABLE1_COLUMNS, title: str = "") -> str:
+    headers = ["Method", "Source", "Seeds"] + [c[1] for c in columns]
+    lines = [f"## {title}", ""] if title else []
+    lines += ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for r in rows:
+        cells = [r.method + (f" ({r.note})" if r.note else ""), r.source, str(r.n) if r.source == "ours" else "-"]
+        cells += [format_cell(r.stats.get(key), fmt) for key, _, _, fmt in columns]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_table(out_dir: str, rows: Sequence[Row], columns, title: str, footer: str = "") -> str:
+    """Write ``table.md`` and ``table.json`` into ``out_dir``; returns the markdown."""
+    os.makedirs(out_dir, exist_ok=True)
+    md = markdown_table(rows, columns, title)
+    if footer:
+        md += "\n" + footer.rstrip() + "\n"
+    with open(os.path.join(out_dir, "table.md"), "w") as f:
+        f.write(md)
+    payload = {"title": title, "columns": [{"key": k, "header": h, "summary_path": p} for k, h, p, _ in columns],
+               "rows": [{"method": r.method, "source": r.source, "n": r.n, "note": r.note,
+                         "stats": {k: (v if isinstance(v, dict) or v is None else {"mean": v[0], "std": v[1]})
+                                   for k, v in r.stats.items()}} for r in rows]}
+    with open(os.path.join(out_dir, "table.json"), "w") as f:
+        json.dump(payload, f, indent=2)
+    return md
+
+
+def paper_row(method: str, table: dict, label: Optional[str] = None) -> Row:
+    return Row(label or method, "paper", dict(table[method]))
+
+
+# ------------------------------------------------------------------------------ jobs
+@dataclasses.dataclass
+class Job:
+    """One subprocess; skipped when ``done_path`` exists. ``after``: names of jobs to wait for."""
+
+    name: str
+    cmd: list
+    done_path: str
+    log_path: str
+    after: tuple = ()
+
+    def done(self) -> bool:
+        return os.path.exists(self.done_path)
+
+
+def run_jobs(jobs: Sequence[Job], parallel: int = 1, poll_s: float = 0.5,
+             echo: Callable[[str], None] = print) -> dict:
+    """Run the not-yet-done jobs, at most ``parallel`` at once, respecting ``after``.
+
+    Returns ``{name: "skipped" | "ok" | "failed (rc N)" | "blocked"}``. Each job's stdout and
+    stderr go to its ``log_path``.
+    """
+    status = {j.name: "skipped" for j in jobs if j.done()}
+    pending = [j for j in jobs if j.name not in status]
+    running: dict[str, tuple] = {}
+    env = {**os.environ, "SDL_VIDEODRIVER": os.environ.get("SDL_VIDEODRIVER", "offscreen"),
+           "SDL_AUDIODRIVER": os.environ.get("SDL_AUDIODRIVER", "dummy")}
+    while pending or running:
+        for name, (proc, job, log, start) in list(running.items()):
+            rc = proc.poll()
+            if rc is None:
+                continue
+            log.close()
+            ok = rc == 0 and job.done()
+            status[name] = "ok" if ok else f"failed (rc {rc}, see {job.log_path})"
+            echo(f"[{time.strftime('%H:%M:%S')}] {name}: {status[name]} in {time.time() - start:.0f}s")
+            del running[name]
+        for job in list(pending):
+            if len(running) >= max(1, parallel):
+                break
+            dep = [status.get(a) for a in job.after]
+            if any(d is not None and d not in ("ok", "skipped") for d in dep):
+                status[job.name] = "blocked"
+                pending.remove(job)
+                continue
+            if any(d is None for d in dep):
+                continue
+            os.makedirs(os.path.dirname(os.path.abspath(job.log_path)), exist_ok=True)
+            log = open(job.log_path, "a")
+            log.write(f"$ {shlex.join(job.cmd)}\n")
+            log.flush()
+            proc = subprocess.Popen(job.cmd, stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+            running[job.name] = (proc, job, log, time.time())
+            pending.remove(job)
+            echo(f"[{time.strftime('%H:%M:%S')}] started {job.name}: {shlex.join(job.cmd)}")
+        if pending and not running and all(any(status.get(a) is None for a in j.after) for j in pending):
+            for j in pending:  # unsatisfiable dependencies (a typo): never hang
+                status[j.name] = "blocked"
+            pending = []
+        time.sleep(poll_s if running else 0)
+    return status
+
+
+# ------------------------------------------------------------------------------ commands
+TINY_HACO = ["--haco.hidden_sizes", "16,16", "--haco.batch_size", "16", "--haco.learning_starts", "50",
+             "--run.eval_every", "100", "--run.eval_episodes", "1", "--run.final_eval_episodes", "2",
+             "--run.checkpoint_every", "0", "--run.tensorboard", "false", "--run.progress", "false"]
+TINY_SAC = ["--sac.hidden_sizes", "16,16", "--sac.batch_size", "16", "--sac.learning_starts", "50",
+            "--run.eval_every", "100", "--run.eval_episodes", "1", "--run.final_eval_episodes", "2",
+            "--run.checkpoint_every", "0", "--run.progress", "false"]
+TINY_BC = ["--hidden-sizes", "16,16", "--eval-episodes", "2", "--no-progress"]
+
+
+def haco_run_dir(root: str, variant: str, seed: int) -> str:
+    return os.path.join(root, "runs", f"{variant}-s{seed}")
+
+
+def haco_job(root: str, variant: str, seed: int, steps: int, flags: Sequence[str] = (),
+             final_eval_episodes: Optional[int] = None) -> Job:
+    """``haco train`` for one seed (``--resume`` when an interrupted run is there)."""
+    run_dir = haco_run_dir(root, variant, seed)
+    eval_flags = [] if final_eval_episodes is None else ["--run.final_eval_episodes", str(final_eval_episodes)]
+    if os.path.exists(os.path.join(run_dir, "metrics.csv")) and not os.path.exists(os.path.join(run_dir, "summary.json")):
+        cmd = [PY, "-m", "haco_jax.cli", "train", "--resume", os.path.abspath(run_dir)]
+    else:
+        cmd = [PY, "-m", "haco_jax.cli", "train", "--run.name", f"{variant}-s{seed}",
+               "--run.run_root", os.path.abspath(os.path.join(root, "runs")), "--run.seed", str(seed),
+               "--run.total_steps", str(steps), *eval_flags, *flags]
+    return Job(f"{variant}-s{seed}", cmd, os.path.join(run_dir, "summary.json"), os.path.join(run_dir + ".log"))
+
+
+def sac_job(root: str, seed: int, steps: int, report_at: Sequence[int], flags: Sequence[str] = (),
+            final_eval_episodes: Optional[int] = None) -> Job:
+    run_dir = os.path.join(root, "runs", f"sac-s{seed}")
+    eval_flags = [] if final_eval_episodes is None else ["--run.final_eval_episodes", str(final_eval_episodes)]
+    cmd = [PY, "-m", "haco_jax.baselines.sac_loop", "--run.name", f"sac-s{seed}",
+           "--run.run_root", os.path.abspath(os.path.join(root, "runs")), "--run.seed", str(seed),
+           "--run.total_steps", str(steps), "--report-at", ",".join(str(s) for s in report_at),
+           *eval_flags, *flags]
+    return Job(f"sac-s{seed}", cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log")
+
+
+def demos_job(path: str, steps: int, log_dir: str) -> Job:
+    cmd = [PY, os.path.join(REPO, "experiments", "collect_demos.py"), "--steps", str(steps),
+           "--out", os.path.abspath(path), "--no-progress"]
+    return Job("demos", cmd, path, os.path.join(log_dir, "demos.log"))
+
+
+def bc_job(root: str, seed: int, demos: str, steps: int, flags: Sequence[str] = (),
+           eval_episodes: Optional[int] = None, after: tuple = ()) -> Job:
+    run_dir = os.path.join(root, "runs", f"bc-s{seed}")
+    eval_flags = [] if eval_episodes is None else ["--eval-episodes", str(eval_episodes)]
+    cmd = [PY, "-m", "haco_jax.baselines.bc", "--demos", os.path.abspath(demos), "--out",
+           os.path.abspath(run_dir), "--seed", str(seed), "--steps", str(steps), *eval_flags, *flags]
+    return Job(f"bc-s{seed}", cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log", after)
+
+
+def split_flags(text: Optional[str]) -> list:
+    return shlex.split(text) if text else []
+
+
+def write_commands(path: str, intro: str, commands: Sequence[Sequence[str]]) -> None:
+    with open(path, "w") as f:
+        f.write(intro.rstrip() + "\n\n```bash\n")
+        for cmd in commands:
+            f.write(shlex.join([os.path.relpath(c, REPO) if isinstance(c, str) and c.startswith(REPO + os.sep)
+                                else c for c in cmd]) + "\n")
+        f.write("```\n")
+
+
+def commands_intro(script: str, argv: Optional[Sequence[str]]) -> str:
+    args = list(argv if argv is not None else sys.argv[1:])
+    return ("# Commands\n\nProduced by (from the repository root, with `SDL_VIDEODRIVER=offscreen "
+            "JAX_PLATFORMS=cpu`):\n\n```bash\n" + shlex.join(["python", script, *args])
+            + "\n```\n\nwhich runs these (each skipped when its output already exists; the expert row "
+            "runs in-process):")
+
+
+def seeds_from_args(count: int, start: int = 0) -> list:
+    if count < 1:
+        raise SystemExit("--seeds must be >= 1")
+    return list(range(start, start + count))
+
+
+# ------------------------------------------------------------------------------ expert row
+def run_expert(out_dir: str, episodes: int = 50) -> dict:
+    """The rule-based expert on test scenes (the same seeds ``evaluate`` uses); writes
+    ``<out_dir>/summary.json``."""
+    from haco_jax.envs import EnvConfig, make_env
+    from haco_jax.evaluate import summarize
+    from haco_jax.human.expert import ExpertDriver
+
+    env = make_env(EnvConfig(split="test"))
+    expert = ExpertDriver()
+    records = []
+    start = time.perf_counter()
+    for k in range(episodes):
+        obs, info = env.reset(seed=k)
+        expert.reset(env)
+        ret = cost = 0.0
+        length, done = 0, False
+        while not done:
+            obs, r, term, trunc, info = env.step(expert.act(env))
+            ret += float(r)
+            cost += float(info.get("cost", 0.0))
+            length += 1
+            done = term or trunc
+        records.append({"success": bool(info.get("arrived")), "cost": cost, "return": ret,
+                        "route_completion": float(info.get("route_completion", 0.0)),
+                        "crashed": bool(info.get("crashed")), "out_of_road": bool(info.get("out_of_road")),
+                        "mean_speed": 0.0, "length": length})
+    env.close()
+    result = summarize(records)
+    summary = {"method": "expert", "interrupted": False, "env_steps": None, "takeover_steps": None,
+               "total_safety_violations": None,
+               "test": {k: result[k] for k in ("success_rate", "mean_cost", "mean_return", "route_completion")},
+               "episodes": episodes, "wall_s": time.perf_counter() - start}
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    return summary
+
+
+# ------------------------------------------------------------------------------ curves
+def band(curves: Sequence[tuple], grid: Optional[np.ndarray] = None, points: int = 200):
+    """Mean and std over seeds of curves ``[(x, y), ...]`` interpolated onto a common grid
+    (each curve only inside its own x range). Returns ``(grid, mean, std, count)``."""
+    curves = [(np.asarray(x, float), np.asarray(y, float)) for x, y in curves if len(x)]
+    if not curves:
+        return np.array([]), np.array([]), np.array([]), np.array([])
+    if grid is None:
+        lo = min(x.min() for x, _ in curves)
+        hi = max(x.max() for x, _ in curves)
+        grid = np.linspace(lo, hi, points)
+    stack = np.full((len(curves), len(grid)), np.nan)
+    for i, (x, y) in enumerate(curves):
+        order = np.argsort(x, kind="stable")
+        x, y = x[order], y[order]
+        inside = (grid >= x[0]) & (grid <= x[-1])
+        stack[i, inside] = np.interp(grid[inside], x, y)
+    count = np.sum(~np.isnan(stack), axis=0)
+    with warnings.catch_warnings():  # all-nan columns (no seed reaches that step)
+        warnings.simplefilter("ignore", category=RuntimeWarning)
+        mean = np.nanmean(stack, axis=0)
+        std = np.nanstd(stack, axis=0)
+    return grid, mean, std, count
+
+
+def seed_dirs(root: str, prefix: str) -> list:
+    """Run folders ``<root>/runs/<prefix>-s<k>`` that exist, sorted by seed."""
+    runs = os.path.join(root, "runs")
+    if not os.path.isdir(runs):
+        return []
+    out = []
+    for name in os.listdir(runs):
+        if name.startswith(prefix + "-s") and name[len(prefix) + 2:].isdigit() and os.path.isdir(os.path.join(runs, name)):
+            out.append((int(name[len(prefix) + 2:]), os.path.join(runs, name)))
+    return [d for _, d in sorted(out)]

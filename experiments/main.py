@@ -1,0 +1,135 @@
+"""Reproduce the paper's main table (Table 1) with the simulated human.
+
+    SDL_VIDEODRIVER=offscreen JAX_PLATFORMS=cpu python experiments/main.py \
+        [--seeds 3] [--steps 30000] [--sac-steps 200000] [--only haco,sac,bc,expert] \
+        [--parallel 1] [--out results/main] [--tiny] [--extra "--haco.batch_size 256"]
+
+Rows (mean ± std over seeds, population std):
+
+* **Expert**: the rule-based expert driving the 50 test scenes (``<out>/runs/expert``).
+* **SAC-RS**: ``haco_jax.baselines.sac_loop`` per seed, ``--sac-steps`` env steps; reported at
+  ``--steps`` (30K, HACO's budget) and at the end (the issue asks for both).
+* **BC**: expert demos (``experiments/collect_demos.py``, ``--demo-steps`` 36K, collected once
+  to ``--demos``), ``haco_jax.baselines.bc`` per seed, evaluated on the 50 test scenes.
+* **HACO**: ``haco train`` per seed with the paper's defaults, ``--steps`` env steps, final eval
+  on all 50 test scenes.
+
+The paper's numbers are printed under ours. Every run goes to ``<out>/runs/<name>/`` and is
+skipped when its ``summary.json`` exists (interrupted HACO runs are resumed), so the script can
+be rerun or run piecemeal (``--only``). ``--table-only`` just rebuilds the table. Writes
+``<out>/table.md``, ``<out>/table.json`` and ``<out>/commands.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common  # noqa: E402
+
+METHODS = ("expert", "sac", "bc", "haco")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=3, help="number of seeds (seed-start .. seed-start+N-1)")
+    p.add_argument("--seed-start", type=int, default=0)
+    p.add_argument("--steps", type=int, default=30_000, help="HACO env steps (and SAC-RS report step)")
+    p.add_argument("--sac-steps", type=int, default=200_000)
+    p.add_argument("--bc-steps", type=int, default=200_000, help="BC gradient steps (paper: 200K)")
+    p.add_argument("--demo-steps", type=int, default=36_000)
+    p.add_argument("--demos", default=common.DEFAULT_DEMOS, help="expert demo buffer (.npz); collected if missing")
+    p.add_argument("--eval-episodes", type=int, default=50, help="final test scenes per run")
+    p.add_argument("--only", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}")
+    p.add_argument("--parallel", type=int, default=1, help="runs at once (subprocesses)")
+    p.add_argument("--out", default="results/main")
+    p.add_argument("--extra", default="", help="extra flags for every `haco train` (one quoted string)")
+    p.add_argument("--sac-extra", default="", help="extra flags for every SAC-RS run")
+    p.add_argument("--bc-extra", default="", help="extra flags for every BC run")
+    p.add_argument("--tiny", action="store_true", help="tiny nets and evals (smoke tests only)")
+    p.add_argument("--table-only", action="store_true", help="do not run anything; rebuild the table")
+    args = p.parse_args(argv)
+    only = [m.strip() for m in args.only.split(",") if m.strip()]
+    bad = sorted(set(only) - set(METHODS))
+    if bad:
+        p.error(f"--only: unknown methods {bad}; choose from {METHODS}")
+    args.only = only
+    return args
+
+
+def build_jobs(args, seeds) -> list:
+    haco_flags = (common.TINY_HACO if args.tiny else []) + common.split_flags(args.extra)
+    sac_flags = (common.TINY_SAC if args.tiny else []) + common.split_flags(args.sac_extra)
+    bc_flags = (common.TINY_BC if args.tiny else []) + common.split_flags(args.bc_extra)
+    eval_episodes = None if args.tiny else args.eval_episodes
+    jobs = []
+    if "haco" in args.only:
+        jobs += [common.haco_job(args.out, "haco", s, args.steps, haco_flags, eval_episodes) for s in seeds]
+    if "sac" in args.only:
+        jobs += [common.sac_job(args.out, s, args.sac_steps, [args.steps], sac_flags, eval_episodes) for s in seeds]
+    if "bc" in args.only:
+        demos = common.demos_job(args.demos, args.demo_steps, os.path.join(args.out, "runs"))
+        jobs.append(demos)
+        jobs += [common.bc_job(args.out, s, args.demos, args.bc_steps, bc_flags, eval_episodes, after=("demos",))
+                 for s in seeds]
+    return jobs
+
+
+def summaries(out: str, prefix: str, seeds) -> list:
+    found = [common.load_summary(common.haco_run_dir(out, prefix, s)) for s in seeds]
+    return [s for s in found if s is not None]
+
+
+def build_rows(args, seeds) -> list:
+    rows = []
+    expert = common.load_summary(os.path.join(args.out, "runs", "expert"))
+    rows.append(common.Row("Expert", "ours", common.aggregate([expert] if expert else []), int(bool(expert)),
+                           "rule-based, simulated human"))
+    rows.append(common.paper_row("Expert", common.PAPER_TABLE1, "Human expert"))
+    sac = summaries(args.out, "sac", seeds)
+    at = [v for v in (common.sac_report_view(s, args.steps) for s in sac) if v is not None]
+    rows.append(common.Row("SAC-RS", "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
+    rows.append(common.Row("SAC-RS", "ours", common.aggregate(sac), len(sac), "end of training"))
+    rows.append(common.paper_row("SAC-RS", common.PAPER_TABLE1))
+    bc = summaries(args.out, "bc", seeds)
+    rows.append(common.Row("BC", "ours", common.aggregate(bc), len(bc)))
+    rows.append(common.paper_row("BC", common.PAPER_TABLE1))
+    haco = summaries(args.out, "haco", seeds)
+    rows.append(common.Row("HACO", "ours", common.aggregate(haco), len(haco)))
+    rows.append(common.paper_row("HACO", common.PAPER_TABLE1))
+    return rows
+
+
+FOOTER = """\
+Training data usage: env steps of the run (BC: demonstration transitions). Human takeover
+steps: env steps in which the (simulated) human overrode the agent. Test columns: the
+deterministic policy alone on the 50 test scenes (return, episode safety cost, success).
+Mean ± population std over seeds. Paper SAC-RS was trained for 1M steps."""
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    seeds = common.seeds_from_args(args.seeds, args.seed_start)
+    os.makedirs(os.path.join(args.out, "runs"), exist_ok=True)
+    jobs = build_jobs(args, seeds)
+    common.write_commands(os.path.join(args.out, "commands.md"),
+                          common.commands_intro("experiments/main.py", argv), [j.cmd for j in jobs])
+    if not args.table_only:
+        if "expert" in args.only and common.load_summary(os.path.join(args.out, "runs", "expert")) is None:
+            s = common.run_expert(os.path.join(args.out, "runs", "expert"), 2 if args.tiny else args.eval_episodes)
+            print(f"expert: success {s['test']['success_rate']:.2f}, cost {s['test']['mean_cost']:.2f}")
+        status = common.run_jobs(jobs, args.parallel)
+        failed = {k: v for k, v in status.items() if v not in ("ok", "skipped")}
+        if failed:
+            print(f"some runs did not finish: {failed}", file=sys.stderr)
+    md = common.write_table(args.out, build_rows(args, seeds), common.TABLE1_COLUMNS,
+                            "Table 1: SafeDriving, simulated human", FOOTER)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

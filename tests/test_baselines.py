@@ -1,0 +1,100 @@
+"""BC on a synthetic dataset; the SAC-RS driver on SafeDriving at tiny scale."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from haco_jax.baselines.bc import BCConfig, bc_loss, create, train_bc
+from haco_jax.evaluate import haco_policy
+
+
+def _synthetic(n=2000, obs_dim=8, seed=0):
+    rng = np.random.default_rng(seed)
+    w = rng.normal(size=(obs_dim, 2)) / 2
+    obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
+    return obs, np.tanh(obs @ w).astype(np.float32), w
+
+
+@pytest.mark.parametrize("loss", ["mle", "mse"])
+def test_bc_loss_decreases_and_imitates(loss):
+    obs, action, w = _synthetic()
+    history = []
+    config = BCConfig(hidden_sizes=(32, 32), lr=1e-3, loss=loss, scan_block=500)
+    state = train_bc({"obs": obs, "action": action}, config, steps=1500, seed=0, history=history)
+    assert history[-1]["bc/loss"] < history[0]["bc/loss"] - 0.05
+    test_obs = np.random.default_rng(1).normal(size=(200, obs.shape[1])).astype(np.float32)
+    pred = haco_policy(state)(test_obs)
+    assert pred.shape == (200, 2)
+    mse = float(np.mean((pred - np.tanh(test_obs @ w)) ** 2))
+    assert mse < 0.01, mse
+    assert int(state.step) == 1500
+
+
+def test_bc_deterministic_and_buffer_input(tmp_path):
+    from haco_jax.buffer import ReplayBuffer
+
+    obs, action, _ = _synthetic(n=64)
+    buf = ReplayBuffer(64, obs.shape[1], 2)
+    zeros = np.zeros(64, np.float32)
+    buf.add_batch({"obs": obs, "agent_action": action, "behavior_action": action, "human_action": action,
+                   "takeover": zeros + 1, "intervention_cost": zeros, "next_obs": obs, "terminated": zeros,
+                   "truncated": zeros, "reward": zeros, "env_cost": zeros})
+    path = str(tmp_path / "demos.npz")
+    buf.save(path)
+    config = BCConfig(hidden_sizes=(8,), scan_block=50)
+    a = train_bc(path, config, steps=100, seed=3)
+    b = train_bc(buf, config, steps=100, seed=3)
+    pa, pb = haco_policy(a)(obs[:4]), haco_policy(b)(obs[:4])
+    np.testing.assert_array_equal(pa, pb)
+
+
+def test_bc_mle_loss_handles_saturated_targets():
+    import jax.numpy as jnp
+
+    from haco_jax.baselines.bc import _actor
+
+    config = BCConfig(hidden_sizes=(8,))
+    state = create(config, 4, 2, 0)
+    obs = jnp.zeros((3, 4))
+    action = jnp.array([[1.0, -1.0], [0.0, 0.5], [-1.0, 1.0]])
+    loss, metrics = bc_loss(state.actor.params, _actor(config, 2), obs, action, "mle")
+    assert np.isfinite(float(loss)) and np.isfinite(float(metrics["bc/mse"]))
+
+
+def test_bc_config_validation():
+    with pytest.raises(ValueError):
+        BCConfig(loss="l1")
+    with pytest.raises(ValueError):
+        BCConfig(lr=0.0)
+
+
+def test_sac_driver_tiny_run(tmp_path):
+    from haco_jax.baselines.sac_loop import METRIC_COLUMNS, SACTrainer
+    from haco_jax.config import RunConfig, SACConfig
+    from haco_jax.plotting import read_metrics
+
+    run = RunConfig(name="sac-tiny", run_root=str(tmp_path), seed=0, total_steps=250, eval_every=125,
+                    eval_episodes=1, final_eval_episodes=2, checkpoint_every=0, progress=False)
+    trainer = SACTrainer(SACConfig(hidden_sizes=(16, 16), batch_size=16, learning_starts=50), run=run,
+                         report_at=(150,))
+    try:
+        summary = trainer.run_loop()
+    finally:
+        trainer.close()
+    run_dir = tmp_path / "sac-tiny"
+    for name in ("config.json", "metrics.csv", "eval.json", "summary.json"):
+        assert (run_dir / name).exists(), name
+    assert summary["env_steps"] == 250 and summary["updates"] == 201
+    assert set(summary["test"]) == {"success_rate", "mean_cost", "mean_return", "route_completion"}
+    rep = summary["reports"]["150"]
+    assert rep["env_steps"] == 150 and rep["total_safety_violations"] <= summary["total_safety_violations"]
+    ev = json.loads((run_dir / "eval.json").read_text())
+    assert [h["env_steps"] for h in ev["history"]] == [125, 250] and ev["final"]["episodes"] == 2
+    m = read_metrics(str(run_dir))
+    assert len(m["env_steps"]) >= 1 and set(METRIC_COLUMNS) <= set(m)
+    assert np.all(np.diff(m["total_safety_violations"]) >= 0)
+    assert os.path.isdir(run_dir / "checkpoints")
+    with pytest.raises(FileExistsError):
+        SACTrainer(SACConfig(hidden_sizes=(16, 16)), run=run)

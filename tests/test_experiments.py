@@ -1,0 +1,140 @@
+"""experiments/common.py aggregation and job pool; main.py / ablations.py / figures.py smoke."""
+
+import csv
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
+
+import common  # noqa: E402
+
+
+def _fake_summary(violations, steps, takeover, ret, cost, success):
+    return {"interrupted": False, "env_steps": steps, "takeover_steps": takeover,
+            "total_safety_violations": violations,
+            "test": {"mean_return": ret, "mean_cost": cost, "success_rate": success, "route_completion": 1.0}}
+
+
+def test_aggregate_mean_std():
+    summaries = [_fake_summary(10, 30000, 8000, 300.0, 1.0, 0.8),
+                 _fake_summary(20, 30000, 9000, 340.0, 0.5, 0.9),
+                 _fake_summary(30, 30000, 7000, 380.0, 0.0, 1.0)]
+    agg = common.aggregate(summaries)
+    assert agg["train_violations"]["mean"] == pytest.approx(20.0)
+    assert agg["train_violations"]["std"] == pytest.approx(np.std([10, 20, 30]))
+    assert agg["test_return"]["mean"] == pytest.approx(340.0)
+    assert agg["test_success"]["std"] == pytest.approx(np.std([0.8, 0.9, 1.0]))
+    assert agg["takeover_steps"]["n"] == 3 and agg["env_steps"]["std"] == 0.0
+    assert common.format_cell(agg["test_return"], ".2f") == f"340.00 ± {np.std([300, 340, 380]):.2f}"
+    # missing values are skipped; an empty column prints "-"
+    agg = common.aggregate([{**summaries[0], "takeover_steps": None}])
+    assert agg["takeover_steps"]["n"] == 0 and common.format_cell(agg["takeover_steps"], ".0f") == "-"
+    assert common.format_cell(agg["test_return"], ".2f") == "300.00"  # one seed: no ± part
+
+
+def test_sac_report_view_and_table(tmp_path):
+    s = {**_fake_summary(2000, 200000, 0, 380.0, 0.5, 0.8),
+         "reports": {"30000": {"env_steps": 30000, "total_safety_violations": 900.0,
+                               "test": {"mean_return": 100.0, "mean_cost": 2.0, "success_rate": 0.1}}}}
+    view = common.sac_report_view(s, 30000)
+    assert view["env_steps"] == 30000 and view["total_safety_violations"] == 900.0
+    assert common.sac_report_view(s, 12345) is None and common.sac_report_view(s, None) is s
+    rows = [common.Row("SAC-RS", "ours", common.aggregate([view]), 1, "at 30,000 steps"),
+            common.paper_row("HACO", common.PAPER_TABLE1)]
+    md = common.write_table(str(tmp_path), rows, common.TABLE1_COLUMNS, "T")
+    assert "| SAC-RS (at 30,000 steps) | ours | 1 | 900.00 | 30,000 | 0 | 100.00 | 2.00 | 0.10 |" in md
+    assert "30.14 ± 11.36" in md and "8,316 ± 498" in md and "0.83 ± 0.04" in md
+    payload = json.loads((tmp_path / "table.json").read_text())
+    assert payload["rows"][1]["stats"]["test_success"] == {"mean": 0.83, "std": 0.04}
+
+
+def test_band_interpolates_and_ignores_out_of_range():
+    grid, mean, std, count = common.band([([0, 10], [0, 10]), ([0, 5], [2, 2])], grid=np.array([0, 5, 10]))
+    np.testing.assert_allclose(mean, [1.0, 3.5, 10.0])
+    np.testing.assert_allclose(std, [1.0, 1.5, 0.0])
+    np.testing.assert_array_equal(count, [2, 2, 1])
+
+
+def test_run_jobs_skip_dependencies_and_failures(tmp_path):
+    py = sys.executable
+    done_a, done_b = tmp_path / "a.done", tmp_path / "b.done"
+    skip = tmp_path / "skip.done"
+    skip.write_text("")
+    jobs = [
+        common.Job("b", [py, "-c", f"import os; assert os.path.exists({str(done_a)!r}); open({str(done_b)!r}, 'w')"],
+                   str(done_b), str(tmp_path / "b.log"), after=("a",)),
+        common.Job("a", [py, "-c", f"open({str(done_a)!r}, 'w')"], str(done_a), str(tmp_path / "a.log")),
+        common.Job("skip", [py, "-c", "raise SystemExit(1)"], str(skip), str(tmp_path / "s.log")),
+        common.Job("bad", [py, "-c", "raise SystemExit(3)"], str(tmp_path / "never"), str(tmp_path / "bad.log")),
+        common.Job("after-bad", [py, "-c", "pass"], str(tmp_path / "never2"), str(tmp_path / "ab.log"), after=("bad",)),
+    ]
+    status = common.run_jobs(jobs, parallel=2, poll_s=0.05, echo=lambda _: None)
+    assert status["a"] == "ok" and status["b"] == "ok" and status["skip"] == "skipped"
+    assert status["bad"].startswith("failed (rc 3") and status["after-bad"] == "blocked"
+
+
+def _write_fake_run(run_dir, steps, success, with_takeover=True):
+    os.makedirs(run_dir, exist_ok=True)
+    cols = ["env_steps", "total_safety_violations", "takeover_rate", "intervention_cost"]
+    with open(os.path.join(run_dir, "metrics.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols if with_takeover else cols[:2])
+        for i, s in enumerate(steps):
+            w.writerow([s, i + 1, 0.5 / (i + 1), 10.0 / (i + 1)][: 4 if with_takeover else 2])
+    hist = [{"env_steps": s, "success_rate": v, "route_completion": v} for s, v in zip(steps, success)]
+    with open(os.path.join(run_dir, "eval.json"), "w") as f:
+        json.dump({"history": hist, "final": None}, f)
+
+
+def test_figures_from_fake_runs(tmp_path):
+    import figures
+
+    root = tmp_path / "main"
+    for seed in range(2):
+        _write_fake_run(str(root / "runs" / f"haco-s{seed}"), [100, 200, 300], [0.1, 0.4 + 0.1 * seed, 0.8])
+        _write_fake_run(str(root / "runs" / f"sac-s{seed}"), [100, 400, 900], [0.0, 0.1, 0.2], with_takeover=False)
+    out = tmp_path / "fig"
+    assert figures.main(["--main", str(root), "--out", str(out)]) == 0
+    for name in ("test_success.png", "train_safety_violations.png", "takeover.png"):
+        assert (out / name).stat().st_size > 10_000, name
+
+
+def test_main_expert_only_and_ablation_table(tmp_path):
+    import ablations
+    import main as main_script
+
+    out = tmp_path / "main"
+    assert main_script.main(["--only", "expert", "--tiny", "--seeds", "1", "--out", str(out)]) == 0
+    md = (out / "table.md").read_text()
+    assert "| Expert (rule-based, simulated human) | ours | 1 | - | - | - |" in md
+    assert (out / "commands.md").exists() and json.loads((out / "table.json").read_text())["rows"]
+    # ablations reuse main's finished HACO runs with the same budget as the baseline row
+    run_dir = out / "runs" / "haco-s0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.json").write_text(json.dumps({"run": {"total_steps": 200}}))
+    (run_dir / "summary.json").write_text(json.dumps(_fake_summary(1, 200, 50, 123.0, 0.5, 0.25)))
+    abl = tmp_path / "abl"
+    assert ablations.main(["--steps", "200", "--seeds", "1", "--only", "haco", "--main-out", str(out),
+                           "--out", str(abl), "--table-only"]) == 0
+    md = (abl / "table.md").read_text()
+    assert "| HACO | ours | 1 | 123.00 | 0.50 | 0.25 |" in md
+    assert "| (a) Human intervenes less frequently | paper | - | 220.03 | 0.87 | 0.40 |" in md
+    assert ablations.build_jobs(ablations.parse_args(["--steps", "200", "--seeds", "1", "--only", "haco",
+                                                      "--main-out", str(out), "--out", str(abl)]), [0]) == []
+
+
+@pytest.mark.slow
+def test_main_haco_tiny_smoke(tmp_path):
+    import main as main_script
+
+    out = tmp_path / "main"
+    assert main_script.main(["--steps", "200", "--seeds", "1", "--only", "haco", "--tiny", "--out", str(out)]) == 0
+    summary = json.loads((out / "runs" / "haco-s0" / "summary.json").read_text())
+    assert summary["env_steps"] == 200 and not summary["interrupted"]
+    md = (out / "table.md").read_text()
+    row = [line for line in md.splitlines() if line.startswith("| HACO | ours")][0]
+    assert "| 1 |" in row and "| 200 |" in row
