@@ -312,30 +312,14 @@ def run_expert(out_dir: str, episodes: int = 50) -> dict:
     """The rule-based expert on test scenes (the same seeds ``evaluate`` uses); writes
     ``<out_dir>/summary.json``."""
     from haco_jax.envs import EnvConfig, make_env
-    from haco_jax.evaluate import summarize
+    from haco_jax.evaluate import evaluate
     from haco_jax.human.expert import ExpertDriver
 
     env = make_env(EnvConfig(split="test"))
     expert = ExpertDriver()
-    records = []
     start = time.perf_counter()
-    for k in range(episodes):
-        obs, info = env.reset(seed=k)
-        expert.reset(env)
-        ret = cost = 0.0
-        length, done = 0, False
-        while not done:
-            obs, r, term, trunc, info = env.step(expert.act(env))
-            ret += float(r)
-            cost += float(info.get("cost", 0.0))
-            length += 1
-            done = term or trunc
-        records.append({"success": bool(info.get("arrived")), "cost": cost, "return": ret,
-                        "route_completion": float(info.get("route_completion", 0.0)),
-                        "crashed": bool(info.get("crashed")), "out_of_road": bool(info.get("out_of_road")),
-                        "mean_speed": 0.0, "length": length})
+    result = evaluate(lambda obs: expert.act(env), env, episodes, on_reset=expert.reset)
     env.close()
-    result = summarize(records)
     summary = {"method": "expert", "interrupted": False, "env_steps": None, "takeover_steps": None,
                "total_safety_violations": None,
                "test": {k: result[k] for k in ("success_rate", "mean_cost", "mean_return", "route_completion")},

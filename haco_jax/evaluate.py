@@ -9,16 +9,20 @@ speed and length, plus the per-episode records.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from typing import Callable, Optional
 
 import numpy as np
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 
-def run_episode(policy_fn: PolicyFn, env, seed: int) -> dict:
-    """One episode with ``policy_fn(obs) -> action``; returns its summary record."""
+def run_episode(policy_fn: PolicyFn, env, seed: int, on_reset: Optional[Callable] = None) -> dict:
+    """One episode with ``policy_fn(obs) -> action``; returns its summary record.
+
+    ``on_reset(env)``, if given, is called after each reset (e.g. ``ExpertDriver.reset``)."""
     obs, info = env.reset(seed=seed)
+    if on_reset is not None:
+        on_reset(env)
     episode_return, episode_cost, length, speeds = 0.0, 0.0, 0, []
     terminated = truncated = False
     while not (terminated or truncated):
@@ -59,12 +63,13 @@ def summarize(records: list[dict]) -> dict:
     }
 
 
-def evaluate(policy_fn: PolicyFn, env, episodes: int, seed_offset: int = 0) -> dict:
+def evaluate(policy_fn: PolicyFn, env, episodes: int, seed_offset: int = 0,
+             on_reset: Optional[Callable] = None) -> dict:
     """Summary metrics over ``episodes`` episodes plus ``"episodes_detail"`` and wall time."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     start = time.perf_counter()
-    records = [run_episode(policy_fn, env, seed_offset + k) for k in range(episodes)]
+    records = [run_episode(policy_fn, env, seed_offset + k, on_reset) for k in range(episodes)]
     summary = summarize(records)
     summary["wall_s"] = time.perf_counter() - start
     summary["episodes_detail"] = records

@@ -49,6 +49,36 @@ def policy_action(
     return jnp.tanh(pre_tanh), log_prob
 
 
+def _proxy_terms(q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma, cql_weight):
+    """Proxy-Q loss from critic outputs: ``q_behavior``/``q_agent`` (M, B) = Q_i(s, a_b)/Q_i(s, a_n),
+    ``q_next`` (B,) = min_j Qtarg_j(s', a'). Returns ``(loss, metrics)``."""
+    not_done = 1.0 - batch["terminated"].astype(jnp.float32)
+    takeover = batch["takeover"].astype(jnp.float32)
+    target = sg(gamma * not_done * (q_next - alpha * next_log_prob))  # (B,), no reward
+    td_loss = jnp.sum(0.5 * jnp.mean((q_behavior - target) ** 2, axis=-1))
+    cql_loss = cql_weight * jnp.sum(jnp.mean(takeover * (q_agent - q_behavior), axis=-1))
+    n_takeover = jnp.maximum(jnp.sum(takeover), 1.0)
+    metrics = {
+        "proxy_q/td_loss": td_loss,
+        "proxy_q/cql_loss": cql_loss,
+        "proxy_q/q_behavior": jnp.mean(q_behavior),
+        "proxy_q/target": jnp.mean(target),
+        "proxy_q/human_minus_agent": jnp.mean(
+            jnp.sum(takeover * (q_behavior - q_agent), axis=-1) / n_takeover
+        ),
+    }
+    return td_loss + cql_loss, metrics
+
+
+def _intervention_terms(qc_agent, qc_next, batch, gamma):
+    """Intervention-Q loss from critic outputs: ``qc_agent`` (M, B) = Qc_i(s, a_n),
+    ``qc_next`` (B,) = agg_j Qctarg_j(s', a'). Returns ``(loss, metrics)``."""
+    not_done = 1.0 - batch["terminated"].astype(jnp.float32)
+    target = sg(batch["intervention_cost"].astype(jnp.float32) + gamma * not_done * qc_next)
+    loss = jnp.sum(0.5 * jnp.mean((qc_agent - target) ** 2, axis=-1))
+    return loss, {"int_q/loss": loss, "int_q/q_agent": jnp.mean(qc_agent), "int_q/target": jnp.mean(target)}
+
+
 def proxy_q_loss(
     q_params: Params,
     q_target_params: Params,
@@ -69,27 +99,10 @@ def proxy_q_loss(
         next_action: ``a' ~ pi(.|s')`` (B, A); next_log_prob: ``log pi(a'|s')`` (B,).
         alpha: entropy temperature (scalar; treated as a constant).
     """
-    not_done = 1.0 - batch["terminated"].astype(jnp.float32)
-    takeover = batch["takeover"].astype(jnp.float32)
     actions = jnp.stack([batch["behavior_action"], batch["agent_action"]])  # (2, B, A)
     q = critic.apply(q_params, batch["obs"], actions)  # (M, 2, B)
-    q_behavior, q_agent = q[:, 0], q[:, 1]
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
-    target = sg(gamma * not_done * (q_next - alpha * next_log_prob))  # (B,)
-    td_loss = jnp.sum(0.5 * jnp.mean((q_behavior - target) ** 2, axis=-1))
-    cql_gap = jnp.mean(takeover * (q_agent - q_behavior), axis=-1)  # (M,)
-    cql_loss = cql_weight * jnp.sum(cql_gap)
-    n_takeover = jnp.maximum(jnp.sum(takeover), 1.0)
-    metrics = {
-        "proxy_q/td_loss": td_loss,
-        "proxy_q/cql_loss": cql_loss,
-        "proxy_q/q_behavior": jnp.mean(q_behavior),
-        "proxy_q/target": jnp.mean(target),
-        "proxy_q/human_minus_agent": jnp.mean(
-            jnp.sum(takeover * (q_behavior - q_agent), axis=-1) / n_takeover
-        ),
-    }
-    return td_loss + cql_loss, metrics
+    return _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight)
 
 
 def intervention_q_loss(
@@ -106,19 +119,9 @@ def intervention_q_loss(
     ``y_c = C + gamma * (1 - d) * agg_j Qctarg_j(s', a')``,
     ``L_C = sum_i 0.5 * mean((Qc_i(s, a_n) - y_c)^2)``.
     """
-    not_done = 1.0 - batch["terminated"].astype(jnp.float32)
     qc = critic.apply(qc_params, batch["obs"], batch["agent_action"])  # (M, B)
-    qc_next = aggregate_members(
-        critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation
-    )
-    target = sg(batch["intervention_cost"].astype(jnp.float32) + gamma * not_done * qc_next)
-    loss = jnp.sum(0.5 * jnp.mean((qc - target) ** 2, axis=-1))
-    metrics = {
-        "int_q/loss": loss,
-        "int_q/q_agent": jnp.mean(qc),
-        "int_q/target": jnp.mean(target),
-    }
-    return loss, metrics
+    qc_next = aggregate_members(critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation)
+    return _intervention_terms(qc, qc_next, batch, gamma)
 
 
 def policy_loss(
@@ -193,40 +196,24 @@ def haco_objective(
     ``int_q``.
     """
     obs = batch["obs"]
-    not_done = 1.0 - batch["terminated"].astype(jnp.float32)
-    takeover = batch["takeover"].astype(jnp.float32)
     action, log_prob = policy_action(actor, params["actor"], obs, noise)
 
     q = critic.apply(
         params["proxy_q"], obs, jnp.stack([batch["behavior_action"], batch["agent_action"], action]), trainable=2
     )  # (M, 3, B)
-    q_behavior, q_agent, q_policy = q[:, 0], q[:, 1], jnp.min(q[:, 2], axis=0)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
-    target = sg(gamma * not_done * (q_next - alpha * next_log_prob))
-    td_loss = jnp.sum(0.5 * jnp.mean((q_behavior - target) ** 2, axis=-1))
-    cql_loss = cql_weight * jnp.sum(jnp.mean(takeover * (q_agent - q_behavior), axis=-1))
-    n_takeover = jnp.maximum(jnp.sum(takeover), 1.0)
+    total, metrics = _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight)
+    q_policy = jnp.min(q[:, 2], axis=0)
     objective = alpha * log_prob - q_policy
-    metrics = {
-        "proxy_q/td_loss": td_loss,
-        "proxy_q/cql_loss": cql_loss,
-        "proxy_q/q_behavior": jnp.mean(q_behavior),
-        "proxy_q/target": jnp.mean(target),
-        "proxy_q/human_minus_agent": jnp.mean(jnp.sum(takeover * (q_behavior - q_agent), axis=-1) / n_takeover),
-        "policy/log_prob": jnp.mean(log_prob),
-        "policy/q": jnp.mean(q_policy),
-    }
-    total = td_loss + cql_loss
+    metrics.update({"policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q_policy)})
     if use_intervention_q:
         qc = critic.apply(params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1)
-        qc_agent, qc_policy = qc[:, 0], aggregate_members(qc[:, 1], aggregation)
         qc_next = aggregate_members(critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation)
-        qc_target = sg(batch["intervention_cost"].astype(jnp.float32) + gamma * not_done * qc_next)
-        qc_loss = jnp.sum(0.5 * jnp.mean((qc_agent - qc_target) ** 2, axis=-1))
+        qc_loss, qc_metrics = _intervention_terms(qc[:, 0], qc_next, batch, gamma)
+        qc_policy = aggregate_members(qc[:, 1], aggregation)
         objective = objective + qc_policy
         total = total + qc_loss
-        metrics.update({"int_q/loss": qc_loss, "int_q/q_agent": jnp.mean(qc_agent),
-                        "int_q/target": jnp.mean(qc_target), "policy/q_int": jnp.mean(qc_policy)})
+        metrics.update({**qc_metrics, "policy/q_int": jnp.mean(qc_policy)})
     pi_loss = jnp.mean(objective)
     alpha_loss, alpha_metrics = temperature_loss(params["temperature"], sg(jnp.mean(log_prob)), target_entropy)
     metrics.update({"policy/loss": pi_loss, **alpha_metrics})
