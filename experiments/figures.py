@@ -6,9 +6,10 @@
 Writes into ``--out``:
 
 * ``test_success.png``: test success rate (no guardian) vs env steps, HACO and SAC-RS (mean ±
-  std band over seeds; ablation variants as dashed lines when ``--ablations`` has runs);
-* ``train_safety_violations.png``: cumulative training safety violations vs env steps (log y),
-  HACO and SAC-RS;
+  std band over seeds; ablation variants as dashed lines when ``--ablations`` has runs); left
+  panel: HACO's budget (``--budget`` steps), right panel: the whole SAC-RS run;
+* ``train_safety_violations.png``: cumulative training safety violations vs env steps
+  (symmetric-log y, so that zero stays on the axis), HACO and SAC-RS, same two panels;
 * ``takeover.png`` (Figure 3B analog): per-episode takeover rate and episodic intervention cost
   of HACO vs env steps (10-episode moving average per seed, then mean ± std over seeds).
 """
@@ -35,30 +36,38 @@ ABLATION_COLORS = {"rare-long": "tab:green", "constant-cost": "tab:purple", "no-
 
 
 def eval_curve(run_dir: str):
-    """(env_steps, success) of a run's periodic evaluations (final one appended)."""
+    """(env_steps, success) of a run's periodic evaluations, the final one (all test scenes)
+    replacing a periodic one at the same step."""
     ev = read_eval(run_dir)
-    points = [(h["env_steps"], h["success_rate"]) for h in ev.get("history") or []]
-    if ev.get("final"):
-        points.append((ev["final"]["env_steps"], ev["final"]["success_rate"]))
+    final = ev.get("final")
+    points = [(h["env_steps"], h["success_rate"]) for h in ev.get("history") or []
+              if not final or h["env_steps"] != final["env_steps"]]
+    if final:
+        points.append((final["env_steps"], final["success_rate"]))
     points.sort()
     return np.array([p[0] for p in points], float), np.array([p[1] for p in points], float)
 
 
-def metric_curve(run_dir: str, column: str, window: int = 1):
+def metric_curve(run_dir: str, column: str, window: int = 1, hold_to_end: bool = False):
+    """(env_steps, value) per training episode from ``metrics.csv``; ``hold_to_end`` extends a
+    cumulative column flat to the run's last env step (``summary.json``), so that seeds whose
+    last episode ended earlier still count at the end of the band."""
     m = read_metrics(run_dir)
     if not m or column not in m:
         return np.array([]), np.array([])
-    y = m[column]
-    return m["env_steps"], smooth(y, window) if window > 1 else y
+    x, y = m["env_steps"], smooth(m[column], window) if window > 1 else m[column]
+    summary = common.load_summary(run_dir)
+    if hold_to_end and summary and summary.get("env_steps", 0) > x[-1]:
+        x, y = np.append(x, summary["env_steps"]), np.append(y, y[-1])
+    return x, y
 
 
-def plot_band(ax, curves, label: str, color: str, linestyle: str = "-", positive: bool = False):
+def plot_band(ax, curves, label: str, color: str, linestyle: str = "-", nonnegative: bool = False):
+    """Mean line and ± std band over seeds; ``nonnegative`` clips the band's lower edge at 0."""
     grid, mean, std, count = common.band(curves)
     if not len(grid):
         return False
-    lo = mean - std
-    if positive:
-        lo = np.maximum(lo, np.nanmin(mean[mean > 0]) / 2 if np.any(mean > 0) else 1e-1)
+    lo = np.maximum(mean - std, 0.0) if nonnegative else mean - std
     n = int(count.max())
     ax.plot(grid, mean, linestyle, color=color, label=f"{label} (n={n})")
     if n > 1:
@@ -70,45 +79,53 @@ def runs_by_method(main_dir: str) -> dict:
     return {"HACO": common.seed_dirs(main_dir, "haco"), "SAC-RS": common.seed_dirs(main_dir, "sac")}
 
 
-def fig_test_success(main_dir: str, ablation_dir, out: str) -> str:
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    for method, dirs in runs_by_method(main_dir).items():
-        plot_band(ax, [eval_curve(d) for d in dirs], method, COLORS[method])
-    if ablation_dir:
-        for variant, color in ABLATION_COLORS.items():
-            plot_band(ax, [eval_curve(d) for d in common.seed_dirs(ablation_dir, variant)],
-                      f"HACO ablation: {variant}", color, "--")
-    ax.set_ylim(-0.03, 1.03)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("test success rate (no guardian)")
-    ax.set_title("Test success vs training steps (mean ± std over seeds)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    path = os.path.join(out, "test_success.png")
+def two_panels(title: str):
+    """A figure with a zoom on HACO's budget (left) and the full range (right)."""
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
+    fig.suptitle(title)
+    return fig, axes
+
+
+def finish_panels(fig, axes, budget: int, ylabel: str, path: str) -> str:
+    axes[0].set_xlim(0, budget * 1.02)
+    axes[0].set_title(f"first {budget:,} steps (HACO's budget)")
+    axes[1].set_title("whole runs")
+    axes[1].axvline(budget, color="gray", linestyle=":", linewidth=1)
+    for ax in axes:
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
 
 
-def fig_violations(main_dir: str, out: str) -> str:
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    drew = False
-    for method, dirs in runs_by_method(main_dir).items():
-        curves = [metric_curve(d, "total_safety_violations") for d in dirs]
-        drew |= plot_band(ax, curves, method, COLORS[method], positive=True)
-    if drew:
-        ax.set_yscale("log", nonpositive="mask")
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("total training safety violations (log scale)")
-    ax.set_title("Cumulative training safety violations")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(loc="best", fontsize=8)
-    path = os.path.join(out, "train_safety_violations.png")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+def fig_test_success(main_dir: str, ablation_dir, out: str, budget: int) -> str:
+    fig, axes = two_panels("Test success rate vs training steps (mean ± std over seeds)")
+    for ax in axes:
+        for method, dirs in runs_by_method(main_dir).items():
+            plot_band(ax, [eval_curve(d) for d in dirs], method, COLORS[method])
+        if ablation_dir:
+            for variant, color in ABLATION_COLORS.items():
+                plot_band(ax, [eval_curve(d) for d in common.seed_dirs(ablation_dir, variant)],
+                          f"HACO ablation: {variant}", color, "--")
+        ax.set_ylim(-0.03, 1.03)
+    return finish_panels(fig, axes, budget, "test success rate (no guardian)",
+                         os.path.join(out, "test_success.png"))
+
+
+def fig_violations(main_dir: str, out: str, budget: int) -> str:
+    fig, axes = two_panels("Cumulative training safety violations (mean ± std over seeds)")
+    for ax in axes:
+        for method, dirs in runs_by_method(main_dir).items():
+            curves = [metric_curve(d, "total_safety_violations", hold_to_end=True) for d in dirs]
+            plot_band(ax, curves, method, COLORS[method], nonnegative=True)
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylim(bottom=0)
+    return finish_panels(fig, axes, budget, "total training safety violations (symlog)",
+                         os.path.join(out, "train_safety_violations.png"))
 
 
 def fig_takeover(main_dir: str, out: str, window: int = 10) -> str:
@@ -139,9 +156,11 @@ def main(argv=None) -> int:
     p.add_argument("--ablations", default=None, help="ablations.py --out folder (optional)")
     p.add_argument("--out", default="results/figures")
     p.add_argument("--window", type=int, default=10, help="episodes in the takeover moving average")
+    p.add_argument("--budget", type=int, default=30_000, help="HACO's env-step budget (zoom panel)")
     args = p.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
-    for path in (fig_test_success(args.main, args.ablations, args.out), fig_violations(args.main, args.out),
+    for path in (fig_test_success(args.main, args.ablations, args.out, args.budget),
+                 fig_violations(args.main, args.out, args.budget),
                  fig_takeover(args.main, args.out, args.window)):
         print(path)
     return 0

@@ -103,6 +103,26 @@ def test_figures_from_fake_runs(tmp_path):
         assert (out / name).stat().st_size > 10_000, name
 
 
+def test_figure_curves_hold_cumulative_counts_and_prefer_the_final_eval(tmp_path):
+    import figures
+
+    run_dir = str(tmp_path / "runs" / "haco-s0")
+    _write_fake_run(run_dir, [100, 200, 300], [0.1, 0.4, 0.5])
+    with open(os.path.join(run_dir, "summary.json"), "w") as f:
+        json.dump(_fake_summary(3, 350, 10, 1.0, 0.0, 0.5), f)
+    x, y = figures.metric_curve(run_dir, "total_safety_violations", hold_to_end=True)
+    assert x.tolist() == [100, 200, 300, 350] and y.tolist() == [1, 2, 3, 3]  # held to the run's end
+    x, _ = figures.metric_curve(run_dir, "total_safety_violations")
+    assert x.tolist() == [100, 200, 300]
+    with open(os.path.join(run_dir, "eval.json")) as f:
+        ev = json.load(f)
+    ev["final"] = {"env_steps": 300, "success_rate": 0.9}
+    with open(os.path.join(run_dir, "eval.json"), "w") as f:
+        json.dump(ev, f)
+    x, y = figures.eval_curve(run_dir)
+    assert x.tolist() == [100, 200, 300] and y.tolist() == [0.1, 0.4, 0.9]  # final replaces step 300
+
+
 def test_main_expert_only_and_ablation_table(tmp_path):
     import ablations
     import main as main_script
