@@ -284,21 +284,40 @@ def split_flags(text: Optional[str]) -> list:
     return shlex.split(text) if text else []
 
 
-def write_commands(path: str, intro: str, commands: Sequence[Sequence[str]]) -> None:
-    with open(path, "w") as f:
-        f.write(intro.rstrip() + "\n\n```bash\n")
-        for cmd in commands:
-            f.write(shlex.join([os.path.relpath(c, REPO) if isinstance(c, str) and c.startswith(REPO + os.sep)
-                                else c for c in cmd]) + "\n")
-        f.write("```\n")
+COMMANDS_HEADER = """# Commands that produced this folder
+
+One entry per invocation of the experiment script (UTC; from the repository root, with
+`SDL_VIDEODRIVER=offscreen JAX_PLATFORMS=cpu`), followed by what it did with each run it
+manages: `ran` (finished here), `skipped` (its output already existed), `failed`/`blocked`.
+New invocations are appended, so the file is the history of the folder.
+"""
 
 
-def commands_intro(script: str, argv: Optional[Sequence[str]]) -> str:
+def _display_cmd(cmd: Sequence[str]) -> str:
+    return shlex.join([os.path.relpath(c, REPO) if isinstance(c, str) and c.startswith(REPO + os.sep)
+                       else c for c in cmd])
+
+
+def log_invocation(path: str, script: str, argv: Optional[Sequence[str]], jobs: Sequence[Job],
+                   status: Optional[dict] = None, notes: Sequence[str] = ()) -> None:
+    """Append one invocation of ``script`` (its arguments, and each job's command with its
+    ``run_jobs`` status; ``status=None`` for ``--table-only``) to the ``commands.md`` at ``path``,
+    creating it with :data:`COMMANDS_HEADER`."""
     args = list(argv if argv is not None else sys.argv[1:])
-    return ("# Commands\n\nProduced by (from the repository root, with `SDL_VIDEODRIVER=offscreen "
-            "JAX_PLATFORMS=cpu`):\n\n```bash\n" + shlex.join(["python", script, *args])
-            + "\n```\n\nwhich runs these (each skipped when its output already exists; the expert row "
-            "runs in-process):")
+    new = not os.path.exists(path)
+    with open(path, "a") as f:
+        if new:
+            f.write(COMMANDS_HEADER)
+        f.write(f"\n## {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC\n\n```bash\n"
+                f"{shlex.join(['python', script, *args])}\n```\n\n")
+        for note in notes:
+            f.write(f"- {note}\n")
+        if status is None:
+            f.write("- table only: no runs started\n")
+        for job in jobs if status is not None else ():
+            state = status.get(job.name, "not started")
+            state = "ran" if state == "ok" else state
+            f.write(f"- {state}: `{_display_cmd(job.cmd)}`\n")
 
 
 def seeds_from_args(count: int, start: int = 0) -> list:

@@ -75,6 +75,10 @@ def test_run_jobs_skip_dependencies_and_failures(tmp_path):
     status = common.run_jobs(jobs, parallel=2, poll_s=0.05, echo=lambda _: None)
     assert status["a"] == "ok" and status["b"] == "ok" and status["skip"] == "skipped"
     assert status["bad"].startswith("failed (rc 3") and status["after-bad"] == "blocked"
+    common.log_invocation(str(tmp_path / "commands.md"), "experiments/x.py", ["--seeds", "2"], jobs, status)
+    log = (tmp_path / "commands.md").read_text()
+    assert "python experiments/x.py --seeds 2" in log
+    assert "- skipped: `" in log and "- blocked: `" in log and "- failed (rc 3" in log and log.count("- ran: `") == 2
 
 
 def _write_fake_run(run_dir, steps, success, with_takeover=True):
@@ -131,7 +135,14 @@ def test_main_expert_only_and_ablation_table(tmp_path):
     assert main_script.main(["--only", "expert", "--tiny", "--seeds", "1", "--out", str(out)]) == 0
     md = (out / "table.md").read_text()
     assert "| Expert (rule-based, simulated human) | ours | 1 | - | - | - |" in md
-    assert (out / "commands.md").exists() and json.loads((out / "table.json").read_text())["rows"]
+    assert json.loads((out / "table.json").read_text())["rows"]
+    log = (out / "commands.md").read_text()
+    assert log.startswith("# Commands that produced this folder")
+    assert "python experiments/main.py --only expert --tiny --seeds 1" in log and "ran: the expert row" in log
+    # a second invocation is appended, not overwritten; finished runs are listed as skipped
+    assert main_script.main(["--only", "expert", "--tiny", "--seeds", "1", "--out", str(out), "--table-only"]) == 0
+    log = (out / "commands.md").read_text()
+    assert log.count("\n## ") == 2 and "ran: the expert row" in log and "table only: no runs started" in log
     # ablations reuse main's finished HACO runs with the same budget as the baseline row
     run_dir = out / "runs" / "haco-s0"
     run_dir.mkdir(parents=True)
@@ -143,6 +154,7 @@ def test_main_expert_only_and_ablation_table(tmp_path):
     md = (abl / "table.md").read_text()
     assert "| HACO | ours | 1 | 123.00 | 0.50 | 0.25 |" in md
     assert "| (a) Human intervenes less frequently | paper | - | 220.03 | 0.87 | 0.40 |" in md
+    assert "table only" in (abl / "commands.md").read_text()
     assert ablations.build_jobs(ablations.parse_args(["--steps", "200", "--seeds", "1", "--only", "haco",
                                                       "--main-out", str(out), "--out", str(abl)]), [0]) == []
 
