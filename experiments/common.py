@@ -314,10 +314,10 @@ def log_invocation(path: str, script: str, argv: Optional[Sequence[str]], jobs: 
             f.write(f"- {note}\n")
         if status is None:
             f.write("- table only: no runs started\n")
-        for job in jobs if status is not None else ():
+            return
+        for job in jobs:
             state = status.get(job.name, "not started")
-            state = "ran" if state == "ok" else state
-            f.write(f"- {state}: `{_display_cmd(job.cmd)}`\n")
+            f.write(f"- {'ran' if state == 'ok' else state}: `{_display_cmd(job.cmd)}`\n")
 
 
 def seeds_from_args(count: int, start: int = 0) -> list:

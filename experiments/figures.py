@@ -56,8 +56,8 @@ def metric_curve(run_dir: str, column: str, window: int = 1, hold_to_end: bool =
     if not m or column not in m:
         return np.array([]), np.array([])
     x, y = m["env_steps"], smooth(m[column], window) if window > 1 else m[column]
-    summary = common.load_summary(run_dir)
-    if hold_to_end and summary and summary.get("env_steps", 0) > x[-1]:
+    summary = common.load_summary(run_dir) if hold_to_end else None
+    if summary and summary.get("env_steps", 0) > x[-1]:
         x, y = np.append(x, summary["env_steps"]), np.append(y, y[-1])
     return x, y
 
@@ -103,24 +103,26 @@ def finish_panels(fig, axes, budget: int, ylabel: str, path: str) -> str:
 
 
 def fig_test_success(main_dir: str, ablation_dir, out: str, budget: int) -> str:
+    bands = [([eval_curve(d) for d in dirs], method, COLORS[method], "-")
+             for method, dirs in runs_by_method(main_dir).items()]
+    if ablation_dir:
+        bands += [([eval_curve(d) for d in common.seed_dirs(ablation_dir, variant)],
+                   f"HACO ablation: {variant}", color, "--") for variant, color in ABLATION_COLORS.items()]
     fig, axes = two_panels("Test success rate vs training steps (mean ± std over seeds)")
     for ax in axes:
-        for method, dirs in runs_by_method(main_dir).items():
-            plot_band(ax, [eval_curve(d) for d in dirs], method, COLORS[method])
-        if ablation_dir:
-            for variant, color in ABLATION_COLORS.items():
-                plot_band(ax, [eval_curve(d) for d in common.seed_dirs(ablation_dir, variant)],
-                          f"HACO ablation: {variant}", color, "--")
+        for curves, label, color, linestyle in bands:
+            plot_band(ax, curves, label, color, linestyle)
         ax.set_ylim(-0.03, 1.03)
     return finish_panels(fig, axes, budget, "test success rate (no guardian)",
                          os.path.join(out, "test_success.png"))
 
 
 def fig_violations(main_dir: str, out: str, budget: int) -> str:
+    bands = {method: [metric_curve(d, "total_safety_violations", hold_to_end=True) for d in dirs]
+             for method, dirs in runs_by_method(main_dir).items()}
     fig, axes = two_panels("Cumulative training safety violations (mean ± std over seeds)")
     for ax in axes:
-        for method, dirs in runs_by_method(main_dir).items():
-            curves = [metric_curve(d, "total_safety_violations", hold_to_end=True) for d in dirs]
+        for method, curves in bands.items():
             plot_band(ax, curves, method, COLORS[method], nonnegative=True)
         ax.set_yscale("symlog", linthresh=1.0)
         ax.set_ylim(bottom=0)

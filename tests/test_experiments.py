@@ -139,7 +139,7 @@ def test_main_expert_only_and_ablation_table(tmp_path):
     log = (out / "commands.md").read_text()
     assert log.startswith("# Commands that produced this folder")
     assert "python experiments/main.py --only expert --tiny --seeds 1" in log and "ran: the expert row" in log
-    # a second invocation is appended, not overwritten; finished runs are listed as skipped
+    # a second invocation is appended, not overwritten
     assert main_script.main(["--only", "expert", "--tiny", "--seeds", "1", "--out", str(out), "--table-only"]) == 0
     log = (out / "commands.md").read_text()
     assert log.count("\n## ") == 2 and "ran: the expert row" in log and "table only: no runs started" in log
