@@ -105,13 +105,7 @@ def main(argv=None) -> int:
     seeds = common.seeds_from_args(args.seeds, args.seed_start)
     os.makedirs(os.path.join(args.out, "runs"), exist_ok=True)
     jobs = build_jobs(args, seeds)
-    status = None
-    if not args.table_only:
-        status = common.run_jobs(jobs, args.parallel)
-        failed = {k: v for k, v in status.items() if v not in ("ok", "skipped")}
-        if failed:
-            print(f"some runs did not finish: {failed}", file=sys.stderr)
-    common.log_invocation(os.path.join(args.out, "commands.md"), "experiments/ablations.py", argv, jobs, status)
+    common.run_and_log(jobs, args.parallel, args.out, "experiments/ablations.py", argv, args.table_only)
     rows = build_rows(args, seeds)
     reused = [s for s in seeds if reusable_main_run(args, s)]
     footer = ("Test columns: the deterministic policy alone on the test scenes. Mean ± population std "

@@ -320,6 +320,20 @@ def log_invocation(path: str, script: str, argv: Optional[Sequence[str]], jobs: 
             f.write(f"- {'ran' if state == 'ok' else state}: `{_display_cmd(job.cmd)}`\n")
 
 
+def run_and_log(jobs: Sequence[Job], parallel: int, out: str, script: str,
+                argv: Optional[Sequence[str]], table_only: bool, notes: Sequence[str] = ()) -> Optional[dict]:
+    """Run ``jobs`` (unless ``table_only``), report the ones that did not finish on stderr, and
+    append the invocation to ``<out>/commands.md``. Returns the ``run_jobs`` status, or None."""
+    status = None
+    if not table_only:
+        status = run_jobs(jobs, parallel)
+        failed = {k: v for k, v in status.items() if v not in ("ok", "skipped")}
+        if failed:
+            print(f"some runs did not finish: {failed}", file=sys.stderr)
+    log_invocation(os.path.join(out, "commands.md"), script, argv, jobs, status, notes)
+    return status
+
+
 def seeds_from_args(count: int, start: int = 0) -> list:
     if count < 1:
         raise SystemExit("--seeds must be >= 1")

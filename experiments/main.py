@@ -115,17 +115,13 @@ def main(argv=None) -> int:
     seeds = common.seeds_from_args(args.seeds, args.seed_start)
     os.makedirs(os.path.join(args.out, "runs"), exist_ok=True)
     jobs = build_jobs(args, seeds)
-    status, notes = None, []
-    if not args.table_only:
-        if "expert" in args.only and common.load_summary(os.path.join(args.out, "runs", "expert")) is None:
-            s = common.run_expert(os.path.join(args.out, "runs", "expert"), 2 if args.tiny else args.eval_episodes)
-            print(f"expert: success {s['test']['success_rate']:.2f}, cost {s['test']['mean_cost']:.2f}")
-            notes.append(f"ran: the expert row in-process (`{args.out}/runs/expert`)")
-        status = common.run_jobs(jobs, args.parallel)
-        failed = {k: v for k, v in status.items() if v not in ("ok", "skipped")}
-        if failed:
-            print(f"some runs did not finish: {failed}", file=sys.stderr)
-    common.log_invocation(os.path.join(args.out, "commands.md"), "experiments/main.py", argv, jobs, status, notes)
+    notes = []
+    if not args.table_only and "expert" in args.only and \
+            common.load_summary(os.path.join(args.out, "runs", "expert")) is None:
+        s = common.run_expert(os.path.join(args.out, "runs", "expert"), 2 if args.tiny else args.eval_episodes)
+        print(f"expert: success {s['test']['success_rate']:.2f}, cost {s['test']['mean_cost']:.2f}")
+        notes.append(f"ran: the expert row in-process (`{args.out}/runs/expert`)")
+    common.run_and_log(jobs, args.parallel, args.out, "experiments/main.py", argv, args.table_only, notes)
     md = common.write_table(args.out, build_rows(args, seeds), common.TABLE1_COLUMNS,
                             "Table 1: SafeDriving, simulated human", FOOTER)
     print(md)
