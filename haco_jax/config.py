@@ -9,11 +9,37 @@ Environment and gate knobs live in :mod:`haco_jax.envs.env_config` and
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Optional
 
 AGGREGATIONS = ("min", "max")
 COST_FNS = ("cosine", "constant")
+MATMUL_DTYPES = ("auto", "bfloat16", "float32")
+
+
+@functools.lru_cache(maxsize=None)
+def detect_matmul_dtype() -> str:
+    """The fastest accurate-enough product dtype here: ``"bfloat16"`` on a GPU/TPU or on a CPU
+    with bf16 matrix units (AMX-BF16 or AVX512-BF16 in ``/proc/cpuinfo``), else ``"float32"``.
+
+    Detected once per process (it imports jax to ask for the default backend).
+    """
+    import jax
+
+    if jax.default_backend() in ("gpu", "cuda", "rocm", "tpu"):
+        return "bfloat16"
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = set(f.read().split())
+    except OSError:
+        return "float32"
+    return "bfloat16" if {"amx_bf16", "avx512_bf16"} & flags else "float32"
+
+
+def resolve_matmul_dtype(value: str) -> str:
+    """``"auto"`` -> :func:`detect_matmul_dtype`; a concrete dtype name is returned as is."""
+    return detect_matmul_dtype() if value == "auto" else value
 
 
 def _check_range(obj: Any, name: str, lo: float, hi: float, lo_open: bool = False,
@@ -61,6 +87,8 @@ class _SoftActorCriticChecks:
         _check_range(self, "log_std_min", -100.0, 100.0)
         _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
         _check_range(self, "buffer_capacity", 1, 1 << 40)
+        _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
+        object.__setattr__(self, "matmul_dtype", resolve_matmul_dtype(self.matmul_dtype))
 
     def resolved_target_entropy(self, act_dim: int) -> float:
         """The target entropy actually used: ``-act_dim`` unless set explicitly."""
@@ -92,6 +120,12 @@ class HACOConfig(_SoftActorCriticChecks):
             (ablation c).
         q_int_aggregation: how the twin intervention critics combine (``"min"`` *official*).
         buffer_capacity: replay buffer rows.
+        matmul_dtype: dtype of the operands of every matrix product in the networks, forward
+            and backward (``"bfloat16"`` or ``"float32"``; products accumulate in float32, and
+            parameters, optimizer state, losses and targets are float32 either way). ``"auto"``
+            (default) picks bfloat16 where the hardware multiplies it fast (GPU; CPU with
+            AMX/AVX512-BF16) and float32 elsewhere; the resolved value is what the config holds
+            and what ``config.json`` records.
     """
 
     gamma: float = 0.99
@@ -114,6 +148,7 @@ class HACOConfig(_SoftActorCriticChecks):
     use_intervention_q: bool = True
     q_int_aggregation: str = "min"
     buffer_capacity: int = 1_000_000
+    matmul_dtype: str = "auto"
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -137,7 +172,9 @@ def to_dict(config: Any) -> dict:
 class SACConfig(_SoftActorCriticChecks):
     """SAC(-RS) baseline (paper appendix, "SAC/SAC-Lag/CQL" table).
 
-    The reward-shaped variant trains on ``reward - cost_penalty * env_cost``.
+    The reward-shaped variant trains on ``reward - cost_penalty * env_cost``. ``matmul_dtype``
+    as in :class:`HACOConfig`, but float32 by default: SAC-RS is the f32 reference of the
+    update benchmark and of the committed Table 1 row.
     """
 
     gamma: float = 0.99
@@ -155,6 +192,7 @@ class SACConfig(_SoftActorCriticChecks):
     log_std_max: float = 2.0
     cost_penalty: float = 1.0
     buffer_capacity: int = 1_000_000
+    matmul_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -181,6 +219,7 @@ class BCConfig:
     log_std_max: float = 2.0
     initial_alpha: float = 1.0
     scan_block: int = 1000  # gradient steps per jitted scan call
+    matmul_dtype: str = "float32"  # product operand dtype, as in HACOConfig
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
@@ -192,6 +231,8 @@ class BCConfig:
             raise ValueError(f"BCConfig.loss={self.loss!r} is invalid: expected one of {BC_LOSSES}")
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError("BCConfig.hidden_sizes must be a non-empty tuple of positive widths")
+        _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
+        object.__setattr__(self, "matmul_dtype", resolve_matmul_dtype(self.matmul_dtype))
 
 
 @dataclasses.dataclass(frozen=True)

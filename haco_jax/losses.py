@@ -19,7 +19,7 @@ from typing import Any, Mapping
 import jax
 import jax.numpy as jnp
 
-from haco_jax.networks import CriticEnsemble, TanhGaussianActor, gaussian_log_prob, tanh_log_det
+from haco_jax.networks import CriticEnsemble, TanhGaussianActor, sample_tanh_gaussian
 
 Params = Any
 Batch = Mapping[str, jax.Array]
@@ -44,9 +44,7 @@ def policy_action(
     obs (B, O), noise (B, A) standard normal -> action (B, A), log_prob (B,).
     """
     mean, log_std = actor.apply(actor_params, obs)
-    pre_tanh = mean + jnp.exp(log_std) * noise
-    log_prob = gaussian_log_prob(pre_tanh, mean, log_std) - tanh_log_det(pre_tanh)
-    return jnp.tanh(pre_tanh), log_prob
+    return sample_tanh_gaussian(mean, log_std, noise)
 
 
 def _proxy_terms(q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma, cql_weight):
@@ -190,7 +188,8 @@ def haco_objective(
     each critic scores all its actions in **one** call, so the state projection of ``s`` is
     computed once: the proxy Q at ``[a_b, a_n, a_pi]`` and Q_int at ``[a_n, a_pi]``, where the
     ``a_pi`` slot is scored with frozen critic parameters (``trainable`` slots of
-    :class:`~haco_jax.networks.CriticEnsemble`).
+    :class:`~haco_jax.networks.CriticEnsemble`) and is the only slot whose action gradient is
+    computed (``action_grad_from``).
 
     ``params`` holds ``actor``, ``proxy_q``, ``temperature`` and (if ``use_intervention_q``)
     ``int_q``.
@@ -199,7 +198,8 @@ def haco_objective(
     action, log_prob = policy_action(actor, params["actor"], obs, noise)
 
     q = critic.apply(
-        params["proxy_q"], obs, jnp.stack([batch["behavior_action"], batch["agent_action"], action]), trainable=2
+        params["proxy_q"], obs, jnp.stack([batch["behavior_action"], batch["agent_action"], action]),
+        trainable=2, action_grad_from=2,
     )  # (M, 3, B)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
     total, metrics = _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight)
@@ -207,7 +207,8 @@ def haco_objective(
     objective = alpha * log_prob - q_policy
     metrics.update({"policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q_policy)})
     if use_intervention_q:
-        qc = critic.apply(params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1)
+        qc = critic.apply(params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1,
+                          action_grad_from=1)
         qc_next = aggregate_members(critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation)
         qc_loss, qc_metrics = _intervention_terms(qc[:, 0], qc_next, batch, gamma)
         qc_policy = aggregate_members(qc[:, 1], aggregation)

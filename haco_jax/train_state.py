@@ -26,7 +26,7 @@ import optax
 
 from haco_jax import losses
 from haco_jax.config import HACOConfig
-from haco_jax.networks import CriticEnsemble, TanhGaussianActor, Temperature
+from haco_jax.networks import DTYPES, CriticEnsemble, TanhGaussianActor, Temperature
 
 BATCH_KEYS = (
     "obs",
@@ -70,8 +70,9 @@ class HACOState:
 @functools.lru_cache(maxsize=None)
 def networks(config: HACOConfig, act_dim: int):
     """The (actor, critic ensemble, temperature) modules for a config; cached."""
-    actor = TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max)
-    critic = CriticEnsemble(config.hidden_sizes, num_members=2)
+    dtype = DTYPES[config.matmul_dtype]
+    actor = TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max, dtype)
+    critic = CriticEnsemble(config.hidden_sizes, num_members=2, compute_dtype=dtype)
     temperature = Temperature(config.initial_alpha)
     return actor, critic, temperature
 

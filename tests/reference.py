@@ -21,7 +21,7 @@ def actor_forward(params, obs, log_std_min=-20.0, log_std_max=2.0):
     layers = sorted(mlp, key=lambda name: int(name.split("_")[-1]))
     x = np.asarray(obs, np.float64)
     for i, name in enumerate(layers):
-        x = x @ mlp[name]["kernel"] + mlp[name]["bias"]
+        x = x @ mlp[name]["weight"].T + mlp[name]["bias"]  # weight (out, in)
         if i < len(layers) - 1:
             x = relu(x)
     act_dim = x.shape[-1] // 2
@@ -43,13 +43,13 @@ def critic_forward(params, obs, action):
     p = f64(params)["params"]["members"]
     x_in = np.concatenate([np.asarray(obs, np.float64), np.asarray(action, np.float64)], -1)
     out = []
-    for i in range(p["state_proj"]["kernel"].shape[0]):
-        w1 = np.concatenate([p["state_proj"]["kernel"][i], p["action_proj"]["kernel"][i]], 0)
-        x = relu(x_in @ w1 + p["state_proj"]["bias"][i])
+    for i in range(p["state_proj_weight"].shape[0]):  # weights (M, out, in)
+        w1 = np.concatenate([p["state_proj_weight"][i], p["action_proj_weight"][i]], 1)
+        x = relu(x_in @ w1.T + p["state_proj_bias"][i])
         hidden = sorted((k for k in p if k.startswith("hidden_")), key=lambda k: int(k.split("_")[1]))
         for name in hidden:
-            x = relu(x @ p[name]["kernel"][i] + p[name]["bias"][i])
-        out.append((x @ p["out"]["kernel"][i] + p["out"]["bias"][i])[:, 0])
+            x = relu(x @ p[name]["weight"][i].T + p[name]["bias"][i])
+        out.append((x @ p["out"]["weight"][i].T + p["out"]["bias"][i])[:, 0])
     return np.stack(out)
 
 

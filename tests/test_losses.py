@@ -14,7 +14,7 @@ from tests import reference as ref
 from tests.conftest import make_batch
 
 OBS, ACT, B = 11, 2, 48
-CONFIG = HACOConfig(hidden_sizes=(32, 24), batch_size=B)
+CONFIG = HACOConfig(hidden_sizes=(32, 24), batch_size=B, matmul_dtype="float32")
 
 
 def perturbed(tree, rng, scale=0.3):

@@ -13,7 +13,7 @@ from haco_jax.config import HACOConfig
 from tests.conftest import make_batch
 
 OBS, ACT, B = 9, 2, 32
-CONFIG = HACOConfig(hidden_sizes=(32, 32), batch_size=B)
+CONFIG = HACOConfig(hidden_sizes=(32, 32), batch_size=B, matmul_dtype="float32")
 
 
 def params_of(state):

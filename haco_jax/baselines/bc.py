@@ -40,7 +40,7 @@ import numpy as np
 import optax
 
 from haco_jax.config import BC_LOSSES, BCConfig
-from haco_jax.networks import TanhGaussianActor, gaussian_log_prob, tanh_log_det
+from haco_jax.networks import DTYPES, TanhGaussianActor, gaussian_log_prob, tanh_log_det
 from haco_jax.train_state import Model, _apply_adam
 
 ACTION_CLIP = 1.0 - 1e-6
@@ -59,7 +59,8 @@ class BCState:
 
 @functools.lru_cache(maxsize=None)
 def _actor(config: BCConfig, act_dim: int) -> TanhGaussianActor:
-    return TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max)
+    return TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max,
+                             DTYPES[config.matmul_dtype])
 
 
 def create(config: BCConfig, obs_dim: int, act_dim: int, seed: int) -> BCState:

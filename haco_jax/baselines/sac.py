@@ -18,7 +18,7 @@ import optax
 
 from haco_jax import losses
 from haco_jax.config import SACConfig
-from haco_jax.networks import CriticEnsemble, TanhGaussianActor, Temperature
+from haco_jax.networks import DTYPES, CriticEnsemble, TanhGaussianActor, Temperature
 from haco_jax.train_state import Model, _apply_adam
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated")
@@ -39,8 +39,9 @@ class SACState:
 
 @functools.lru_cache(maxsize=None)
 def networks(config: SACConfig, act_dim: int):
-    actor = TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max)
-    return actor, CriticEnsemble(config.hidden_sizes, 2), Temperature(config.initial_alpha)
+    dtype = DTYPES[config.matmul_dtype]
+    actor = TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max, dtype)
+    return actor, CriticEnsemble(config.hidden_sizes, 2, dtype), Temperature(config.initial_alpha)
 
 
 def create(config: SACConfig, obs_dim: int, act_dim: int, seed: int) -> SACState:
