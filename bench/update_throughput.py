@@ -1,22 +1,29 @@
-"""HACO update throughput vs a plain two-critic SAC update on the same networks.
+"""HACO update throughput (bf16 and f32 products) vs a two-critic SAC update, and act latency.
 
-Measures, on random batches (obs dim 259, action dim 2, 256-256 MLPs by default):
-  * compile time of the jitted update,
-  * updates/s of one jitted ``update`` per call, and of ``update_many`` with K updates per call,
-  * the same for the SAC reference (``haco_jax.baselines.sac``), in the same process,
-  * the unfused HACO update (the four separate losses differentiated together) as a reference
-    for the fused objective,
-and reports ratios to SAC. Prints a table and writes ``bench/results/update_throughput.json``.
+Measures, on random batches (obs dim 260, action dim 2, 256-256 MLPs, batch 1024 by default),
+interleaved over ``--rounds`` rounds so that a slow spell of the machine hits every row alike:
 
-    python bench/update_throughput.py [--batch-sizes 1024 256] [--k 10] [--seconds 8]
+  * updates/s of one jitted ``update`` per call and of ``update_many`` (K updates per call) for
+    HACO with ``matmul_dtype`` bfloat16 and float32, the unfused HACO update (the four separate
+    losses, f32) and the SAC(-RS) update on the same networks (f32, ``haco_jax.baselines.sac``);
+  * sbx's SAC (``pip install -e '.[bench]'``) at the same network sizes and batch, in the same
+    process, when ``sbx`` is importable (its jitted ``_train`` on pre-sampled data);
+  * ``train_state.act`` latency on one observation, next to a jit that takes the whole state.
+
+Reports medians over rounds and the median per-round ratio to SAC f32 in the same mode. Prints
+a table and writes ``bench/results/update_throughput.json``.
+
+    python bench/update_throughput.py [--batch-size 1024] [--k 10] [--rounds 5] [--seconds 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
+import statistics
 import sys
 import time
 
@@ -26,7 +33,7 @@ import numpy as np
 
 from haco_jax import train_state as haco
 from haco_jax.baselines import sac
-from haco_jax.config import HACOConfig, SACConfig, to_dict
+from haco_jax.config import HACOConfig, SACConfig, detect_matmul_dtype, to_dict
 
 
 def random_batch(rng, batch_size, obs_dim, act_dim, leading=()):
@@ -53,9 +60,10 @@ def separate_losses_step(state, batch):
     """HACO update that differentiates the four separate pure losses (each critic call scores
     its own actions, so the state projection of ``s`` is computed per loss): the unfused
     reference for :func:`haco_jax.losses.haco_objective`."""
+    import optax
+
     from haco_jax import losses
     from haco_jax.train_state import _apply_adam, networks, optimizers
-    import optax
 
     config = state.config
     actor, critic, _ = networks(config, state.act_dim)
@@ -89,73 +97,149 @@ def separate_losses_step(state, batch):
 _separate_jit = jax.jit(separate_losses_step)
 
 
-class _SeparateLosses:
-    """Module-like wrapper so the unfused HACO update runs through the same measurement."""
+class Runner:
+    """One measured configuration: a state and a ``step(state) -> (state, metrics)`` call."""
 
-    create = staticmethod(haco.create)
-    update = staticmethod(lambda state, batch: _separate_jit(state, haco._select_batch(batch, 0)))
-    update_many = staticmethod(lambda state, batches: jax.lax.scan(separate_losses_step, state, haco._select_batch(batches, 1)))
+    def __init__(self, name, mode, updates_per_call, state, step):
+        self.name, self.mode, self.updates_per_call = name, mode, updates_per_call
+        self.state, self.step = state, step
+        t0 = time.perf_counter()
+        self.state, metrics = step(self.state)
+        jax.block_until_ready(metrics)
+        self.compile_s = time.perf_counter() - t0
+        self.samples: list[float] = []
+
+    def measure(self, seconds: float) -> float:
+        calls, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds or calls < 2:
+            self.state, metrics = self.step(self.state)
+            calls += 1
+        jax.block_until_ready(metrics)
+        rate = calls * self.updates_per_call / (time.perf_counter() - t0)
+        self.samples.append(rate)
+        return rate
 
 
-def measure(step_fn, state, batch, updates_per_call, seconds):
-    """(compile_s, updates/s): first call timed as compile, then repeated calls for ``seconds``."""
-    t0 = time.perf_counter()
-    state, metrics = step_fn(state, batch)
-    jax.block_until_ready(metrics)
-    compile_s = time.perf_counter() - t0
-    calls, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds or calls < 3:
-        state, metrics = step_fn(state, batch)
-        calls += 1
-    jax.block_until_ready(metrics)
-    return compile_s, calls * updates_per_call / (time.perf_counter() - t0)
+def haco_runners(batch_size, obs_dim, act_dim, k, one, many):
+    for dtype in ("bfloat16", "float32"):
+        cfg = HACOConfig(batch_size=batch_size, matmul_dtype=dtype)
+        state = haco.create(cfg, obs_dim, act_dim, seed=0)
+        yield Runner(f"HACO {dtype}", "update", 1, state, lambda s, b=one: haco.update(s, b))
+        yield Runner(f"HACO {dtype}", f"update_many(K={k})", k, state, lambda s, b=many: haco.update_many(s, b))
+    cfg = HACOConfig(batch_size=batch_size, matmul_dtype="float32")
+    state = haco.create(cfg, obs_dim, act_dim, seed=0)
+    yield Runner("HACO-unfused float32", "update", 1, state,
+                 lambda s, b=one: _separate_jit(s, haco._select_batch(b, 0)))
+    cfg = SACConfig(batch_size=batch_size)
+    state = sac.create(cfg, obs_dim, act_dim, seed=0)
+    yield Runner("SAC float32", "update", 1, state, lambda s, b=one: sac.update(s, b))
+    yield Runner("SAC float32", f"update_many(K={k})", k, state, lambda s, b=many: sac.update_many(s, b))
+
+
+def sbx_runners(batch_size, obs_dim, act_dim, k, rng):
+    """sbx SAC at the same sizes, or nothing when sbx is not installed."""
+    try:
+        import gymnasium as gym
+        from sbx import SAC
+        from sbx.common.type_aliases import ReplayBufferSamplesNp
+    except ImportError:
+        return
+    env = gym.make("Pendulum-v1")
+    env.observation_space = gym.spaces.Box(-1.0, 1.0, (obs_dim,), np.float32)
+    env.action_space = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
+    model = SAC("MlpPolicy", env, batch_size=batch_size, learning_rate=1e-4,
+                policy_kwargs={"net_arch": [256, 256]}, seed=0, verbose=0)
+    for steps, mode in ((1, "update"), (k, f"update_many(K={k})")):
+        rows = steps * batch_size
+        data = ReplayBufferSamplesNp(
+            rng.normal(size=(rows, obs_dim)).astype(np.float32),
+            rng.uniform(-1, 1, (rows, act_dim)).astype(np.float32),
+            rng.normal(size=(rows, obs_dim)).astype(np.float32),
+            (rng.random(rows) < 0.01).astype(np.float32), rng.normal(size=rows).astype(np.float32),
+            np.full(rows, model.gamma, np.float32))
+
+        def step(states, data=data, steps=steps):
+            qf, actor, ent, key, info = model._train(model.tau, model.target_entropy, steps, data, 1, 0, *states)
+            return (qf, actor, ent, key), info
+
+        states = (model.policy.qf_state, model.policy.actor_state, model.ent_coef_state, model.key)
+        yield Runner("sbx SAC float32", mode, steps, states, step)
+
+
+def act_latency(obs_dim, act_dim, calls=3000):
+    """Median seconds per ``act`` call on one observation: the project's and a whole-state jit."""
+    state = haco.create(HACOConfig(), obs_dim, act_dim, seed=0)
+    obs = np.random.default_rng(1).normal(size=obs_dim).astype(np.float32)
+
+    @functools.partial(jax.jit, static_argnames=("deterministic",))
+    def whole_state(state, obs, key, deterministic=False):
+        mean, log_std = haco.networks(state.config, state.act_dim)[0].apply(state.actor.params, obs)
+        key, sub = jax.random.split(key)
+        return jnp.tanh(mean + jnp.exp(log_std) * jax.random.normal(sub, mean.shape)), key
+
+    fns = {"act (actor params only)": lambda k: haco.act(state, obs, k),
+           "jit on the whole state (reference)": lambda k: whole_state(state, jnp.asarray(obs), k)}
+    times = {name: [] for name in fns}
+    key = jax.random.PRNGKey(0)
+    for _ in range(3):  # interleaved repeats
+        for name, fn in fns.items():
+            for _ in range(100):
+                action, key = fn(key)
+                np.asarray(action)
+            for _ in range(calls // 3):
+                t0 = time.perf_counter()
+                action, key = fn(key)
+                np.asarray(action)
+                times[name].append(time.perf_counter() - t0)
+    return {name: float(np.median(t)) for name, t in times.items()}
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1024, 256])
-    parser.add_argument("--obs-dim", type=int, default=259)
+    parser.add_argument("--batch-size", type=int, default=1024)
+    parser.add_argument("--obs-dim", type=int, default=260)
     parser.add_argument("--act-dim", type=int, default=2)
     parser.add_argument("--k", type=int, default=10, help="updates per update_many call")
-    parser.add_argument("--seconds", type=float, default=8.0, help="timing window per measurement")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved measurement rounds")
+    parser.add_argument("--seconds", type=float, default=3.0, help="timing window per row and round")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "update_throughput.json"))
     args = parser.parse_args(argv)
 
     rng = np.random.default_rng(0)
-    rows = []
-    for batch_size in args.batch_sizes:
-        haco_cfg = HACOConfig(batch_size=batch_size)
-        sac_cfg = SACConfig(batch_size=batch_size)
-        one = random_batch(rng, batch_size, args.obs_dim, args.act_dim)
-        many = random_batch(rng, batch_size, args.obs_dim, args.act_dim, leading=(args.k,))
-        for algo, module, cfg in (("HACO", haco, haco_cfg), ("HACO-unfused", _SeparateLosses, haco_cfg),
-                                  ("SAC", sac, sac_cfg)):
-            for mode, fn, batch, per_call in (
-                ("update", module.update, one, 1),
-                (f"update_many(K={args.k})", module.update_many, many, args.k),
-            ):
-                if algo == "HACO-unfused" and per_call > 1:
-                    continue  # the unfused reference is measured as single jitted updates only
-                state = module.create(cfg, args.obs_dim, args.act_dim, seed=0)
-                compile_s, ups = measure(fn, state, batch, per_call, args.seconds)
-                rows.append({"algo": algo, "batch_size": batch_size, "mode": mode,
-                             "updates_per_s": ups, "compile_s": compile_s})
-                print(f"  measured {algo:12s} B={batch_size:5d} {mode:18s} {ups:7.2f} updates/s", flush=True)
-    for row in rows:
-        ref = next(r for r in rows if r["algo"] == "SAC" and r["batch_size"] == row["batch_size"] and r["mode"] == row["mode"])
-        row["ratio_to_sac"] = row["updates_per_s"] / ref["updates_per_s"]
+    one = random_batch(rng, args.batch_size, args.obs_dim, args.act_dim)
+    many = random_batch(rng, args.batch_size, args.obs_dim, args.act_dim, leading=(args.k,))
+    runners = list(haco_runners(args.batch_size, args.obs_dim, args.act_dim, args.k, one, many))
+    runners += list(sbx_runners(args.batch_size, args.obs_dim, args.act_dim, args.k, rng))
+    print(f"compiled {len(runners)} rows; {args.rounds} rounds of {args.seconds:.0f} s each", flush=True)
+    for r in range(args.rounds):
+        rates = [f"{x.name} {x.mode}: {x.measure(args.seconds):.1f}" for x in runners]
+        print(f"  round {r + 1}: " + "; ".join(rates), flush=True)
 
-    header = f"{'algo':13s} {'batch':>6s} {'mode':19s} {'updates/s':>10s} {'vs SAC':>7s} {'compile s':>10s}"
-    print("\n" + header + "\n" + "-" * len(header))
+    rows = []
+    for x in runners:
+        ref = next(y for y in runners if y.name == "SAC float32" and y.mode == x.mode)
+        ratios = [a / b for a, b in zip(x.samples, ref.samples)]
+        rows.append({"algo": x.name, "mode": x.mode, "batch_size": args.batch_size,
+                     "updates_per_s": statistics.median(x.samples), "rounds": x.samples,
+                     "ratio_to_sac_f32": statistics.median(ratios), "compile_s": x.compile_s})
+    latency = act_latency(args.obs_dim, args.act_dim)
+
+    header = f"{'algo':22s} {'mode':18s} {'updates/s':>10s} {'vs SAC f32':>11s} {'compile s':>10s}"
+    print(f"\nbatch {args.batch_size}, obs {args.obs_dim}, medians over {args.rounds} rounds\n{header}\n" + "-" * len(header))
     for r in rows:
-        print(f"{r['algo']:13s} {r['batch_size']:6d} {r['mode']:19s} {r['updates_per_s']:10.2f} {r['ratio_to_sac']:7.2f} {r['compile_s']:10.2f}")
+        print(f"{r['algo']:22s} {r['mode']:18s} {r['updates_per_s']:10.2f} {r['ratio_to_sac_f32']:11.2f} {r['compile_s']:10.2f}")
+    print("\nact latency, one observation (median):")
+    for name, seconds in latency.items():
+        print(f"  {name:36s} {seconds * 1e6:7.1f} us")
 
     result = {
         "command": "python " + " ".join([os.path.relpath(__file__)] + (argv if argv is not None else sys.argv[1:])),
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
-                    "jax": jax.__version__, "backend": jax.default_backend()},
-        "obs_dim": args.obs_dim, "act_dim": args.act_dim,
-        "haco_config": to_dict(HACOConfig()), "rows": rows,
+                    "jax": jax.__version__, "backend": jax.default_backend(),
+                    "detected_matmul_dtype": detect_matmul_dtype()},
+        "obs_dim": args.obs_dim, "act_dim": args.act_dim, "k": args.k, "rounds": args.rounds,
+        "seconds_per_round": args.seconds, "haco_config": to_dict(HACOConfig(batch_size=args.batch_size)),
+        "rows": rows, "act_latency_s": latency,
     }
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as f:

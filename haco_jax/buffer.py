@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from typing import Mapping
+from typing import Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -170,9 +170,11 @@ class ReplayBuffer:
             parts.append(agent_rows[rng.integers(0, len(agent_rows), size=batch_size - n_takeover)])
         return np.concatenate(parts)
 
-    def gather(self, indices: np.ndarray) -> dict[str, np.ndarray]:
-        """The rows at ``indices`` as a dict of arrays with a leading batch axis."""
-        return {name: values[indices] for name, values in self.data.items()}
+    def gather(self, indices: np.ndarray, fields: Optional[Sequence[str]] = None) -> dict[str, np.ndarray]:
+        """The rows at ``indices`` (any integer shape ``S``) as a dict of arrays of shape
+        ``S + field shape``; ``fields`` (default: all) selects which fields to copy."""
+        names = FIELDS if fields is None else fields
+        return {name: self.data[name][indices] for name in names}
 
     def sample(
         self, batch_size: int, rng: np.random.Generator, takeover_fraction: float = 0.0
@@ -184,8 +186,13 @@ class ReplayBuffer:
         self, count: int, batch_size: int, rng: np.random.Generator, takeover_fraction: float = 0.0
     ) -> dict[str, np.ndarray]:
         """``count`` batches stacked on a leading axis (for ``update_many``)."""
-        idx = np.stack([self.sample_indices(batch_size, rng, takeover_fraction) for _ in range(count)])
-        return {name: values[idx] for name, values in self.data.items()}
+        return self.gather(self.sample_many_indices(count, batch_size, rng, takeover_fraction))
+
+    def sample_many_indices(
+        self, count: int, batch_size: int, rng: np.random.Generator, takeover_fraction: float = 0.0
+    ) -> np.ndarray:
+        """``(count, batch_size)`` row indices: ``count`` draws of :meth:`sample_indices`."""
+        return np.stack([self.sample_indices(batch_size, rng, takeover_fraction) for _ in range(count)])
 
     # -- persistence -------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:

@@ -7,9 +7,15 @@ loop counters and the replay buffer) and PNG curves (``curves.png``).
 
 Two modes:
 
-* **simulated** (default): as fast as possible, single-threaded and deterministic. One update
-  per env step after ``learning_starts`` (or ``update_block`` updates at once via
-  ``update_many``). ``Trainer(..., resume=True)`` continues from the latest checkpoint and
+* **simulated** (default): as fast as possible, single-threaded and deterministic. After
+  ``learning_starts``, ``updates_per_step`` updates per env step, run in blocks of
+  ``update_block`` (``K``) updates: one jitted ``update_many`` (a ``lax.scan``) every ``K``
+  env steps. The lag this introduces: the ``K`` batches of a block are drawn at the same env
+  step, and they are drawn right after the previous block is dispatched (while it runs on the
+  device, JAX dispatch being asynchronous), so they miss the transitions of the last ``K`` env
+  steps; the policy acts with parameters at most ``K - 1`` env steps old. ``update_block 1`` is
+  one update per env step (its batch still drawn one step ahead, during the previous update).
+  ``Trainer(..., resume=True)`` continues from the latest checkpoint and
   reproduces exactly the metrics an uninterrupted run would have: the checkpoint stores the
   gate as it was at the start of the current episode, and resuming replays that episode's
   stored steps through the env and gate before going on.
@@ -51,6 +57,7 @@ UPDATE_METRIC_KEYS = (
     "int_q/q_agent", "policy/loss", "policy/log_prob", "alpha/value",
 )
 WALL_CLOCK_COLUMNS = ("wall_s", "updates_per_s")
+PREFETCH_FILE = "next_block_indices.npy"  # the prefetched update block's buffer rows
 
 
 @dataclasses.dataclass
@@ -153,6 +160,7 @@ class Trainer:
         self.metrics_rows = 0
         self.last_update_metrics: dict = {}
         self.pending_updates = 0
+        self._prefetched: Optional[tuple[np.ndarray, dict]] = None  # the next update block
         self.frame_stats: dict = {}
         self.checkpointer = Checkpointer(os.path.join(self.run_dir, "checkpoints"), run.keep_checkpoints)
         self.tb = None
@@ -270,15 +278,27 @@ class Trainer:
         self.pending_updates += hc.updates_per_step
         block = hc.update_block
         while self.pending_updates >= block:
-            if block == 1:
-                batch = self.buffer.sample(hc.batch_size, self.sample_rng, hc.takeover_fraction)
-                self.state, metrics = ts.update(self.state, batch)
-            else:
-                batches = self.buffer.sample_many(block, hc.batch_size, self.sample_rng, hc.takeover_fraction)
-                self.state, metrics = ts.update_many(self.state, batches)
+            _, batches = self._prefetched if self._prefetched is not None else self._draw_block()
+            update = ts.update if block == 1 else ts.update_many
+            self.state, metrics = update(self.state, batches)  # dispatched: runs asynchronously
+            # Draw the next block's batches while this block runs on the device.
+            self._prefetched = self._draw_block()
             self.pending_updates -= block
             self.counters.updates += block
             self._metrics_device = metrics
+
+    def _draw_block(self, indices: Optional[np.ndarray] = None) -> tuple[np.ndarray, dict]:
+        """Row indices and device arrays of one update block: ``(B,)`` for ``update_block`` 1,
+        else ``(K, B)`` (the ``K`` batches of a block are drawn at the same env step). Given
+        ``indices`` (a resumed checkpoint's prefetched block), only gathers them."""
+        hc = self.config.haco
+        if indices is None:
+            if hc.update_block == 1:
+                indices = self.buffer.sample_indices(hc.batch_size, self.sample_rng, hc.takeover_fraction)
+            else:
+                indices = self.buffer.sample_many_indices(
+                    hc.update_block, hc.batch_size, self.sample_rng, hc.takeover_fraction)
+        return indices, jax.device_put(self.buffer.gather(indices, ts.BATCH_KEYS))
 
     # ------------------------------------------------------------------------------ running
     def wall_seconds(self) -> float:
@@ -399,7 +419,10 @@ class Trainer:
             "wall_s": self.wall_seconds(),
         }
         self.checkpointer.save(step, self.state, meta)
-        self.buffer.save(os.path.join(self.checkpointer.directory, str(step), "buffer.npz"))
+        folder = os.path.join(self.checkpointer.directory, str(step))
+        if self._prefetched is not None:
+            np.save(os.path.join(folder, PREFETCH_FILE), self._prefetched[0])
+        self.buffer.save(os.path.join(folder, "buffer.npz"))
         if self.tb is not None:
             self.tb.flush()
 
@@ -408,7 +431,10 @@ class Trainer:
         if step is None:
             raise FileNotFoundError(f"no checkpoint to resume under {self.checkpointer.directory}")
         self.state, meta = self.checkpointer.restore(self.state, step)
-        self.buffer = ReplayBuffer.load(os.path.join(self.checkpointer.directory, str(step), "buffer.npz"))
+        folder = os.path.join(self.checkpointer.directory, str(step))
+        self.buffer = ReplayBuffer.load(os.path.join(folder, "buffer.npz"))
+        if os.path.exists(os.path.join(folder, PREFETCH_FILE)):
+            self._prefetched = self._draw_block(np.load(os.path.join(folder, PREFETCH_FILE)))
         self.act_key = jax.numpy.asarray(np.asarray(meta["act_key"], np.uint32))
         self.sample_rng.bit_generator.state = meta["sample_rng"]
         self.pending_updates = int(meta["pending_updates"])

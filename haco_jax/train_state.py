@@ -206,27 +206,42 @@ def update_many(state: HACOState, batches: Mapping[str, Any]) -> tuple[HACOState
     return _update_many_jit(state, _select_batch(batches, leading=1))
 
 
-@functools.partial(jax.jit, static_argnames=("deterministic",))
-def _act_jit(state: HACOState, obs: jax.Array, key: jax.Array, deterministic: bool):
-    actor, _, _ = networks(state.config, state.act_dim)
-    mean, log_std = actor.apply(state.actor.params, obs)
-    key, sample_key = jax.random.split(key)
-    if deterministic:
-        return jnp.tanh(mean), key
-    noise = jax.random.normal(sample_key, mean.shape, mean.dtype)
-    return jnp.tanh(mean + jnp.exp(log_std) * noise), key
+@functools.lru_cache(maxsize=None)
+def _act_fn(config: Any, act_dim: int, deterministic: bool):
+    """A jitted ``(actor_params, obs, key) -> (action, key)`` for one config (cached, so a call
+    hashes no config and takes jit's fast dispatch path)."""
+    actor = inference_actor(config, act_dim)
+
+    def act_fn(actor_params, obs, key):
+        mean, log_std = actor.apply(actor_params, obs)
+        key, sample_key = jax.random.split(key)
+        if deterministic:
+            return jnp.tanh(mean), key
+        noise = jax.random.normal(sample_key, mean.shape, mean.dtype)
+        return jnp.tanh(mean + jnp.exp(log_std) * noise), key
+
+    return jax.jit(act_fn)
+
+
+@functools.lru_cache(maxsize=None)
+def inference_actor(config: Any, act_dim: int) -> TanhGaussianActor:
+    """The actor with float32 products, for acting: the same parameters as the training actor
+    (whose products may be bf16); on one observation bf16 products are 3x slower here."""
+    return TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max, jnp.float32)
 
 
 def act(state: HACOState, obs, key: jax.Array, deterministic: bool = False):
     """Policy action(s) for one observation ``(O,)`` or many ``(N, O)``.
 
     Returns ``(action, key)``: ``action`` has shape ``(A,)`` or ``(N, A)`` in (-1, 1) (the mode
-    ``tanh(mu)`` when ``deterministic``), and ``key`` is the advanced PRNG key.
+    ``tanh(mu)`` when ``deterministic``), and ``key`` is the advanced PRNG key. Only the actor
+    parameters enter the jitted call (a few leaves, not the whole state), and the products are
+    float32 (:func:`inference_actor`).
     """
-    obs = jnp.asarray(obs, jnp.float32)
+    obs = np.asarray(obs, np.float32)
     if obs.shape[-1] != state.obs_dim or obs.ndim not in (1, 2):
         raise ValueError(f"obs has shape {obs.shape}; expected ({state.obs_dim},) or (N, {state.obs_dim})")
-    return _act_jit(state, obs, key, deterministic)
+    return _act_fn(state.config, state.act_dim, bool(deterministic))(state.actor.params, obs, key)
 
 
 def params_to_numpy(tree: Params) -> Params:

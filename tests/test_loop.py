@@ -120,13 +120,15 @@ def test_realtime_mode_trains_in_background(tmp_path):
     assert trainer.buffer.data["takeover"][:40].sum() == 5
 
 
-@pytest.mark.parametrize("stop_after", [333])
-def test_interrupt_and_resume_reproduces_metrics(tmp_path, stop_after):
-    """SafeDriving + simulated human: stop mid-episode, resume, compare with an uninterrupted run."""
+@pytest.mark.parametrize("stop_after,update_block", [(333, 1), (333, 7)])
+def test_interrupt_and_resume_reproduces_metrics(tmp_path, stop_after, update_block):
+    """SafeDriving + simulated human: stop mid-episode (and, with blocks of 7, mid-block with a
+    prefetched block pending), resume, compare with an uninterrupted run."""
     def config(name):
         run = RunConfig(name=name, run_root=str(tmp_path), total_steps=500, eval_every=250, eval_episodes=1,
                         final_eval_episodes=1, checkpoint_every=0, progress=False, tensorboard=False)
-        return ExperimentConfig(haco=HACOConfig(hidden_sizes=(16, 16), batch_size=16, learning_starts=50), run=run)
+        haco = HACOConfig(hidden_sizes=(16, 16), batch_size=16, learning_starts=50, update_block=update_block)
+        return ExperimentConfig(haco=haco, run=run)
 
     full = Trainer(config("full"))
     full_summary = full.run()
