@@ -23,6 +23,7 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	JAX_PLATFORMS=cpu $(BIN)/python bench/update_throughput.py
+	SDL_VIDEODRIVER=offscreen JAX_PLATFORMS=cpu $(BIN)/python bench/train_speed.py
 	SDL_VIDEODRIVER=offscreen $(BIN)/python bench/env_speed.py
 
 expert: $(STAMP)

@@ -136,7 +136,7 @@ class HACOConfig(_SoftActorCriticChecks):
     batch_size: int = 1024
     learning_starts: int = 100
     updates_per_step: int = 1
-    update_block: int = 1
+    update_block: int = 25
     cql_weight: float = 10.0
     target_entropy: Optional[float] = None
     initial_alpha: float = 1.0

@@ -130,8 +130,13 @@ def _dense_bwd(trainable, dtype, rows, relu, residuals, grad):
         grad_x = small_product(weight.T, grad)
     else:
         grad_x = product(transposed_copy(weight), grad_c, 0, dtype)
-    grad_c_t = _leading_samples(grad_c, trainable, rows=False)
-    grad_weight = product(grad_c_t, _leading_samples(x, trainable, rows), 0 if rows else 1, dtype)
+    grad_c_t, x_t = _leading_samples(grad_c, trainable, rows=False), _leading_samples(x, trainable, rows)
+    if 1 < weight.shape[0] < SMALL_INNER and not rows:
+        # few outputs: x (in, N) . grad^T (N, out): XLA upcasts this bf16 product with grad
+        # (a few rows) on the left; one row is padded to two instead (see product)
+        grad_weight = materialized(product(x_t, materialized(grad_c_t.T), 0, dtype)).T
+    else:
+        grad_weight = product(grad_c_t, x_t, 0 if rows else 1, dtype)  # (out, N) . x^T -> (out, in)
     grad_bias = jnp.sum(_leading_samples(grad, trainable, rows=False).astype(jnp.float32), axis=1)
     grad_x = grad_x.T if rows else grad_x
     return grad_x.astype(token.dtype), grad_weight, grad_bias
@@ -204,8 +209,7 @@ def _split_bwd(trainable, action_grad_from, dtype, residuals, grad):
         trained = _slot_sum(grad, rows, 0, trainable)
         grad_state_weight = product(trained, obs, 0, dtype)  # (H, B) . (B, O) -> (H, O)
         grad_state_bias = jnp.sum(trained, axis=1)
-        # float32: a tiny (H, A) output, and XLA:CPU has no bf16 kernel for this layout
-        grad_action_weight = product(grad[:, : trainable * rows], actions[: trainable * rows], 0, jnp.float32)
+        grad_action_weight = product(grad[:, : trainable * rows], actions[: trainable * rows], 0, dtype)
     else:
         grad_state_weight, grad_state_bias = jnp.zeros_like(state_weight), jnp.zeros(state_weight.shape[:1])
         grad_action_weight = jnp.zeros_like(action_weight)

@@ -13,7 +13,7 @@ from haco_jax.loop import Trainer
 from tests.tiny_env import TinyDriveEnv
 
 HUMAN = np.array([0.5, -0.5], np.float32)
-TINY_HACO = HACOConfig(hidden_sizes=(16, 16), batch_size=8, learning_starts=4)
+TINY_HACO = HACOConfig(hidden_sizes=(16, 16), batch_size=8, learning_starts=4, update_block=1)
 
 
 def tiny_config(tmp_path, name="run", total_steps=15, **run):
