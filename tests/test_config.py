@@ -1,6 +1,6 @@
 import pytest
 
-from haco_jax.config import HACOConfig
+from haco_jax.config import ExperimentConfig, HACOConfig, SACConfig, detect_matmul_dtype
 
 
 def test_defaults_are_the_papers_values():
@@ -18,8 +18,20 @@ def test_defaults_are_the_papers_values():
     [("gamma", 1.0), ("gamma", -0.1), ("tau", 0.0), ("actor_lr", -1e-4), ("batch_size", 0),
      ("takeover_fraction", 1.5), ("cost_fn", "cos"), ("q_int_aggregation", "mean"),
      ("hidden_sizes", ()), ("initial_alpha", 0.0), ("use_intervention_q", "yes"),
-     ("gamma", float("nan")), ("log_std_max", -30.0)],
+     ("gamma", float("nan")), ("log_std_max", -30.0), ("matmul_dtype", "float16"),
+     ("update_block", 0)],
 )
 def test_invalid_values_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         HACOConfig(**{field: value})
+
+
+def test_matmul_dtype_auto_resolves_once_and_is_recorded():
+    detected = detect_matmul_dtype()
+    assert detected in ("bfloat16", "float32")
+    assert HACOConfig().matmul_dtype == detected  # "auto" is resolved at construction
+    assert HACOConfig(matmul_dtype="float32").matmul_dtype == "float32"
+    assert SACConfig().matmul_dtype == "float32"  # the f32 reference learner
+    saved = ExperimentConfig().to_dict()
+    assert saved["haco"]["matmul_dtype"] == detected  # what config.json records
+    assert ExperimentConfig.from_dict(saved).haco.matmul_dtype == detected
