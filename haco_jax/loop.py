@@ -30,7 +30,6 @@ import base64
 import csv
 import dataclasses
 import json
-import math
 import os
 import pickle
 import threading

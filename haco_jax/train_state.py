@@ -26,7 +26,7 @@ import optax
 
 from haco_jax import losses
 from haco_jax.config import HACOConfig
-from haco_jax.networks import DTYPES, CriticEnsemble, TanhGaussianActor, Temperature
+from haco_jax.networks import DTYPES, CriticEnsemble, TanhGaussianActor, Temperature, sample_tanh_gaussian
 
 BATCH_KEYS = (
     "obs",
@@ -217,8 +217,8 @@ def _act_fn(config: Any, act_dim: int, deterministic: bool):
         key, sample_key = jax.random.split(key)
         if deterministic:
             return jnp.tanh(mean), key
-        noise = jax.random.normal(sample_key, mean.shape, mean.dtype)
-        return jnp.tanh(mean + jnp.exp(log_std) * noise), key
+        action, _ = sample_tanh_gaussian(mean, log_std, jax.random.normal(sample_key, mean.shape, mean.dtype))
+        return action, key  # (the unused log-probability is dropped by XLA)
 
     return jax.jit(act_fn)
 
