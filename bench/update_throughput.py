@@ -8,7 +8,9 @@ interleaved over ``--rounds`` rounds so that a slow spell of the machine hits ev
     losses, f32) and the SAC(-RS) update on the same networks (f32, ``haco_jax.baselines.sac``);
   * sbx's SAC (``pip install -e '.[bench]'``) at the same network sizes and batch, in the same
     process, when ``sbx`` is importable (its jitted ``_train`` on pre-sampled data);
-  * ``train_state.act`` latency on one observation, next to a jit that takes the whole state.
+  * ``train_state.act`` latency on one observation, next to a jit that takes the whole state,
+    with inline dispatch (what the ``haco`` CLI sets) and JAX's default async dispatch, each in
+    its own process (``--act-only``: just this, into ``bench/results/act_latency.json``).
 
 Reports medians over rounds and the median per-round ratio to SAC f32 in the same mode. Prints
 a table and writes ``bench/results/update_throughput.json``.
@@ -24,6 +26,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 
@@ -166,32 +169,70 @@ def sbx_runners(batch_size, obs_dim, act_dim, k, rng):
         yield Runner("sbx SAC float32", mode, steps, states, step)
 
 
+ACT_CODE = """
+import functools, json, sys, time
+import jax, jax.numpy as jnp, numpy as np
+from haco_jax.cli import configure_dispatch
+if sys.argv[1] == "inline":
+    configure_dispatch()  # what the haco CLI does
+from haco_jax import train_state as haco
+from haco_jax.config import HACOConfig
+obs_dim, act_dim, calls = int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+state = haco.create(HACOConfig(), obs_dim, act_dim, seed=0)
+obs = np.random.default_rng(1).normal(size=obs_dim).astype(np.float32)
+
+@functools.partial(jax.jit, static_argnames=("deterministic",))
+def whole_state(state, obs, key, deterministic=False):
+    mean, log_std = haco.networks(state.config, state.act_dim)[0].apply(state.actor.params, obs)
+    key, sub = jax.random.split(key)
+    return jnp.tanh(mean + jnp.exp(log_std) * jax.random.normal(sub, mean.shape)), key
+
+fns = {"act": lambda k: haco.act(state, obs, k), "whole_state_jit": lambda k: whole_state(state, jnp.asarray(obs), k)}
+times = {name: [] for name in fns}
+key = jax.random.PRNGKey(0)
+for _ in range(3):  # interleaved repeats
+    for name, fn in fns.items():
+        for _ in range(100):
+            action, key = fn(key)
+            np.asarray(action)
+        for _ in range(calls // 3):
+            t0 = time.perf_counter()
+            action, key = fn(key)
+            np.asarray(action)
+            times[name].append(time.perf_counter() - t0)
+print(json.dumps({name: float(np.median(t)) for name, t in times.items()}))
+"""
+
+
 def act_latency(obs_dim, act_dim, calls=3000):
-    """Median seconds per ``act`` call on one observation: the project's and a whole-state jit."""
-    state = haco.create(HACOConfig(), obs_dim, act_dim, seed=0)
-    obs = np.random.default_rng(1).normal(size=obs_dim).astype(np.float32)
+    """Median seconds per call on one observation, for ``train_state.act`` (actor parameters
+    only) and a jit that takes the whole state, each with inline dispatch (what the ``haco``
+    CLI sets, :func:`haco_jax.cli.configure_dispatch`) and with JAX's default async dispatch;
+    each mode in its own process (the setting is per process)."""
+    out = {}
+    for mode in ("inline", "async"):
+        env = {k: v for k, v in os.environ.items() if k != "JAX_CPU_ENABLE_ASYNC_DISPATCH"}
+        text = subprocess.run([sys.executable, "-c", ACT_CODE, mode, str(obs_dim), str(act_dim), str(calls)],
+                              check=True, capture_output=True, text=True, env=env).stdout
+        for name, seconds in json.loads(text.strip().splitlines()[-1]).items():
+            out[f"{name} ({mode} dispatch)"] = seconds
+    return out
 
-    @functools.partial(jax.jit, static_argnames=("deterministic",))
-    def whole_state(state, obs, key, deterministic=False):
-        mean, log_std = haco.networks(state.config, state.act_dim)[0].apply(state.actor.params, obs)
-        key, sub = jax.random.split(key)
-        return jnp.tanh(mean + jnp.exp(log_std) * jax.random.normal(sub, mean.shape)), key
 
-    fns = {"act (actor params only)": lambda k: haco.act(state, obs, k),
-           "jit on the whole state (reference)": lambda k: whole_state(state, jnp.asarray(obs), k)}
-    times = {name: [] for name in fns}
-    key = jax.random.PRNGKey(0)
-    for _ in range(3):  # interleaved repeats
-        for name, fn in fns.items():
-            for _ in range(100):
-                action, key = fn(key)
-                np.asarray(action)
-            for _ in range(calls // 3):
-                t0 = time.perf_counter()
-                action, key = fn(key)
-                np.asarray(action)
-                times[name].append(time.perf_counter() - t0)
-    return {name: float(np.median(t)) for name, t in times.items()}
+def print_latency(latency: dict) -> None:
+    print("\nact latency, one observation (median):")
+    for name, seconds in latency.items():
+        print(f"  {name:36s} {seconds * 1e6:7.1f} us")
+
+
+def act_only(args, argv) -> None:
+    latency = act_latency(args.obs_dim, args.act_dim)
+    print_latency(latency)
+    out = os.path.join(os.path.dirname(__file__), "results", "act_latency.json")
+    with open(out, "w") as f:
+        json.dump({"command": "python " + " ".join([os.path.relpath(__file__)] + (argv if argv is not None else sys.argv[1:])),
+                   "obs_dim": args.obs_dim, "act_latency_s": latency}, f, indent=2)
+    print(f"wrote {out}")
 
 
 def main(argv=None):
@@ -203,7 +244,11 @@ def main(argv=None):
     parser.add_argument("--rounds", type=int, default=5, help="interleaved measurement rounds")
     parser.add_argument("--seconds", type=float, default=3.0, help="timing window per row and round")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "update_throughput.json"))
+    parser.add_argument("--act-only", action="store_true",
+                        help="measure only the act latency, into bench/results/act_latency.json")
     args = parser.parse_args(argv)
+    if args.act_only:
+        return act_only(args, argv)
 
     rng = np.random.default_rng(0)
     one = random_batch(rng, args.batch_size, args.obs_dim, args.act_dim)
@@ -228,9 +273,7 @@ def main(argv=None):
     print(f"\nbatch {args.batch_size}, obs {args.obs_dim}, medians over {args.rounds} rounds\n{header}\n" + "-" * len(header))
     for r in rows:
         print(f"{r['algo']:22s} {r['mode']:18s} {r['updates_per_s']:10.2f} {r['ratio_to_sac_f32']:11.2f} {r['compile_s']:10.2f}")
-    print("\nact latency, one observation (median):")
-    for name, seconds in latency.items():
-        print(f"  {name:36s} {seconds * 1e6:7.1f} us")
+    print_latency(latency)
 
     result = {
         "command": "python " + " ".join([os.path.relpath(__file__)] + (argv if argv is not None else sys.argv[1:])),

@@ -209,6 +209,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def configure_dispatch() -> None:
+    """Run XLA:CPU computations inline (synchronous dispatch) unless the user set
+    ``JAX_CPU_ENABLE_ASYNC_DISPATCH``; call before the first JAX computation.
+
+    Measured (``bench/update_throughput.py``, ``bench/train_speed.py``): ``act`` on one
+    observation takes 25-36 us inline against 52-107 us with async dispatch (a thread hand-off per
+    call), and ``haco train`` runs at the same env steps/s either way (42.6 vs 41.9, interleaved
+    2K-step runs). With async dispatch (and on GPUs) the loop's next-block sampling overlaps the
+    running update block; inline, it follows it.
+    """
+    if "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in os.environ:
+        import jax
+
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     try:
@@ -216,6 +232,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.command is None:
             parser.print_help()
             return 2
+        configure_dispatch()
         if args.command == "train":
             return cmd_train(args)
         if args.command == "drive":

@@ -11,9 +11,9 @@ Two modes:
   ``learning_starts``, ``updates_per_step`` updates per env step, run in blocks of
   ``update_block`` (``K``) updates: one jitted ``update_many`` (a ``lax.scan``) every ``K``
   env steps. The lag this introduces: the ``K`` batches of a block are drawn at the same env
-  step, and they are drawn right after the previous block is dispatched (while it runs on the
-  device, JAX dispatch being asynchronous), so they miss the transitions of the last ``K`` env
-  steps; the policy acts with parameters at most ``K - 1`` env steps old. ``update_block 1`` is
+  step, and they are drawn right after the previous block is dispatched (with async dispatch,
+  while it runs on the device; the ``haco`` CLI dispatches inline on the CPU, where this measured
+  no slower), so they miss the transitions of the last ``K`` env steps; the policy acts with parameters at most ``K - 1`` env steps old. ``update_block 1`` is
   one update per env step (its batch still drawn one step ahead, during the previous update).
   ``Trainer(..., resume=True)`` continues from the latest checkpoint and
   reproduces exactly the metrics an uninterrupted run would have: the checkpoint stores the
