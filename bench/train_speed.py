@@ -34,6 +34,8 @@ import sys
 import tempfile
 import time
 
+from report import command_line, write_json
+
 DTYPE_NAMES = {"f32": "float32", "bf16": "bfloat16"}
 DEFAULT_SETTINGS = ("f32:1", "f32:10", "bf16:1", "bf16:10", "bf16:25")
 
@@ -165,15 +167,12 @@ def main(argv=None):
     print(f"evaluation: {eval_10:.1f} s per 10 test episodes -> {eval_s / 60:.1f} min per {args.total // 1000}K run")
 
     result = {
-        "command": "python " + " ".join([os.path.relpath(__file__)] + (argv if argv is not None else sys.argv[1:])),
+        "command": command_line(__file__, argv),
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count()},
         "steps": args.steps, "rounds": args.rounds, "reference": reference, "eval_seconds_per_10_episodes": eval_10,
         "rows": rows, "runs": runs,
     }
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=2)
-    print(f"wrote {args.out}")
+    write_json(args.out, result)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ a table and writes ``bench/results/update_throughput.json``.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import platform
@@ -37,6 +36,7 @@ import numpy as np
 from haco_jax import train_state as haco
 from haco_jax.baselines import sac
 from haco_jax.config import HACOConfig, SACConfig, detect_matmul_dtype, to_dict
+from report import command_line, write_json
 
 
 def random_batch(rng, batch_size, obs_dim, act_dim, leading=()):
@@ -228,11 +228,8 @@ def print_latency(latency: dict) -> None:
 def act_only(args, argv) -> None:
     latency = act_latency(args.obs_dim, args.act_dim)
     print_latency(latency)
-    out = os.path.join(os.path.dirname(__file__), "results", "act_latency.json")
-    with open(out, "w") as f:
-        json.dump({"command": "python " + " ".join([os.path.relpath(__file__)] + (argv if argv is not None else sys.argv[1:])),
-                   "obs_dim": args.obs_dim, "act_latency_s": latency}, f, indent=2)
-    print(f"wrote {out}")
+    write_json(os.path.join(os.path.dirname(__file__), "results", "act_latency.json"),
+               {"command": command_line(__file__, argv), "obs_dim": args.obs_dim, "act_latency_s": latency})
 
 
 def main(argv=None):
@@ -276,7 +273,7 @@ def main(argv=None):
     print_latency(latency)
 
     result = {
-        "command": "python " + " ".join([os.path.relpath(__file__)] + (argv if argv is not None else sys.argv[1:])),
+        "command": command_line(__file__, argv),
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
                     "jax": jax.__version__, "backend": jax.default_backend(),
                     "detected_matmul_dtype": detect_matmul_dtype()},
@@ -284,10 +281,8 @@ def main(argv=None):
         "seconds_per_round": args.seconds, "haco_config": to_dict(HACOConfig(batch_size=args.batch_size)),
         "rows": rows, "act_latency_s": latency,
     }
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=2)
-    print(f"\nwrote {args.out}")
+    print()
+    write_json(args.out, result)
 
 
 if __name__ == "__main__":
