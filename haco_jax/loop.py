@@ -279,8 +279,8 @@ class Trainer:
         while self.pending_updates >= block:
             _, batches = self._prefetched if self._prefetched is not None else self._draw_block()
             update = ts.update if block == 1 else ts.update_many
-            self.state, metrics = update(self.state, batches)  # dispatched: runs asynchronously
-            # Draw the next block's batches while this block runs on the device.
+            self.state, metrics = update(self.state, batches)
+            # Draw the next block's batches now: with async dispatch, while this block runs.
             self._prefetched = self._draw_block()
             self.pending_updates -= block
             self.counters.updates += block

@@ -67,11 +67,18 @@ class HACOState:
     act_dim: int = struct.field(pytree_node=False)
 
 
+def actor_module(config: Any, act_dim: int, dtype: Any) -> TanhGaussianActor:
+    """The actor of a config (any learner config with ``hidden_sizes`` and the log-std clip),
+    with products in ``dtype``."""
+    return TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max, dtype)
+
+
 @functools.lru_cache(maxsize=None)
 def networks(config: HACOConfig, act_dim: int):
-    """The (actor, critic ensemble, temperature) modules for a config; cached."""
+    """The (actor, critic ensemble, temperature) modules for a config (HACO's, SAC-RS's, BC's);
+    cached."""
     dtype = DTYPES[config.matmul_dtype]
-    actor = TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max, dtype)
+    actor = actor_module(config, act_dim, dtype)
     critic = CriticEnsemble(config.hidden_sizes, num_members=2, compute_dtype=dtype)
     temperature = Temperature(config.initial_alpha)
     return actor, critic, temperature
@@ -227,7 +234,7 @@ def _act_fn(config: Any, act_dim: int, deterministic: bool):
 def inference_actor(config: Any, act_dim: int) -> TanhGaussianActor:
     """The actor with float32 products, for acting: the same parameters as the training actor
     (whose products may be bf16); on one observation bf16 products are 3x slower here."""
-    return TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max, jnp.float32)
+    return actor_module(config, act_dim, jnp.float32)
 
 
 def act(state: HACOState, obs, key: jax.Array, deterministic: bool = False):

@@ -40,8 +40,8 @@ import numpy as np
 import optax
 
 from haco_jax.config import BC_LOSSES, BCConfig
-from haco_jax.networks import DTYPES, TanhGaussianActor, gaussian_log_prob, tanh_log_det
-from haco_jax.train_state import Model, _apply_adam
+from haco_jax.networks import TanhGaussianActor, gaussian_log_prob, tanh_log_det
+from haco_jax.train_state import Model, _apply_adam, networks
 
 ACTION_CLIP = 1.0 - 1e-6
 LOSSES = BC_LOSSES
@@ -57,10 +57,8 @@ class BCState:
     act_dim: int = struct.field(pytree_node=False)
 
 
-@functools.lru_cache(maxsize=None)
 def _actor(config: BCConfig, act_dim: int) -> TanhGaussianActor:
-    return TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max,
-                             DTYPES[config.matmul_dtype])
+    return networks(config, act_dim)[0]
 
 
 def create(config: BCConfig, obs_dim: int, act_dim: int, seed: int) -> BCState:

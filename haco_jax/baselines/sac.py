@@ -8,7 +8,6 @@ loop, checkpoints and ``act`` work unchanged.
 
 from __future__ import annotations
 
-import functools
 from typing import Any, Mapping
 
 import flax.struct as struct
@@ -18,8 +17,7 @@ import optax
 
 from haco_jax import losses
 from haco_jax.config import SACConfig
-from haco_jax.networks import DTYPES, CriticEnsemble, TanhGaussianActor, Temperature
-from haco_jax.train_state import Model, _apply_adam
+from haco_jax.train_state import Model, _apply_adam, networks
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated")
 
@@ -35,13 +33,6 @@ class SACState:
     config: SACConfig = struct.field(pytree_node=False)
     obs_dim: int = struct.field(pytree_node=False)
     act_dim: int = struct.field(pytree_node=False)
-
-
-@functools.lru_cache(maxsize=None)
-def networks(config: SACConfig, act_dim: int):
-    dtype = DTYPES[config.matmul_dtype]
-    actor = TanhGaussianActor(config.hidden_sizes, act_dim, config.log_std_min, config.log_std_max, dtype)
-    return actor, CriticEnsemble(config.hidden_sizes, 2, dtype), Temperature(config.initial_alpha)
 
 
 def create(config: SACConfig, obs_dim: int, act_dim: int, seed: int) -> SACState:
