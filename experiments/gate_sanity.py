@@ -1,126 +1,214 @@
-"""Sanity check of the simulated human's intervention policy (no learning).
+"""Sanity check of the simulated human's intervention policy (no learning): properties P1-P5.
 
-Runs fixed agents through :class:`~haco_jax.human.SimulatedHuman` on a few train scenes and prints,
-per agent, the takeover rate, takeover starts, intervention cost, crashes, road departures and
-successes per episode. Expected with the default ``GateConfig``: a uniformly random agent is taken
-over most of the time (> 60 % of steps) and the guarded car rarely crashes / leaves the road; an
-agent that copies the expert sees ~0 % takeover.
+Fixed agents drive train and test scenes through the simulated human, for each judge
+(``behaviour``, the default, and ``proposal``, the first simulated human) and each style:
+
+* ``expert``: the expert's own action (expect ~0 takeover);
+* ``expert-noise`` (P1, noise floor): the expert's action with HACO's exploration noise,
+  ``tanh(atanh(a_e) + N(0, diag([0.10, 0.22]^2)))`` -> takeover on <= 10% of steps;
+* ``stop`` / ``crawl`` (P2, no free stand-still): the expert's steering, but braking to a stop and
+  holding it, or holding 20% of the expert's target speed -> taken over within 30 steps (3 s) of
+  falling below 30% of the expert's target speed where the expert would drive on, every episode;
+* ``random`` (P3): uniform random actions -> taken over on >= 70% of steps with <= 1 safety
+  violation (env cost) per 1,000 guarded steps.
+
+Also reported: takeover starts per 100 steps and mean takeover length (P5: rare-long has fewer,
+longer takeovers than frequent-short), and the measured reaction delay of the takeover starts
+(P4: 0.2-0.3 s except reflexes to imminent danger). Writes ``--json`` (default
+``results/gate_sanity.json``) with every row, the checks and the command line.
 
 Usage::
 
-    PYTHONPATH=. .venv/bin/python experiments/gate_sanity.py --episodes 3 --max-steps 400
-    PYTHONPATH=. .venv/bin/python experiments/gate_sanity.py --style rare-long --agents random
+    PYTHONPATH=. .venv/bin/python experiments/gate_sanity.py                # all, ~5 min
+    PYTHONPATH=. .venv/bin/python experiments/gate_sanity.py --judges behaviour --styles rare-long \\
+        --agents random --episodes 2
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 
 import numpy as np
 
+AGENTS = ("expert", "expert-noise", "stop", "crawl", "random")
+#: HACO's exploration noise (pre-tanh std of [accel, steer]) measured in the training runs.
+EXPLORATION_STD = np.array([0.10, 0.22])
+SLOW_FRACTION = 0.3   # P2: "below 30% of the expert's speed"
+P2_LIMIT_STEPS = 30
+P1_MAX_TAKEOVER = 0.10
+P3_MIN_TAKEOVER = 0.70
+P3_MAX_VIOLATIONS_PER_1000 = 1.0
 
-def _flag(info: dict, *names) -> bool:
-    return any(bool(info.get(n, False)) for n in names)
 
-
-def make_agent(name: str, rng: np.random.Generator, noise: float = 0.3):
-    """Return ``(reset(env), act(env, obs) -> (2,) action)`` for a named fixed agent."""
+def make_agent(name: str, rng: np.random.Generator, target_speed: float):
+    """Return ``(reset(env), act(env) -> (2,) action)`` for a named fixed agent."""
     from haco_jax.human.expert import ExpertDriver
 
     if name == "random":
-        return (lambda env: None), (lambda env, obs: rng.uniform(-1, 1, 2).astype(np.float32))
-    if name in ("expert", "noisy-expert"):
-        ex = ExpertDriver()
-        std = 0.0 if name == "expert" else noise
+        return (lambda env: None), (lambda env: rng.uniform(-1, 1, 2).astype(np.float32))
+    if name not in AGENTS:
+        raise ValueError(f"unknown agent {name!r}: expected one of {AGENTS}")
+    ex = ExpertDriver(target_speed=target_speed)
 
-        def act(env, obs):
-            a = ex.act(env)
-            if std:
-                a = np.clip(a + rng.normal(0.0, std, 2), -1, 1)
-            return np.asarray(a, np.float32)
+    def act(env):
+        a = np.asarray(ex.act(env), np.float64)
+        speed = env.unwrapped.vehicle.speed
+        if name == "expert-noise":
+            pre = np.arctanh(np.clip(a, -0.999, 0.999)) + rng.normal(0.0, EXPLORATION_STD)
+            a = np.tanh(pre)
+        elif name == "stop":
+            a[0] = -0.5 if speed > 0.2 else 0.0
+        elif name == "crawl":
+            a[0] = np.clip(0.5 * (0.2 * target_speed - speed), -1.0, 1.0)
+        return a.astype(np.float32)
 
-        return ex.reset, act
-    if name == "steer-right":
-        return (lambda env: None), (lambda env, obs: np.array([0.3, 1.0], np.float32))
-    raise ValueError(f"unknown agent {name!r}")
+    return ex.reset, act
 
 
-def run_agent(agent_name: str, args) -> dict:
+def run_case(judge: str, style: str, split: str, agent: str, args) -> dict:
     from haco_jax.envs import make_env
-    from haco_jax.human import GateConfig, SimulatedHuman
+    from haco_jax.human import GateConfig, make_gate
+    from haco_jax.human.behaviour import SLOW_GO_ACCEL
 
-    env = make_env(split="train")
+    env = make_env(split=split)
+    target = float(env.unwrapped.env_config.ego_target_speed)
     rng = np.random.default_rng(args.seed)
-    gate = SimulatedHuman(GateConfig(style=args.style, seed=args.seed))
-    agent_reset, agent_act = make_agent(agent_name, rng, args.noise)
-    eps = []
+    gate = make_gate(GateConfig(judge=judge, style=style, seed=args.seed))
+    agent_reset, agent_act = make_agent(agent, rng, target)
+    eps, delays, reflexes, lengths = [], [], 0, []
     t0 = time.time()
     for ep in range(args.episodes):
-        obs, info = env.reset(seed=args.scene_offset + ep)
+        env.reset(seed=args.scene_offset + ep)
         gate.reset(env)
         agent_reset(env)
-        crashes = out_of_road = 0
-        success = False
-        steps = 0
+        cost = 0.0
+        slow_since, p2_latency = None, None
+        trigger_step = None
+        info = {}
         for t in range(args.max_steps):
-            a_n = agent_act(env, obs)
-            d = gate.step(obs, a_n, env)
-            obs, r, term, trunc, info = env.step(d.human_action if d.takeover else a_n)
-            steps += 1
-            crashes += _flag(info, "crashed", "crash", "collision")
-            out_of_road += _flag(info, "out_of_road", "off_road")
-            success = success or _flag(info, "arrive_dest", "success", "arrived")
+            a_n = agent_act(env)
+            d = gate.step(None, a_n, env)
+            reason = d.info.get("reason", "")
+            if d.takeover_start:
+                delays.append(0 if trigger_step is None else t - trigger_step)
+                reflexes += int(":urgent" in reason)
+                trigger_step = None
+            elif d.info.get("pending", -1) >= 0 and trigger_step is None:
+                trigger_step = t
+            if d.takeover_start:
+                lengths.append(0)
+            if d.takeover:
+                lengths[-1] += 1
+            speed = env.unwrapped.vehicle.speed
+            expert_go = d.info["expert_action"][0] > SLOW_GO_ACCEL
+            if slow_since is None and speed < SLOW_FRACTION * target and expert_go:
+                slow_since = t
+            if slow_since is not None and p2_latency is None and d.takeover:
+                p2_latency = t - slow_since
+            _, _, term, trunc, info = env.step(d.human_action if d.takeover else a_n)
+            cost += float(info.get("cost", 0.0))
             if term or trunc:
                 break
-        eps.append(dict(steps=steps, takeover_rate=gate.episode_takeover_rate,
-                        takeover_starts=gate.episode_takeover_starts, cost=gate.episode_cost,
-                        crashes=crashes, out_of_road=out_of_road, success=success))
+        eps.append(dict(steps=gate.episode_steps, takeover_rate=gate.episode_takeover_rate,
+                        takeover_starts=gate.episode_takeover_starts, cost=cost,
+                        arrived=bool(info.get("arrived", False)),
+                        slow_at=slow_since, p2_latency=p2_latency))
     env.close()
-    wall = time.time() - t0
-    total_steps = sum(e["steps"] for e in eps)
+    steps = sum(e["steps"] for e in eps)
+    starts = gate.total_takeover_starts
     return dict(
-        agent=agent_name, style=args.style, episodes=len(eps), steps=total_steps,
-        takeover_rate=gate.takeover_rate, takeover_starts=gate.total_takeover_starts,
-        cost=gate.total_cost,
-        crashes_per_ep=float(np.mean([e["crashes"] for e in eps])),
-        out_of_road_per_ep=float(np.mean([e["out_of_road"] for e in eps])),
-        success_rate=float(np.mean([e["success"] for e in eps])),
-        triggers=dict(gate.trigger_counts), forecast_calls=gate.forecast_calls,
-        steps_per_s=total_steps / max(wall, 1e-9), per_episode=eps,
-    )
+        judge=judge, style=style, split=split, agent=agent, episodes=len(eps), steps=steps,
+        takeover_rate=gate.takeover_rate, starts_per_100=100.0 * starts / max(steps, 1),
+        mean_takeover_length=float(np.mean(lengths)) if lengths else 0.0,
+        violations_per_1000=1000.0 * sum(e["cost"] for e in eps) / max(steps, 1),
+        arrival_rate=float(np.mean([e["arrived"] for e in eps])),
+        mean_reaction_delay_steps=float(np.mean(delays)) if delays else float("nan"),
+        delayed_start_range=[int(min((x for x in delays if x), default=0)),
+                             int(max(delays, default=0))],
+        reflex_share=reflexes / max(starts, 1),
+        triggers=dict(gate.trigger_counts), steps_per_s=steps / max(time.time() - t0, 1e-9),
+        per_episode=eps)
+
+
+def checks(rows: list[dict]) -> list[dict]:
+    """The P1-P3/P5 verdicts per (judge, style, split)."""
+    out = []
+    keys = sorted({(r["judge"], r["style"], r["split"]) for r in rows})
+    for judge, style, split in keys:
+        by = {r["agent"]: r for r in rows if (r["judge"], r["style"], r["split"]) == (judge, style, split)}
+        c = dict(judge=judge, style=style, split=split)
+        if "expert-noise" in by:
+            c["P1_noise_floor_takeover"] = by["expert-noise"]["takeover_rate"]
+            c["P1_ok"] = c["P1_noise_floor_takeover"] <= P1_MAX_TAKEOVER
+        for a in ("stop", "crawl"):
+            if a in by:
+                lat = [e["p2_latency"] for e in by[a]["per_episode"] if e["slow_at"] is not None]
+                c[f"P2_{a}_latency_steps"] = lat
+                c[f"P2_{a}_ok"] = bool(lat) and all(x is not None and x <= P2_LIMIT_STEPS for x in lat)
+        if "random" in by:
+            r = by["random"]
+            c["P3_random_takeover"] = r["takeover_rate"]
+            c["P3_violations_per_1000"] = r["violations_per_1000"]
+            c["P3_ok"] = (r["takeover_rate"] >= P3_MIN_TAKEOVER
+                          and r["violations_per_1000"] <= P3_MAX_VIOLATIONS_PER_1000)
+        out.append(c)
+    for judge in sorted({r["judge"] for r in rows}):
+        for split in sorted({r["split"] for r in rows}):
+            for agent in ("expert-noise", "random"):
+                fs = [r for r in rows if (r["judge"], r["split"], r["agent"], r["style"])
+                      == (judge, split, agent, "frequent-short")]
+                rl = [r for r in rows if (r["judge"], r["split"], r["agent"], r["style"])
+                      == (judge, split, agent, "rare-long")]
+                if fs and rl:
+                    out.append(dict(judge=judge, split=split, agent=agent, P5_starts_per_100=[
+                        fs[0]["starts_per_100"], rl[0]["starts_per_100"]], P5_mean_length=[
+                        fs[0]["mean_takeover_length"], rl[0]["mean_takeover_length"]],
+                        P5_ok=(rl[0]["starts_per_100"] < fs[0]["starts_per_100"]
+                               and rl[0]["mean_takeover_length"] > fs[0]["mean_takeover_length"])))
+    return out
 
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--agents", default="random,expert,noisy-expert",
-                   help="comma list of: random, expert, noisy-expert, steer-right")
-    p.add_argument("--episodes", type=int, default=3)
-    p.add_argument("--max-steps", type=int, default=1000)
-    p.add_argument("--style", default="frequent-short", choices=["frequent-short", "rare-long"])
+    p.add_argument("--agents", default=",".join(AGENTS), help=f"comma list of {AGENTS}")
+    p.add_argument("--judges", default="behaviour,proposal")
+    p.add_argument("--styles", default="frequent-short,rare-long")
+    p.add_argument("--splits", default="train,test")
+    p.add_argument("--episodes", type=int, default=4, help="scenes per case (reset seeds 0..N-1)")
+    p.add_argument("--max-steps", type=int, default=600)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--noise", type=float, default=0.3, help="action noise std of noisy-expert")
     p.add_argument("--scene-offset", type=int, default=0, help="first reset seed")
-    p.add_argument("--json", default="", help="also write the results to this JSON file")
+    p.add_argument("--json", default="results/gate_sanity.json")
     args = p.parse_args(argv)
 
-    results = [run_agent(a.strip(), args) for a in args.agents.split(",") if a.strip()]
-    hdr = (f"{'agent':<13}{'style':<16}{'eps':>4}{'steps':>7}{'takeover':>10}{'starts':>8}"
-           f"{'cost':>8}{'crash/ep':>9}{'offroad/ep':>11}{'success':>9}{'steps/s':>9}")
-    print(hdr)
-    for r in results:
-        print(f"{r['agent']:<13}{r['style']:<16}{r['episodes']:>4}{r['steps']:>7}"
-              f"{100 * r['takeover_rate']:>9.1f}%{r['takeover_starts']:>8}{r['cost']:>8.2f}"
-              f"{r['crashes_per_ep']:>9.2f}{r['out_of_road_per_ep']:>11.2f}"
-              f"{100 * r['success_rate']:>8.0f}%{r['steps_per_s']:>9.1f}")
-    for r in results:
-        print(r["agent"], "per episode:", [
-            (e["steps"], round(e["takeover_rate"], 2), e["crashes"], e["out_of_road"], e["success"])
-            for e in r["per_episode"]], "triggers:", r["triggers"])
+    split_list = lambda s: [x.strip() for x in s.split(",") if x.strip()]  # noqa: E731
+    rows = []
+    hdr = (f"{'judge':<10}{'style':<15}{'split':<6}{'agent':<13}{'steps':>6}{'takeover':>9}"
+           f"{'starts/100':>11}{'len':>6}{'viol/1k':>8}{'arrive':>7}{'delay':>6}{'reflex':>7}")
+    print(hdr, flush=True)
+    for judge in split_list(args.judges):
+        for style in split_list(args.styles):
+            for split in split_list(args.splits):
+                for agent in split_list(args.agents):
+                    r = run_case(judge, style, split, agent, args)
+                    rows.append(r)
+                    print(f"{judge:<10}{style:<15}{split:<6}{agent:<13}{r['steps']:>6}"
+                          f"{100 * r['takeover_rate']:>8.1f}%{r['starts_per_100']:>11.2f}"
+                          f"{r['mean_takeover_length']:>6.1f}{r['violations_per_1000']:>8.2f}"
+                          f"{r['arrival_rate']:>7.2f}{r['mean_reaction_delay_steps']:>6.2f}"
+                          f"{r['reflex_share']:>7.2f}", flush=True)
+    verdicts = checks(rows)
+    for c in verdicts:
+        print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in c.items()})
     if args.json:
+        os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
         with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+            json.dump(dict(command="python " + " ".join(sys.argv), args=vars(args),
+                           checks=verdicts, rows=rows), f, indent=2, default=float)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from haco_jax.human import GateConfig, GateDecision, ScriptedGate, STYLE_PRESETS
+from haco_jax.human.gate_config import PRESETS_BY_JUDGE
 from haco_jax.human.costs import cosine_cost
 
 A_N = np.array([0.5, 0.5], np.float32)
@@ -118,11 +119,14 @@ def test_gate_config_presets_resolve_in_one_place():
     cfg = GateConfig()
     assert cfg.deviation_threshold is None
     r = cfg.resolved()
-    for k, v in STYLE_PRESETS["frequent-short"].items():
+    for k, v in PRESETS_BY_JUDGE[cfg.judge]["frequent-short"].items():
         assert getattr(r, k) == v
+    old = GateConfig(judge="proposal").resolved()
+    for k, v in STYLE_PRESETS["frequent-short"].items():
+        assert getattr(old, k) == v
     rl = GateConfig(style="rare-long", min_takeover_steps=7).resolved()
     assert rl.min_takeover_steps == 7  # explicit override kept
-    assert rl.deviation_threshold == STYLE_PRESETS["rare-long"]["deviation_threshold"]
+    assert rl.deviation_threshold == PRESETS_BY_JUDGE[rl.judge]["rare-long"]["deviation_threshold"]
     assert rl.deviation_threshold > r.deviation_threshold
     assert GateConfig.from_dict(rl.to_dict()) == rl
     with pytest.raises(ValueError, match="bogus"):

@@ -11,6 +11,12 @@ the env, whether *holding* ``action`` for ``horizon_steps`` policy steps leads t
 
 whichever comes first; ``reason`` is ``""`` when safe. The ego is rolled forward with the env's
 exact action mapping and kinematic bicycle model at the env's physics step. Cost: ~0.1 ms.
+
+``drift_departure(env, horizon_steps) -> bool`` is the road-relative extrapolation a person makes
+when watching a car drift: the ego keeps its heading error relative to the road (it follows the
+road's curve) and its speed, so its lateral offset moves by ``speed * sin(heading_error)`` per
+second; True when that leaves the road within ``horizon_steps``. Unlike holding one steering
+command, it does not amplify one step of steering noise into a departure.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import numpy as np
 
 from highway_env.vehicle.objects import Landmark
 
-__all__ = ["forecast_unsafe", "rollout_ego"]
+__all__ = ["forecast_unsafe", "rollout_ego", "drift_departure"]
 
 
 def rollout_ego(env, action, horizon_steps: int = 10):
@@ -100,3 +106,13 @@ def forecast_unsafe(env, action, horizon_steps: int = 10) -> tuple[bool, str]:
     if k_col >= n and k_off >= n:
         return False, ""
     return (True, "collision") if k_col <= k_off else (True, "out_of_road")
+
+
+def drift_departure(env, horizon_steps: int = 10) -> bool:
+    u = env.unwrapped
+    ego, route = u.vehicle, u.route
+    if horizon_steps <= 0:
+        return False
+    herr = (ego.heading - route.heading_at(ego.route_s) + math.pi) % (2 * math.pi) - math.pi
+    d_end = ego.route_d + ego.speed * math.sin(herr) * horizon_steps * u.dt
+    return bool(abs(d_end) > route.half_width + u.env_config.out_of_road_margin)

@@ -19,8 +19,14 @@ from typing import Any, Mapping, Optional
 
 GATE_KINDS = ("simulated", "keyboard", "joystick")
 STYLES = ("frequent-short", "rare-long")
+#: How the simulated human judges the agent: ``"behaviour"`` (default) watches the car -- its
+#: executed controls over the last second, its forecast motion, its speed -- as a person does
+#: (``haco_jax.human.behaviour``); ``"proposal"`` judges each single sampled proposal (the first
+#: simulated human, ``haco_jax.human.simulated``; kept for comparison).
+JUDGES = ("behaviour", "proposal")
 
-#: Style presets of the simulated human (paper ablation (a)). Keys are GateConfig field names.
+#: Style presets of the proposal-judging simulated human (paper ablation (a)). Keys are
+#: GateConfig field names.
 #:
 #: * ``frequent-short`` (default): intervene as soon as the agent strays (one step over a moderate
 #:   deviation), forecast danger 1 s ahead, hold briefly, hand back quickly -> dense, short takeovers.
@@ -45,6 +51,34 @@ STYLE_PRESETS: dict[str, dict[str, Any]] = {
     ),
 }
 
+#: Style presets of the behaviour-judging simulated human (the default judge). Here
+#: ``deviation_threshold`` / ``release_threshold`` bound the RMS weighted deviation over a window
+#: of steps (``judge_window_steps`` / ``release_agreement_steps``), not one step's deviation.
+#:
+#: * ``frequent-short``: step in when the car's last second of driving strays moderately, look 1 s
+#:   ahead, hold 0.5 s, hand back after 0.3 s of agreement.
+#: * ``rare-long``: tolerate more, look 0.7 s ahead, then hold 3 s and hand back after 0.5 s.
+BEHAVIOUR_STYLE_PRESETS: dict[str, dict[str, Any]] = {
+    "frequent-short": dict(
+        deviation_threshold=0.75,
+        deviation_patience_steps=1,
+        release_threshold=0.6,
+        min_takeover_steps=5,
+        release_agreement_steps=3,
+        forecast_horizon_steps=10,
+    ),
+    "rare-long": dict(
+        deviation_threshold=1.0,
+        deviation_patience_steps=3,
+        release_threshold=0.6,
+        min_takeover_steps=30,
+        release_agreement_steps=5,
+        forecast_horizon_steps=7,
+    ),
+}
+
+PRESETS_BY_JUDGE = {"behaviour": BEHAVIOUR_STYLE_PRESETS, "proposal": STYLE_PRESETS}
+
 _PRESET_FIELDS = tuple(STYLE_PRESETS["frequent-short"].keys())
 
 
@@ -61,12 +95,17 @@ class GateConfig:
             ``"joystick"`` (a real person through pygame).
         seed: seed of the simulated human's ``np.random.default_rng`` (noise, misses).
 
-    Simulated human -- style and thresholds (``None`` = take the value of ``style``'s preset):
+    Simulated human -- judge, style and thresholds (``None`` = take the value of the preset of
+    ``style`` for ``judge``: :data:`BEHAVIOUR_STYLE_PRESETS` or :data:`STYLE_PRESETS`):
+        judge: ``"behaviour"`` (default; watches the car) | ``"proposal"`` (the first simulated
+            human: judges each single sampled proposal). See :data:`JUDGES`.
         style: ``"frequent-short"`` | ``"rare-long"``.
         deviation_threshold: takeover when the weighted distance between agent and expert action
-            (see ``steer_weight`` / ``accel_weight``) exceeds this. Range (0, inf).
+            (see ``steer_weight`` / ``accel_weight``) exceeds this -- for the behaviour judge its
+            RMS over the last ``judge_window_steps`` agent-driven steps. Range (0, inf).
         deviation_patience_steps: ... for this many consecutive steps (>= 1).
-        release_threshold: the agent "agrees" when its weighted distance is <= this (>= 0).
+        release_threshold: the agent "agrees" when its weighted distance is <= this (>= 0); for
+            the behaviour judge the RMS over the last ``release_agreement_steps`` proposals.
         min_takeover_steps: a takeover lasts at least this many steps (>= 1).
         release_agreement_steps: after the minimum hold, release once the agent has agreed (and its
             action is forecast safe) for this many consecutive steps (>= 1).
@@ -74,9 +113,19 @@ class GateConfig:
         steer_weight, accel_weight: weights of the steering / acceleration difference in the
             deviation ``sqrt((accel_weight*da)^2 + (steer_weight*ds)^2)`` (>= 0, not both 0).
 
+    Simulated human -- behaviour judge only (``haco_jax/human/behaviour.py``):
+        judge_window_steps: the window [steps] over which the car's driving is judged (>= 1).
+        motion_smoothing_steps: the car's current motion is the EMA of its executed controls with
+            span this many steps (``lambda = 2 / (span + 1)``); the danger forecast holds it (>= 1).
+        slow_speed_fraction: "too slow" below this fraction of the expert's target speed while
+            the expert would accelerate, in [0, 1].
+        slow_patience_steps: ... for this many consecutive steps (>= 1).
+        reaction_delay_jitter_steps: the reaction delay of each trigger is drawn uniformly from
+            ``reaction_delay_steps .. reaction_delay_steps + jitter`` (>= 0).
+
     Simulated human -- imperfection (all seeded by ``seed``):
         reaction_delay_steps: a takeover decision is acted on this many steps later (>= 0), for
-            deviation triggers and for danger that is not imminent (see ``simulated.py``).
+            every trigger except danger that is imminent (a reflex; see ``simulated.py``).
         urgent_horizon_steps: danger forecast within this many steps (>= 0; 0 = never) is
             imminent: it is acted on at once, bypassing the reaction delay (a reflex).
         action_noise_std: std of Gaussian noise added to the expert action; result clipped to
@@ -110,7 +159,8 @@ class GateConfig:
     kind: str = "simulated"
     seed: int = 0
 
-    # simulated human: style + preset-resolved thresholds
+    # simulated human: judge, style + preset-resolved thresholds
+    judge: str = "behaviour"
     style: str = "frequent-short"
     deviation_threshold: Optional[float] = None
     deviation_patience_steps: Optional[int] = None
@@ -120,6 +170,13 @@ class GateConfig:
     forecast_horizon_steps: Optional[int] = None
     steer_weight: float = 2.0
     accel_weight: float = 0.5
+
+    # simulated human: behaviour judge
+    judge_window_steps: int = 10
+    motion_smoothing_steps: int = 3
+    slow_speed_fraction: float = 0.4
+    slow_patience_steps: int = 10
+    reaction_delay_jitter_steps: int = 1
 
     # simulated human: imperfection
     reaction_delay_steps: int = 2
@@ -152,6 +209,8 @@ class GateConfig:
             raise _err("kind", self.kind, f"one of {GATE_KINDS}")
         if self.style not in STYLES:
             raise _err("style", self.style, f"one of {STYLES}")
+        if self.judge not in JUDGES:
+            raise _err("judge", self.judge, f"one of {JUDGES}")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             raise _err("seed", self.seed, "an int")
 
@@ -185,6 +244,11 @@ class GateConfig:
         num("accel_weight", 0.0, inf)
         if self.steer_weight == 0 and self.accel_weight == 0:
             raise _err("steer_weight", self.steer_weight, "steer_weight or accel_weight > 0")
+        integer("judge_window_steps", 1)
+        integer("motion_smoothing_steps", 1)
+        num("slow_speed_fraction", 0.0, 1.0)
+        integer("slow_patience_steps", 1)
+        integer("reaction_delay_jitter_steps", 0)
         integer("reaction_delay_steps", 0)
         integer("urgent_horizon_steps", 0)
         num("action_noise_std", 0.0, inf)
@@ -209,11 +273,12 @@ class GateConfig:
 
     # ------------------------------------------------------------------ presets
     def resolved(self) -> "GateConfig":
-        """Return a copy whose ``None`` preset fields hold the values of ``self.style``'s preset.
+        """Return a copy whose ``None`` preset fields hold the values of ``self.style``'s preset
+        for ``self.judge``.
 
         Explicitly set fields are kept. This is the only place where presets take effect.
         """
-        preset = STYLE_PRESETS[self.style]
+        preset = PRESETS_BY_JUDGE[self.judge][self.style]
         fill = {k: v for k, v in preset.items() if getattr(self, k) is None}
         return dataclasses.replace(self, **fill) if fill else self
 
@@ -230,4 +295,5 @@ class GateConfig:
         return cls(**dict(d))
 
 
-__all__ = ["GateConfig", "STYLE_PRESETS", "GATE_KINDS", "STYLES"]
+__all__ = ["GateConfig", "STYLE_PRESETS", "BEHAVIOUR_STYLE_PRESETS", "PRESETS_BY_JUDGE",
+           "GATE_KINDS", "STYLES", "JUDGES"]

@@ -32,6 +32,7 @@ control) but continues the random stream.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable, Optional, Tuple
 
 import numpy as np
@@ -63,15 +64,22 @@ class SimulatedHuman(HumanGate):
         seed: overrides ``config.seed``.
         cost_fn: the intervention cost (``HACOConfig.cost_fn``): a name or a callable.
 
+    This class is the ``judge="proposal"`` human (the first simulated human, kept for
+    comparison); :class:`haco_jax.human.behaviour.BehaviourHuman` (the default) reuses its
+    machinery with rules that watch the car.
+
     ``info`` of each decision: ``expert_action`` (2,), ``deviation`` (float), ``reason`` (why a
     takeover was triggered / is held / was released, '' otherwise), ``pending`` (steps until a
     committed takeover begins, or -1).
     """
 
+    JUDGE = "proposal"
+
     def __init__(self, config: Optional[GateConfig] = None, *, expert=None,
                  forecast_fn: Optional[ForecastFn] = None, seed: Optional[int] = None,
                  cost_fn="cosine") -> None:
-        cfg = (config if config is not None else GateConfig()).resolved()
+        cfg = dataclasses.replace(config if config is not None else GateConfig(),
+                                  judge=self.JUDGE).resolved()
         super().__init__(cost_fn)
         self.config = cfg
         self.seed = cfg.seed if seed is None else int(seed)
@@ -168,16 +176,30 @@ class SimulatedHuman(HumanGate):
             info["reason"] = "hold"
             return True, a_h, info
 
+        return self._react(env, a_n, a_e, info,
+                           lambda: self._trigger(env, a_n, a_e, dev)), a_h, info
+
+    def _reaction_delay(self) -> int:
+        """Steps between a (non-reflex) trigger and the takeover."""
+        return self.config.reaction_delay_steps
+
+    def _react(self, env, judged_action, a_e, info: dict, trigger) -> bool:
+        """Advance the committed-decision machinery while the agent drives.
+
+        ``trigger() -> (triggered, reason, urgent)`` is asked when no decision is pending;
+        ``judged_action`` is the action whose imminent danger cuts a pending delay short.
+        Returns True when the takeover begins on this step (``info`` gets the reason).
+        """
         if self._pending is None:
-            trig, reason, urgent = self._trigger(env, a_n, a_e, dev)
+            trig, reason, urgent = trigger()
             info["reason"] = reason
             if trig:
-                self._pending = 0 if urgent else cfg.reaction_delay_steps
+                self._pending = 0 if urgent else self._reaction_delay()
                 self._pending_reason = reason + (":urgent" if urgent else "")
         else:
             self._pending -= 1
             info["reason"] = "reacting:" + self._pending_reason
-            if self._pending > 0 and self._urgent(env, a_n, a_e):
+            if self._pending > 0 and self._urgent(env, judged_action, a_e):
                 self._pending = 0
                 self._pending_reason += ":urgent"
 
@@ -186,9 +208,9 @@ class SimulatedHuman(HumanGate):
             self._clear_state()
             self.in_control = True
             self._held = 1
-            return True, a_h, info
+            return True
         info["pending"] = -1 if self._pending is None else int(self._pending)
-        return False, a_h, info
+        return False
 
 
 __all__ = ["SimulatedHuman", "weighted_deviation"]
