@@ -16,6 +16,7 @@ from typing import Any, Optional
 AGGREGATIONS = ("min", "max")
 COST_FNS = ("cosine", "constant")
 MATMUL_DTYPES = ("auto", "bfloat16", "float32")
+TD_LOSSES = ("mse", "huber")
 
 
 @functools.lru_cache(maxsize=None)
@@ -126,6 +127,23 @@ class HACOConfig(_SoftActorCriticChecks):
             (default) picks bfloat16 where the hardware multiplies it fast (GPU; CPU with
             AMX/AVX512-BF16) and float32 elsewhere; the resolved value is what the config holds
             and what ``config.json`` records.
+        grad_clip_norm: stability switch (off by default). A number ``c > 0`` chains
+            ``optax.clip_by_global_norm(c)`` before Adam in the actor's optimizer and in each
+            critic pair's optimizer: the actor's gradient, the proxy-Q pair's gradient and the
+            Q_int pair's gradient are each rescaled to global L2 norm at most ``c`` (the two
+            members of a twin pair share one norm; the three are clipped independently). The
+            temperature's scalar gradient is never clipped. ``None`` (default): plain Adam, as
+            the paper and the official release. With clipping on, the update also reports the
+            pre-clip norms ``grad_norm/actor``, ``grad_norm/proxy_q`` (and ``grad_norm/int_q``).
+        td_loss: stability switch for the TD regression terms: ``"mse"`` (default, the paper's
+            ``0.5 * (Q - y)^2``) or ``"huber"`` (``optax.huber_loss`` with ``huber_delta``:
+            ``0.5 * e^2`` for ``|e| <= delta``, ``delta * (|e| - delta / 2)`` beyond, i.e. the
+            TD gradient clipped to ``[-delta, delta]`` per row). It replaces the TD part of the
+            proxy-Q loss and the intervention-Q loss; the conservative takeover term of the
+            proxy-Q loss is unchanged. With ``"huber"`` the logged ``proxy_q/td_loss`` and
+            ``int_q/loss`` are the Huber values; ``proxy_q/td_mse`` and ``int_q/mse`` report
+            the MSE-form terms as well.
+        huber_delta: the Huber threshold (in Q units; read only when ``td_loss="huber"``).
     """
 
     gamma: float = 0.99
@@ -149,6 +167,9 @@ class HACOConfig(_SoftActorCriticChecks):
     q_int_aggregation: str = "min"
     buffer_capacity: int = 1_000_000
     matmul_dtype: str = "auto"
+    grad_clip_norm: Optional[float] = None
+    td_loss: str = "mse"
+    huber_delta: float = 1.0
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -161,6 +182,12 @@ class HACOConfig(_SoftActorCriticChecks):
                 f"HACOConfig.use_intervention_q={self.use_intervention_q!r} is invalid: expected a bool"
             )
         _check_choice(self, "q_int_aggregation", AGGREGATIONS)
+        if self.grad_clip_norm is not None:
+            _check_range(self, "grad_clip_norm", 0.0, 1e12, lo_open=True)
+            object.__setattr__(self, "grad_clip_norm", float(self.grad_clip_norm))
+        _check_choice(self, "td_loss", TD_LOSSES)
+        _check_range(self, "huber_delta", 0.0, 1e6, lo_open=True)
+        object.__setattr__(self, "huber_delta", float(self.huber_delta))
 
 
 def to_dict(config: Any) -> dict:

@@ -10,6 +10,10 @@ Batch fields used (``B`` rows, ``O`` obs dim, ``A`` action dim):
 
 Notation follows DESIGN §3; ``sg`` is ``jax.lax.stop_gradient``. The twin critics are a
 :class:`~haco_jax.networks.CriticEnsemble` whose output has the member axis first.
+
+``td_loss`` / ``huber_delta`` (``HACOConfig``, static) pick the TD regression penalty of both
+critics: ``"mse"`` (default) ``0.5 * e^2`` or ``"huber"`` :func:`optax.huber_loss`, see
+:func:`td_regression`.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from typing import Any, Mapping
 
 import jax
 import jax.numpy as jnp
+import optax
 
 from haco_jax.networks import CriticEnsemble, TanhGaussianActor, sample_tanh_gaussian
 
@@ -36,6 +41,22 @@ def aggregate_members(q: jax.Array, how: str) -> jax.Array:
     raise ValueError(f"unknown aggregation {how!r}; expected 'min' or 'max'")
 
 
+def td_regression(pred: jax.Array, target: jax.Array, td_loss: str = "mse",
+                  huber_delta: float = 1.0) -> jax.Array:
+    """TD regression loss of a critic ensemble, summed over members and averaged over rows.
+
+    ``pred`` (M, B) member predictions, ``target`` (B,) (already stop-gradient) ->
+    ``sum_i mean_b rho(pred[i, b] - target[b])`` with ``rho(e) = 0.5 * e^2`` (``"mse"``) or
+    the Huber penalty ``0.5 * e^2`` if ``|e| <= delta`` else ``delta * (|e| - 0.5 * delta)``
+    (``"huber"``, :func:`optax.huber_loss`; equal to ``"mse"`` where every ``|e| <= delta``).
+    """
+    if td_loss == "mse":
+        return jnp.sum(0.5 * jnp.mean((pred - target) ** 2, axis=-1))
+    if td_loss == "huber":
+        return jnp.sum(jnp.mean(optax.huber_loss(pred, target, delta=huber_delta), axis=-1))
+    raise ValueError(f"unknown td_loss {td_loss!r}; expected 'mse' or 'huber'")
+
+
 def policy_action(
     actor: TanhGaussianActor, actor_params: Params, obs: jax.Array, noise: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -47,17 +68,18 @@ def policy_action(
     return sample_tanh_gaussian(mean, log_std, noise)
 
 
-def _proxy_terms(q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma, cql_weight):
+def _proxy_terms(q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma, cql_weight,
+                 td_loss="mse", huber_delta=1.0):
     """Proxy-Q loss from critic outputs: ``q_behavior``/``q_agent`` (M, B) = Q_i(s, a_b)/Q_i(s, a_n),
     ``q_next`` (B,) = min_j Qtarg_j(s', a'). Returns ``(loss, metrics)``."""
     not_done = 1.0 - batch["terminated"].astype(jnp.float32)
     takeover = batch["takeover"].astype(jnp.float32)
     target = sg(gamma * not_done * (q_next - alpha * next_log_prob))  # (B,), no reward
-    td_loss = jnp.sum(0.5 * jnp.mean((q_behavior - target) ** 2, axis=-1))
+    td = td_regression(q_behavior, target, td_loss, huber_delta)
     cql_loss = cql_weight * jnp.sum(jnp.mean(takeover * (q_agent - q_behavior), axis=-1))
     n_takeover = jnp.maximum(jnp.sum(takeover), 1.0)
     metrics = {
-        "proxy_q/td_loss": td_loss,
+        "proxy_q/td_loss": td,
         "proxy_q/cql_loss": cql_loss,
         "proxy_q/q_behavior": jnp.mean(q_behavior),
         "proxy_q/target": jnp.mean(target),
@@ -65,16 +87,21 @@ def _proxy_terms(q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma
             jnp.sum(takeover * (q_behavior - q_agent), axis=-1) / n_takeover
         ),
     }
-    return td_loss + cql_loss, metrics
+    if td_loss != "mse":
+        metrics["proxy_q/td_mse"] = td_regression(q_behavior, target)
+    return td + cql_loss, metrics
 
 
-def _intervention_terms(qc_agent, qc_next, batch, gamma):
+def _intervention_terms(qc_agent, qc_next, batch, gamma, td_loss="mse", huber_delta=1.0):
     """Intervention-Q loss from critic outputs: ``qc_agent`` (M, B) = Qc_i(s, a_n),
     ``qc_next`` (B,) = agg_j Qctarg_j(s', a'). Returns ``(loss, metrics)``."""
     not_done = 1.0 - batch["terminated"].astype(jnp.float32)
     target = sg(batch["intervention_cost"].astype(jnp.float32) + gamma * not_done * qc_next)
-    loss = jnp.sum(0.5 * jnp.mean((qc_agent - target) ** 2, axis=-1))
-    return loss, {"int_q/loss": loss, "int_q/q_agent": jnp.mean(qc_agent), "int_q/target": jnp.mean(target)}
+    loss = td_regression(qc_agent, target, td_loss, huber_delta)
+    metrics = {"int_q/loss": loss, "int_q/q_agent": jnp.mean(qc_agent), "int_q/target": jnp.mean(target)}
+    if td_loss != "mse":
+        metrics["int_q/mse"] = td_regression(qc_agent, target)
+    return loss, metrics
 
 
 def proxy_q_loss(
@@ -87,11 +114,15 @@ def proxy_q_loss(
     alpha: jax.Array,
     gamma: float,
     cql_weight: float,
+    td_loss: str = "mse",
+    huber_delta: float = 1.0,
 ) -> tuple[jax.Array, dict]:
     """Twin proxy-Q loss: reward-free soft TD backup + conservative takeover ranking.
 
     ``y = gamma * (1 - d) * (min_j Qtarg_j(s', a') - alpha * log pi(a'|s'))`` (no reward),
-    ``L = sum_i [0.5 * mean((Q_i(s, a_b) - y)^2) + w * mean(I * (Q_i(s, a_n) - Q_i(s, a_b)))]``.
+    ``L = sum_i [0.5 * mean((Q_i(s, a_b) - y)^2) + w * mean(I * (Q_i(s, a_n) - Q_i(s, a_b)))]``
+    (with ``td_loss="huber"`` the squared TD term is the Huber penalty, :func:`td_regression`;
+    the conservative term is the same either way).
 
     Args:
         next_action: ``a' ~ pi(.|s')`` (B, A); next_log_prob: ``log pi(a'|s')`` (B,).
@@ -100,7 +131,8 @@ def proxy_q_loss(
     actions = jnp.stack([batch["behavior_action"], batch["agent_action"]])  # (2, B, A)
     q = critic.apply(q_params, batch["obs"], actions)  # (M, 2, B)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
-    return _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight)
+    return _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight,
+                        td_loss, huber_delta)
 
 
 def intervention_q_loss(
@@ -111,15 +143,18 @@ def intervention_q_loss(
     next_action: jax.Array,
     gamma: float,
     aggregation: str,
+    td_loss: str = "mse",
+    huber_delta: float = 1.0,
 ) -> tuple[jax.Array, dict]:
     """Twin intervention-Q loss at the **agent** action (official).
 
     ``y_c = C + gamma * (1 - d) * agg_j Qctarg_j(s', a')``,
-    ``L_C = sum_i 0.5 * mean((Qc_i(s, a_n) - y_c)^2)``.
+    ``L_C = sum_i 0.5 * mean((Qc_i(s, a_n) - y_c)^2)`` (the Huber penalty with
+    ``td_loss="huber"``, :func:`td_regression`).
     """
     qc = critic.apply(qc_params, batch["obs"], batch["agent_action"])  # (M, B)
     qc_next = aggregate_members(critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation)
-    return _intervention_terms(qc, qc_next, batch, gamma)
+    return _intervention_terms(qc, qc_next, batch, gamma, td_loss, huber_delta)
 
 
 def policy_loss(
@@ -180,6 +215,8 @@ def haco_objective(
     aggregation: str,
     target_entropy: float,
     use_intervention_q: bool = True,
+    td_loss: str = "mse",
+    huber_delta: float = 1.0,
 ) -> tuple[jax.Array, dict]:
     """All four HACO objectives in one pass: ``L_Q + L_C + L_pi + L_alpha``.
 
@@ -192,7 +229,7 @@ def haco_objective(
     computed (``action_grad_from``).
 
     ``params`` holds ``actor``, ``proxy_q``, ``temperature`` and (if ``use_intervention_q``)
-    ``int_q``.
+    ``int_q``. ``td_loss``/``huber_delta`` as in :func:`proxy_q_loss` (both critics).
     """
     obs = batch["obs"]
     action, log_prob = policy_action(actor, params["actor"], obs, noise)
@@ -202,7 +239,8 @@ def haco_objective(
         trainable=2, action_grad_from=2,
     )  # (M, 3, B)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
-    total, metrics = _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight)
+    total, metrics = _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight,
+                                  td_loss, huber_delta)
     q_policy = jnp.min(q[:, 2], axis=0)
     objective = alpha * log_prob - q_policy
     metrics.update({"policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q_policy)})
@@ -210,7 +248,7 @@ def haco_objective(
         qc = critic.apply(params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1,
                           action_grad_from=1)
         qc_next = aggregate_members(critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation)
-        qc_loss, qc_metrics = _intervention_terms(qc[:, 0], qc_next, batch, gamma)
+        qc_loss, qc_metrics = _intervention_terms(qc[:, 0], qc_next, batch, gamma, td_loss, huber_delta)
         qc_policy = aggregate_members(qc[:, 1], aggregation)
         objective = objective + qc_policy
         total = total + qc_loss

@@ -10,7 +10,9 @@ All four losses are evaluated at the parameters the step starts from and differe
 ``value_and_grad`` of :func:`haco_jax.losses.haco_objective` (their sum, with each critic
 scoring all its actions in one call so the state projection of ``s`` is computed once; the
 policy's action is scored with frozen critic parameters). The whole step is one XLA program. The ablation switches in
-:class:`~haco_jax.config.HACOConfig` are static: they change the compiled function.
+:class:`~haco_jax.config.HACOConfig` are static: they change the compiled function; so are the
+stability switches ``grad_clip_norm`` (:func:`optimizers`) and ``td_loss``/``huber_delta``
+(:func:`haco_jax.losses.td_regression`), whose defaults compile today's program unchanged.
 """
 
 from __future__ import annotations
@@ -85,10 +87,20 @@ def networks(config: HACOConfig, act_dim: int):
 
 
 def optimizers(config: HACOConfig):
-    """Adam for the actor, each critic pair and the temperature."""
+    """``(actor, critic, temperature)`` optimizers: Adam, with ``clip_by_global_norm`` chained
+    before it for the actor and the critics when ``config.grad_clip_norm`` is set (the critic
+    optimizer is applied to each critic pair separately, so each pair's gradient is clipped to
+    its own global norm). The temperature's optimizer is plain Adam."""
+    clip = getattr(config, "grad_clip_norm", None)
+
+    def clipped_adam(lr):
+        if clip is None:
+            return optax.adam(lr)
+        return optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr))
+
     return (
-        optax.adam(config.actor_lr),
-        optax.adam(config.critic_lr),
+        clipped_adam(config.actor_lr),
+        clipped_adam(config.critic_lr),
         optax.adam(config.alpha_lr),
     )
 
@@ -155,7 +167,12 @@ def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACO
         trainable, state.proxy_q_target, state.int_q_target, actor, critic, batch, next_action,
         next_log_prob, noise_now, alpha, config.gamma, config.cql_weight,
         config.q_int_aggregation, config.resolved_target_entropy(state.act_dim), use_int,
+        config.td_loss, config.huber_delta,
     )
+    if config.grad_clip_norm is not None:  # pre-clip norms (the clip computes them anyway)
+        for name in trainable:
+            if name != "temperature":
+                metrics[f"grad_norm/{name}"] = optax.global_norm(grads[name])
 
     proxy_q = _apply_adam(critic_opt, state.proxy_q, grads["proxy_q"])
     new_state = state.replace(

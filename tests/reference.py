@@ -53,7 +53,15 @@ def critic_forward(params, obs, action):
     return np.stack(out)
 
 
-def proxy_q_loss(q, q_target, batch, next_action, next_log_prob, alpha, gamma, w_cql):
+def td_penalty(error, td_loss="mse", delta=1.0):
+    """Elementwise TD penalty: 0.5 e^2, or Huber: 0.5 e^2 for |e| <= delta, else delta (|e| - delta / 2)."""
+    e = np.asarray(error, np.float64)
+    if td_loss == "mse":
+        return 0.5 * e**2
+    return np.where(np.abs(e) <= delta, 0.5 * e**2, delta * (np.abs(e) - 0.5 * delta))
+
+
+def proxy_q_loss(q, q_target, batch, next_action, next_log_prob, alpha, gamma, w_cql, td_loss="mse", delta=1.0):
     d = np.asarray(batch["terminated"], np.float64)
     I = np.asarray(batch["takeover"], np.float64)
     q_next = critic_forward(q_target, batch["next_obs"], next_action).min(0)
@@ -62,17 +70,17 @@ def proxy_q_loss(q, q_target, batch, next_action, next_log_prob, alpha, gamma, w
     q_n = critic_forward(q, batch["obs"], batch["agent_action"])
     loss = 0.0
     for i in range(q_b.shape[0]):
-        loss += 0.5 * np.mean((q_b[i] - y) ** 2) + w_cql * np.mean(I * (q_n[i] - q_b[i]))
+        loss += np.mean(td_penalty(q_b[i] - y, td_loss, delta)) + w_cql * np.mean(I * (q_n[i] - q_b[i]))
     return loss
 
 
-def intervention_q_loss(qc, qc_target, batch, next_action, gamma, agg):
+def intervention_q_loss(qc, qc_target, batch, next_action, gamma, agg, td_loss="mse", delta=1.0):
     d = np.asarray(batch["terminated"], np.float64)
     nxt = critic_forward(qc_target, batch["next_obs"], next_action)
     nxt = nxt.min(0) if agg == "min" else nxt.max(0)
     y = np.asarray(batch["intervention_cost"], np.float64) + gamma * (1 - d) * nxt
     qc_n = critic_forward(qc, batch["obs"], batch["agent_action"])
-    return sum(0.5 * np.mean((qc_n[i] - y) ** 2) for i in range(qc_n.shape[0]))
+    return sum(np.mean(td_penalty(qc_n[i] - y, td_loss, delta)) for i in range(qc_n.shape[0]))
 
 
 def policy_loss(actor, q, qc, obs, noise, alpha, agg):

@@ -201,3 +201,79 @@ def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_i
 
     np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)
     chex.assert_trees_all_close(jax.grad(fused)(trainable), jax.grad(separate)(trainable), rtol=2e-4, atol=1e-5)
+
+
+# ----------------------------------------------------------------------- stability switch: Huber TD
+DELTA = 0.3
+
+
+def test_td_regression_huber_matches_reference_in_value_and_gradient(rng):
+    pred = rng.normal(scale=1.0, size=(2, B)).astype(np.float32)
+    target = rng.normal(scale=1.0, size=B).astype(np.float32)
+    error = pred.astype(np.float64) - target.astype(np.float64)
+    assert 0 < np.mean(np.abs(error) > DELTA) < 1  # both branches of the Huber penalty
+    huber = losses.td_regression(jnp.asarray(pred), jnp.asarray(target), "huber", DELTA)
+    chex.assert_shape(huber, ())
+    expected = np.sum(np.mean(ref.td_penalty(error, "huber", DELTA), axis=-1))
+    np.testing.assert_allclose(huber, expected, rtol=1e-5)
+    mse = losses.td_regression(jnp.asarray(pred), jnp.asarray(target))
+    np.testing.assert_allclose(mse, np.sum(np.mean(ref.td_penalty(error), axis=-1)), rtol=1e-5)
+    # d/dpred of the Huber penalty is the error clipped to [-delta, delta] (per row, / B).
+    grad = jax.grad(lambda p: losses.td_regression(p, jnp.asarray(target), "huber", DELTA))(jnp.asarray(pred))
+    np.testing.assert_allclose(grad, np.clip(error, -DELTA, DELTA) / B, rtol=1e-5, atol=1e-7)
+    # Where every |error| <= delta, Huber is the MSE form.
+    np.testing.assert_allclose(losses.td_regression(jnp.asarray(pred), jnp.asarray(target), "huber", 1e3), mse,
+                               rtol=1e-6)
+    with pytest.raises(ValueError, match="td_loss"):
+        losses.td_regression(jnp.asarray(pred), jnp.asarray(target), "l1")
+
+
+def test_huber_proxy_q_loss_matches_reference_and_keeps_the_conservative_term(setup):
+    _, critic, params, batch, noise = setup
+    na, nl = (x.astype(np.float32) for x in ref.policy_sample(params["actor"], batch["next_obs"], noise))
+    args = (params["q"], params["q_t"], critic, batch, na, nl, 0.37, 0.99, 10.0)
+    loss, metrics = losses.proxy_q_loss(*args, td_loss="huber", huber_delta=DELTA)
+    _, mse_metrics = losses.proxy_q_loss(*args)
+    expected = ref.proxy_q_loss(params["q"], params["q_t"], batch, na, nl, 0.37, 0.99, 10.0, "huber", DELTA)
+    chex.assert_shape(loss, ())
+    np.testing.assert_allclose(loss, expected, rtol=1e-4)
+    # Same CQL-like term; the MSE-form TD term is still reported; and the Huber one is smaller.
+    np.testing.assert_allclose(metrics["proxy_q/cql_loss"], mse_metrics["proxy_q/cql_loss"], rtol=1e-6)
+    np.testing.assert_allclose(metrics["proxy_q/td_mse"], mse_metrics["proxy_q/td_loss"], rtol=1e-6)
+    assert float(metrics["proxy_q/td_loss"]) < float(mse_metrics["proxy_q/td_loss"])
+    assert "proxy_q/td_mse" not in mse_metrics
+
+
+@pytest.mark.parametrize("agg", ["min", "max"])
+def test_huber_intervention_q_loss_matches_reference(setup, agg):
+    _, critic, params, batch, noise = setup
+    na = ref.policy_sample(params["actor"], batch["next_obs"], noise)[0].astype(np.float32)
+    loss, metrics = losses.intervention_q_loss(params["qc"], params["qc_t"], critic, batch, na, 0.99, agg,
+                                               td_loss="huber", huber_delta=DELTA)
+    expected = ref.intervention_q_loss(params["qc"], params["qc_t"], batch, na, 0.99, agg, "huber", DELTA)
+    np.testing.assert_allclose(loss, expected, rtol=1e-4)
+    np.testing.assert_allclose(metrics["int_q/mse"],
+                               ref.intervention_q_loss(params["qc"], params["qc_t"], batch, na, 0.99, agg), rtol=1e-4)
+
+
+def test_fused_objective_with_huber_equals_sum_of_losses(setup):
+    actor, critic, params, batch, noise = setup
+    next_noise = np.random.default_rng(8).normal(size=noise.shape).astype(np.float32)
+    na, nl = losses.policy_action(actor, params["actor"], batch["next_obs"], next_noise)
+    temp = {"params": {"log_alpha": jnp.asarray(-0.4, jnp.float32)}}
+    alpha = float(np.exp(-0.4))
+    trainable = {"actor": params["actor"], "proxy_q": params["q"], "temperature": temp, "int_q": params["qc"]}
+    huber = {"td_loss": "huber", "huber_delta": DELTA}
+
+    def separate(p):
+        total = losses.proxy_q_loss(p["proxy_q"], params["q_t"], critic, batch, na, nl, alpha, 0.99, 10.0, **huber)[0]
+        total += losses.intervention_q_loss(p["int_q"], params["qc_t"], critic, batch, na, 0.99, "min", **huber)[0]
+        pi, m = losses.policy_loss(p["actor"], p["proxy_q"], p["int_q"], actor, critic, batch["obs"], noise, alpha, "min")
+        return total + pi + losses.temperature_loss(p["temperature"], losses.sg(m["policy/log_prob"]), -2.0)[0]
+
+    def fused(p):
+        return losses.haco_objective(p, params["q_t"], params["qc_t"], actor, critic, batch, na, nl, noise,
+                                     alpha, 0.99, 10.0, "min", -2.0, True, **huber)[0]
+
+    np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)
+    chex.assert_trees_all_close(jax.grad(fused)(trainable), jax.grad(separate)(trainable), rtol=2e-4, atol=1e-5)

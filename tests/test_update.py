@@ -6,6 +6,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from haco_jax import train_state as ts
@@ -132,3 +133,72 @@ def test_act_shapes_bounds_and_determinism(rng):
     assert not np.array_equal(np.asarray(s1), np.asarray(s2))
     with pytest.raises(ValueError, match="obs has shape"):
         ts.act(state, np.zeros(OBS + 1), key)
+
+
+# ------------------------------------------------------------------ stability switches (off by default)
+def adam_moments(opt_state):
+    """The ``ScaleByAdamState`` inside a (possibly chained) optimizer state."""
+    found = [s for s in jax.tree_util.tree_leaves(opt_state, is_leaf=lambda x: hasattr(x, "mu")) if hasattr(s, "mu")]
+    assert len(found) == 1
+    return found[0]
+
+
+def max_change(before, after):
+    return max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(after)))
+
+
+def test_default_optimizers_are_plain_adam(rng):
+    """Defaults keep today's optimizer state layout (checkpoints stay loadable) and metrics."""
+    state = ts.create(CONFIG, OBS, ACT, seed=0)
+    plain = optax.adam(CONFIG.critic_lr).init(state.proxy_q.params)
+    assert jax.tree_util.tree_structure(state.proxy_q.opt_state) == jax.tree_util.tree_structure(plain)
+    _, metrics = ts.update(state, make_batch(rng, B, OBS, ACT))
+    assert not any(k.startswith("grad_norm/") or k.endswith("mse") for k in metrics)
+
+
+def test_grad_clip_bounds_the_gradient_adam_sees_and_the_update(rng):
+    batch = make_batch(rng, B, OBS, ACT)
+    free, free_metrics = ts.update(ts.create(dataclasses.replace(CONFIG, grad_clip_norm=1e12), OBS, ACT, seed=0), batch)
+    unclipped, _ = ts.update(ts.create(CONFIG, OBS, ACT, seed=0), batch)
+    chex.assert_trees_all_close(params_of(free), params_of(unclipped), rtol=1e-6, atol=1e-7)  # a no-op clip
+    clip = 1e-3
+    clipped, metrics = ts.update(ts.create(dataclasses.replace(CONFIG, grad_clip_norm=clip), OBS, ACT, seed=0), batch)
+    for name in ("actor", "proxy_q", "int_q"):
+        norm = float(metrics[f"grad_norm/{name}"])  # the pre-clip norm
+        np.testing.assert_allclose(norm, float(free_metrics[f"grad_norm/{name}"]), rtol=1e-5)
+        assert norm > clip, name
+        # Adam's first moment after one step is (1 - b1) * g: g is the clipped gradient.
+        mu_norm = float(optax.global_norm(adam_moments(getattr(clipped, name).opt_state).mu)) / 0.1
+        np.testing.assert_allclose(mu_norm, clip, rtol=1e-4)
+        free_mu = float(optax.global_norm(adam_moments(getattr(free, name).opt_state).mu)) / 0.1
+        np.testing.assert_allclose(free_mu, norm, rtol=1e-4)
+    # Adam's first step is ~lr * sign(g) whatever the gradient's scale; a clip norm far below
+    # Adam's eps-scale shrinks it (the parameter change is smaller than without clipping).
+    tiny, _ = ts.update(ts.create(dataclasses.replace(CONFIG, grad_clip_norm=1e-10), OBS, ACT, seed=0), batch)
+    start = ts.create(CONFIG, OBS, ACT, seed=0)
+    for name in ("actor", "proxy_q", "int_q"):
+        before = getattr(start, name).params
+        assert max_change(before, getattr(tiny, name).params) < 0.1 * max_change(before, getattr(unclipped, name).params), name
+    # The temperature is never clipped.
+    chex.assert_trees_all_close(tiny.temperature.params, unclipped.temperature.params, rtol=1e-6)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_stability_switches_in_update_many_and_bf16(rng, dtype):
+    """grad clipping + Huber TD through the scanned update, on both product dtypes."""
+    k = 3
+    config = dataclasses.replace(CONFIG, grad_clip_norm=0.5, td_loss="huber", huber_delta=0.5, matmul_dtype=dtype)
+    batches = [make_batch(rng, B, OBS, ACT) for _ in range(k)]
+    stacked = {key: np.stack([b[key] for b in batches]) for key in batches[0]}
+    state = ts.create(config, OBS, ACT, seed=5)
+    looped = state
+    for b in batches:
+        looped, _ = ts.update(looped, b)
+    scanned, metrics = ts.update_many(state, stacked)
+    chex.assert_trees_all_close(params_of(scanned), params_of(looped), rtol=1e-5, atol=1e-6)
+    for key in ("grad_norm/actor", "grad_norm/proxy_q", "grad_norm/int_q", "proxy_q/td_mse", "int_q/mse"):
+        chex.assert_shape(metrics[key], (k,))
+    for key, value in metrics.items():
+        assert np.all(np.isfinite(np.asarray(value))), key
+    # The Huber penalty never exceeds the MSE form of the same errors.
+    assert np.all(np.asarray(metrics["proxy_q/td_loss"]) <= np.asarray(metrics["proxy_q/td_mse"]) + 1e-6)
