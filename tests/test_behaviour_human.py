@@ -130,9 +130,9 @@ def test_stand_still_is_not_free():
 
 
 def test_every_trigger_but_a_reflex_waits_a_reaction_delay_of_2_to_3_steps():
-    def steady_off(world, t, rng):  # a sustained, safe deviation: steering 0.5 off the expert
+    def steady_off(world, t, rng):  # a sustained, safe deviation: steering 0.7 off the expert
         e = Expert().act(world)
-        return np.array([e[0], e[1] + (0.5 if t % 40 < 15 else 0.0)])
+        return np.array([e[0], e[1] + (0.7 if t % 40 < 15 else 0.0)])
 
     decisions, _ = rollout(make(reaction_delay_steps=2, reaction_delay_jitter_steps=1,
                                 min_takeover_steps=3), steady_off, n=600)
@@ -185,3 +185,32 @@ def test_behaviour_config_fields_are_validated():
                       (dict(reaction_delay_jitter_steps=-1), "reaction_delay_jitter_steps")]:
         with pytest.raises(ValueError, match=field):
             GateConfig(**kw)
+
+
+class RoadWorld(FakeWorld):
+    """FakeWorld with the env's road-geometry view: lane offset = y, heading error from vy."""
+
+    def road_state(self):
+        return {"lane_offset": self.y, "lane_width": 3.5, "heading_error": 0.1 * self.vy}
+
+
+def test_straddling_a_lane_line_is_taken_over_after_its_patience():
+    def hug_line(world, t, rng):  # steer to 1.5 m off the lane centre and stay there
+        return np.array([0.0, np.clip(2.0 * (1.5 - world.y), -1, 1)])
+
+    gate = make(lane_patience_steps=15, reaction_delay_jitter_steps=0, deviation_threshold=10.0)
+    world = RoadWorld()
+    decisions, offsets = [], []
+    gate.reset(world)
+    for t in range(80):
+        a_n = hug_line(world, t, None)
+        d = gate.step(None, a_n, world)
+        offsets.append(abs(world.y) > 0.3 * 3.5)
+        world.step(d.human_action if d.takeover else a_n)
+        decisions.append(d)
+    first_off = offsets.index(True)
+    starts = [t for t, d in enumerate(decisions) if d.takeover_start]
+    assert starts and decisions[starts[0]].info["reason"] == "start:lane"
+    # 15 steps of patience, then the 2-step reaction delay
+    assert starts[0] == first_off + 15 - 1 + 2
+    assert gate.trigger_counts["lane"] >= 1

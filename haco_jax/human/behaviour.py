@@ -77,7 +77,7 @@ class BehaviourHuman(SimulatedHuman):
             from haco_jax.envs.forecast import drift_departure
             drift_fn = drift_departure
         self.drift_fn = drift_fn
-        self.trigger_counts["slow"] = 0
+        self.trigger_counts.update(slow=0, heading=0, lane=0)
         self._reset_windows()
 
     def _reset_windows(self) -> None:
@@ -89,6 +89,8 @@ class BehaviourHuman(SimulatedHuman):
     def _clear_state(self) -> None:
         super()._clear_state()
         self._slow_count = 0
+        self._heading_count = 0
+        self._lane_count = 0
 
     def _reset(self, env) -> None:
         super()._reset(env)
@@ -141,6 +143,22 @@ class BehaviourHuman(SimulatedHuman):
             return ""
         return why
 
+    def _off_posture(self, env) -> str:
+        """'heading' / 'lane' when the car points away from the road or straddles a lane line."""
+        road_state = getattr(getattr(env, "unwrapped", env), "road_state", None)
+        if road_state is None:
+            return ""
+        cfg, rs = self.config, road_state()
+        off_heading = abs(rs["heading_error"]) > cfg.heading_limit_rad
+        off_lane = abs(rs["lane_offset"]) > cfg.lane_offset_fraction * rs["lane_width"]
+        self._heading_count = self._heading_count + 1 if off_heading else 0
+        self._lane_count = self._lane_count + 1 if off_lane else 0
+        if self._heading_count >= cfg.heading_patience_steps:
+            return "heading"
+        if self._lane_count >= cfg.lane_patience_steps:
+            return "lane"
+        return ""
+
     def _behaviour_trigger(self, env, motion, a_e):
         """Return ``(triggered, reason, urgent)`` from the car's behaviour."""
         cfg = self.config
@@ -148,6 +166,10 @@ class BehaviourHuman(SimulatedHuman):
         if why:
             self.trigger_counts["danger"] += 1
             return True, f"danger:{why}", self._urgent(env, motion, a_e)
+        posture = self._off_posture(env)
+        if posture:
+            self.trigger_counts[posture] += 1
+            return True, posture, False
         judged = len(self._sq_devs) >= max(1, cfg.judge_window_steps // 2)
         over = judged and self._rms(cfg.judge_window_steps) > cfg.deviation_threshold
         self._dev_count = self._dev_count + 1 if over else 0

@@ -55,22 +55,27 @@ STYLE_PRESETS: dict[str, dict[str, Any]] = {
 #: ``deviation_threshold`` / ``release_threshold`` bound the RMS weighted deviation over a window
 #: of steps (``judge_window_steps`` / ``release_agreement_steps``), not one step's deviation.
 #:
-#: * ``frequent-short``: step in when the car's last second of driving strays moderately, look 1 s
-#:   ahead, hold 0.5 s, hand back after 0.3 s of agreement.
-#: * ``rare-long``: tolerate more, look 0.7 s ahead, then hold 3 s and hand back after 0.5 s.
+#: The RMS threshold sits between the noise floor of HACO's exploration around the expert's action
+#: (RMS ~0.45) and a random agent's (~1.2): it stops erratic driving, not a different but sound
+#: line; pointing off the road, straddling a lane, danger and crawling have their own triggers.
+#:
+#: * ``frequent-short``: step in at RMS 1.0, look 1 s ahead, hold 0.5 s, hand back after 0.3 s
+#:   of agreement.
+#: * ``rare-long``: tolerate RMS 1.3 for 0.3 s, look 0.7 s ahead, then hold 3 s and hand back
+#:   after 0.5 s of agreement.
 BEHAVIOUR_STYLE_PRESETS: dict[str, dict[str, Any]] = {
     "frequent-short": dict(
-        deviation_threshold=0.75,
+        deviation_threshold=1.0,
         deviation_patience_steps=1,
-        release_threshold=0.6,
+        release_threshold=0.75,
         min_takeover_steps=5,
         release_agreement_steps=3,
         forecast_horizon_steps=10,
     ),
     "rare-long": dict(
-        deviation_threshold=1.0,
+        deviation_threshold=1.3,
         deviation_patience_steps=3,
-        release_threshold=0.6,
+        release_threshold=0.75,
         min_takeover_steps=30,
         release_agreement_steps=5,
         forecast_horizon_steps=7,
@@ -120,6 +125,11 @@ class GateConfig:
         slow_speed_fraction: "too slow" below this fraction of the expert's target speed while
             the expert would accelerate, in [0, 1].
         slow_patience_steps: ... for this many consecutive steps (>= 1).
+        heading_limit_rad: "pointing off the road" when the heading error to the road exceeds
+            this [rad], for ``heading_patience_steps`` consecutive steps (>= 1).
+        lane_offset_fraction: "straddling a lane line" when the car's centre is more than this
+            fraction of the lane width from its lane's centre (0, 0.5], for
+            ``lane_patience_steps`` consecutive steps (>= 1; a lane change crosses in < 1 s).
         reaction_delay_jitter_steps: the reaction delay of each trigger is drawn uniformly from
             ``reaction_delay_steps .. reaction_delay_steps + jitter`` (>= 0).
 
@@ -174,8 +184,12 @@ class GateConfig:
     # simulated human: behaviour judge
     judge_window_steps: int = 10
     motion_smoothing_steps: int = 3
-    slow_speed_fraction: float = 0.4
+    slow_speed_fraction: float = 0.5
     slow_patience_steps: int = 10
+    heading_limit_rad: float = 0.35
+    heading_patience_steps: int = 3
+    lane_offset_fraction: float = 0.3
+    lane_patience_steps: int = 15
     reaction_delay_jitter_steps: int = 1
 
     # simulated human: imperfection
@@ -248,6 +262,10 @@ class GateConfig:
         integer("motion_smoothing_steps", 1)
         num("slow_speed_fraction", 0.0, 1.0)
         integer("slow_patience_steps", 1)
+        num("heading_limit_rad", 0.0, 3.1416, lo_open=True)
+        integer("heading_patience_steps", 1)
+        num("lane_offset_fraction", 0.0, 0.5, lo_open=True)
+        integer("lane_patience_steps", 1)
         integer("reaction_delay_jitter_steps", 0)
         integer("reaction_delay_steps", 0)
         integer("urgent_horizon_steps", 0)
