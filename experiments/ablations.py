@@ -13,8 +13,8 @@ Variants (each ``haco train`` with the paper's defaults plus):
   ``--steps`` (from ``experiments/main.py``); otherwise runs it under ``<out>/runs``.
 
 Same seeds / budget / skip-if-done / ``--parallel`` behaviour as ``main.py``. Writes
-``<out>/table.md``, ``<out>/table.json`` (test return, test cost, test success; mean ± std over
-seeds, the paper's numbers beside) and ``<out>/commands.md``.
+``<out>/table.md``, ``<out>/table.json`` (test return, test cost, test success, test safe success;
+mean ± std over seeds, the paper's numbers beside) and ``<out>/commands.md``.
 """
 
 from __future__ import annotations
@@ -108,8 +108,9 @@ def main(argv=None) -> int:
     common.run_and_log(jobs, args.parallel, args.out, "experiments/ablations.py", argv, args.table_only)
     rows = build_rows(args, seeds)
     reused = [s for s in seeds if reusable_main_run(args, s)]
-    footer = ("Test columns: the deterministic policy alone on the test scenes. Mean ± population std "
-              "over seeds. The paper reports single numbers for (a)-(c).")
+    footer = ("Test columns: the deterministic policy alone on the test scenes (success = arrival, safe "
+              "success = arrival with zero episode cost). Mean ± population std over seeds. The paper "
+              "reports single numbers for (a)-(c) and no safe success.")
     if reused:
         footer += f"\nHACO row reuses {args.main_out}/runs/haco-s{{{','.join(map(str, reused))}}}."
     md = common.write_table(args.out, rows, common.TABLE2_COLUMNS, "Table 2: ablations, simulated human", footer)

@@ -32,8 +32,10 @@ def run_episode(env, expert, scene_seed: int) -> dict:
         n += 1
         speeds.append(info["speed"])
         done = term or trunc
-    return {"scene_seed": scene_seed, "success": bool(info["arrived"]), "cost": cost,
-            "crashed": bool(info["crashed"]), "out_of_road": bool(info["out_of_road"]),
+    success = bool(info["arrived"])
+    return {"scene_seed": scene_seed, "success": success, "safe_success": success and cost == 0.0,
+            "cost": cost, "crashed": info["collisions"] > 0, "collisions": int(info["collisions"]),
+            "out_of_road": bool(info["out_of_road"]),
             "route_completion": info["route_completion"], "return": ret, "length": n,
             "mean_speed": float(np.mean(speeds)), "route_length": float(env.unwrapped.route.length),
             "lanes": int(env.unwrapped.route.num_lanes)}
@@ -58,15 +60,17 @@ def main(argv=None) -> dict:
         steps += row["length"]
         rows.append(row)
         if not args.quiet:
-            flag = "OK " if row["success"] else ("CRASH" if row["crashed"] else
-                                                 "OFFRD" if row["out_of_road"] else "TIMEOUT")
+            flag = "OK " if row["success"] else "OFFRD" if row["out_of_road"] else "TIMEOUT"
+            flag += "+COL" if row["crashed"] else ""  # collided on the way (episodes go on)
             print(f"scene {seed:>7d} lanes {row['lanes']} len {row['route_length']:6.0f}m  "
-                  f"{flag:7s} cost {row['cost']:.0f} compl {row['route_completion']:.2f} "
+                  f"{flag:11s} cost {row['cost']:.0f} compl {row['route_completion']:.2f} "
                   f"speed {row['mean_speed']:5.1f} steps {row['length']:4d}", flush=True)
     wall = time.time() - t0
     summary = {
         "success_rate": float(np.mean([r["success"] for r in rows])),
+        "safe_success_rate": float(np.mean([r["safe_success"] for r in rows])),
         "mean_episode_cost": float(np.mean([r["cost"] for r in rows])),
+        "collisions_per_episode": float(np.mean([r["collisions"] for r in rows])),
         "crash_rate": float(np.mean([r["crashed"] for r in rows])),
         "out_of_road_rate": float(np.mean([r["out_of_road"] for r in rows])),
         "route_completion": float(np.mean([r["route_completion"] for r in rows])),

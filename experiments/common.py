@@ -56,8 +56,10 @@ TABLE1_COLUMNS = (
     ("test_return", "Test return", "test.mean_return", ".2f"),
     ("test_cost", "Test safety violation", "test.mean_cost", ".2f"),
     ("test_success", "Test success rate", "test.success_rate", ".2f"),
+    ("test_safe_success", "Test safe success rate", "test.safe_success_rate", ".2f"),
 )
-TABLE2_COLUMNS = tuple(c for c in TABLE1_COLUMNS if c[0] in ("test_return", "test_cost", "test_success"))
+TABLE2_COLUMNS = tuple(c for c in TABLE1_COLUMNS
+                       if c[0] in ("test_return", "test_cost", "test_success", "test_safe_success"))
 
 
 # ------------------------------------------------------------------------------ summaries
@@ -345,7 +347,7 @@ def run_expert(out_dir: str, episodes: int = 50) -> dict:
     """The rule-based expert on test scenes (the same seeds ``evaluate`` uses); writes
     ``<out_dir>/summary.json``."""
     from haco_jax.envs import EnvConfig, make_env
-    from haco_jax.evaluate import evaluate
+    from haco_jax.evaluate import TEST_KEYS, evaluate
     from haco_jax.human.expert import ExpertDriver
 
     env = make_env(EnvConfig(split="test"))
@@ -355,7 +357,7 @@ def run_expert(out_dir: str, episodes: int = 50) -> dict:
     env.close()
     summary = {"method": "expert", "interrupted": False, "env_steps": None, "takeover_steps": None,
                "total_safety_violations": None,
-               "test": {k: result[k] for k in ("success_rate", "mean_cost", "mean_return", "route_completion")},
+               "test": {k: result[k] for k in TEST_KEYS},
                "episodes": episodes, "wall_s": time.perf_counter() - start}
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, "summary.json"), "w") as f:

@@ -1,5 +1,10 @@
 """``haco`` command line: ``train``, ``eval``, ``drive``, ``plot``.
 
+``haco eval --checkpoint RUN_OR_STEP`` evaluates a checkpoint of a ``haco train`` run; ``haco eval
+--policy FILE`` a committed policy (``<run>/policy.msgpack``, written by every training run: HACO,
+SAC-RS, BC). Both run the deterministic policy without the guardian on ``--split`` (test) or
+``--scene-seeds``, with the run's env settings (``--env.<field>`` flags override them).
+
 Every config field is a flag named ``--<section>.<field>`` with section ``haco`` (learner),
 ``env``, ``gate`` or ``run``, e.g. ``haco train --run.total_steps 2000 --haco.batch_size 256
 --gate.style rare-long``. Tuples take comma-separated values (``--haco.hidden_sizes 64,64``),
@@ -151,32 +156,115 @@ def _checkpoint_location(path: str) -> tuple[str, Optional[int]]:
     raise CLIError(f"{path} is neither a run folder nor a checkpoint under <run>/checkpoints/")
 
 
+EVAL_PRINT_KEYS = ("success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode",
+                   "mean_return", "route_completion", "episodes")
+
+
+def _eval_env_config(args, env_config):
+    """The env settings of an evaluation: ``env_config`` with ``--env.*`` flags, the split and
+    any ``--scene-seeds`` applied."""
+    from haco_jax.config import ExperimentConfig
+    from haco_jax.envs.env_config import EnvConfig
+
+    env_config = env_config if env_config is not None else EnvConfig()
+    env_config = config_from_args(args, ExperimentConfig(env=env_config)).env
+    changes: dict[str, Any] = {"split": args.split}
+    if args.scene_seeds is not None:
+        changes["scene_seeds"] = args.scene_seeds
+    try:
+        return dataclasses.replace(env_config, **changes)
+    except (ValueError, TypeError) as err:
+        raise CLIError(str(err)) from None
+
+
+def _run_eval(args, state, env, extra: dict, default_out: str) -> int:
+    """Evaluate the deterministic policy of ``state`` on ``env``; write and print the metrics."""
+    from haco_jax.evaluate import evaluate, haco_policy
+
+    episodes = args.episodes if args.episodes is not None else (
+        len(args.scene_seeds) if args.scene_seeds is not None else 50)
+    obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
+    if (state.obs_dim, state.act_dim) != (obs_dim, act_dim):
+        raise CLIError(f"the policy takes {state.obs_dim} observations and gives {state.act_dim} actions "
+                       f"but this env has {obs_dim} and {act_dim} (set the env flags it was trained with, "
+                       f"e.g. --env.lidar_beams)")
+    env_config = env.unwrapped.env_config
+    result = evaluate(haco_policy(state), env, episodes)
+    result.update({"split": args.split, "scene_seeds": list(env_config.seeds),
+                   "crash_terminates": env_config.crash_terminates, **extra})
+    out = args.out or default_out
+    with open(out, "w") as f:
+        json.dump(result, f, indent=2)
+    print(json.dumps({k: result[k] for k in EVAL_PRINT_KEYS}, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
+def _eval_tag(args) -> str:
+    return args.split if args.scene_seeds is None else "seeds"
+
+
 def cmd_eval(args) -> int:
+    if args.policy is not None:
+        return cmd_eval_policy(args)
     from haco_jax import train_state as ts
     from haco_jax.checkpoint import Checkpointer
     from haco_jax.envs import make_env
-    from haco_jax.evaluate import evaluate, haco_policy
 
     run_dir, step = _checkpoint_location(args.checkpoint)
     config = _load_run_config(run_dir)
-    env = make_env(dataclasses.replace(config.env, split=args.split))
+    env = make_env(_eval_env_config(args, config.env))
     template = ts.create(config.haco, int(env.observation_space.shape[0]), int(env.action_space.shape[0]), seed=0)
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
     try:
-        state, counters = ckpt.restore(template, step)
-    except FileNotFoundError as err:
+        try:
+            state, counters = ckpt.restore(template, step)
+        except FileNotFoundError as err:
+            raise CLIError(str(err)) from None
+        step = ckpt.latest_step() if step is None else step
+        return _run_eval(args, state, env, {"checkpoint_step": step, "run_dir": run_dir},
+                         os.path.join(run_dir, f"eval_step{step}_{_eval_tag(args)}.json"))
+    finally:
+        ckpt.close()
+        env.close()
+
+
+def cmd_eval_policy(args) -> int:
+    """``haco eval --policy FILE``: a committed policy (:mod:`haco_jax.policy_file`)."""
+    from haco_jax.envs import make_env
+    from haco_jax.envs.env_config import EnvConfig
+    from haco_jax.policy_file import PolicyFileError, load_policy
+
+    try:
+        policy = load_policy(args.policy)
+    except PolicyFileError as err:
         raise CLIError(str(err)) from None
-    step = ckpt.latest_step() if step is None else step
-    result = evaluate(haco_policy(state), env, args.episodes)
-    result.update({"checkpoint_step": step, "split": args.split, "run_dir": run_dir})
-    out = args.out or os.path.join(run_dir, f"eval_step{step}_{args.split}.json")
-    with open(out, "w") as f:
-        json.dump(result, f, indent=2)
-    keys = ("success_rate", "mean_cost", "mean_return", "route_completion", "episodes")
-    print(json.dumps({k: result[k] for k in keys}, indent=2))
-    print(f"wrote {out}")
-    ckpt.close()
-    return 0
+    stored = policy.meta.get("env")
+    env_config = None
+    if isinstance(stored, dict):
+        known = {f.name for f in dataclasses.fields(EnvConfig)}
+        try:
+            env_config = EnvConfig(**{k: v for k, v in stored.items() if k in known})
+        except (ValueError, TypeError) as err:
+            raise CLIError(f"{args.policy}: its env settings are invalid: {err}") from None
+    env = make_env(_eval_env_config(args, env_config))
+    path = os.path.abspath(args.policy)
+    stem = os.path.splitext(os.path.basename(path))[0]
+    try:
+        return _run_eval(args, policy, env, {"policy": path, "method": policy.meta.get("method")},
+                         os.path.join(os.path.dirname(path), f"eval_{stem}_{_eval_tag(args)}.json"))
+    finally:
+        env.close()
+
+
+def _scene_seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"expected non-negative scene seeds, got {text!r}")
+    return seeds
 
 
 def cmd_plot(args) -> int:
@@ -199,11 +287,20 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard")
     drive.add_argument("--resume", metavar="RUN_DIR", help="continue an earlier session")
     add_config_flags(drive)
-    ev = sub.add_parser("eval", help="evaluate a checkpoint on test scenes without the guardian")
-    ev.add_argument("--checkpoint", required=True, help="run folder or <run>/checkpoints/<step>")
-    ev.add_argument("--episodes", type=int, default=50)
+    ev = sub.add_parser("eval", help="evaluate a checkpoint or a policy file on test scenes without the guardian")
+    what = ev.add_mutually_exclusive_group(required=True)
+    what.add_argument("--checkpoint", help="run folder or <run>/checkpoints/<step> (haco train runs)")
+    what.add_argument("--policy", metavar="FILE", help="a policy file (<run>/policy.msgpack of any training run)")
+    ev.add_argument("--episodes", type=int, default=None,
+                    help="episodes (default: 50, or one per --scene-seeds seed); episode k drives scene k mod n")
     ev.add_argument("--split", choices=("train", "test"), default="test")
-    ev.add_argument("--out", help="metrics JSON path (default: inside the run folder)")
+    ev.add_argument("--scene-seeds", type=_scene_seeds, metavar="S1,S2,...",
+                    help="explicit scene seeds instead of the split's 50")
+    ev.add_argument("--out", help="metrics JSON path (default: beside the checkpoint's run / the policy file)")
+    group = ev.add_argument_group("env config (EnvConfig; default: the run's settings)")
+    for f in dataclasses.fields(_section_classes()["env"]):
+        group.add_argument(f"--env.{f.name}", dest=f"env.{f.name}", default=None,
+                           metavar=str(f.type).replace("typing.", ""))
     plot = sub.add_parser("plot", help="write curves.png of a run")
     plot.add_argument("run_dir")
     return parser
@@ -238,7 +335,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.command == "drive":
             return cmd_train(args, realtime_device=args.device)
         if args.command == "eval":
-            if args.episodes < 1:
+            if args.episodes is not None and args.episodes < 1:
                 raise CLIError("--episodes must be >= 1")
             return cmd_eval(args)
         if args.command == "plot":

@@ -4,6 +4,14 @@
 ``env.reset(seed=seed_offset + k)`` (SafeDriving maps seed ``k`` to test scene ``k mod 50``), and
 returns success rate, mean episode cost (safety violation), mean return, route completion, mean
 speed and length, plus the per-episode records.
+
+Per episode: ``success`` = arrived (with SafeDriving's default protocol an episode goes on after a
+collision, so an arrival may have collided on the way); ``safe_success`` = arrived with zero
+episode cost (no collision, no road departure); ``cost`` = the summed ``info["cost"]``;
+``collisions`` = contact events (``info["collisions"]`` at the end, else the count of steps with
+``info["crashed"]``); ``crashed`` = at least one collision. ``summarize`` gives their rates /
+means: ``success_rate``, ``safe_success_rate``, ``mean_cost``, ``collisions_per_episode``,
+``crash_rate`` (episodes with a collision)...
 """
 
 from __future__ import annotations
@@ -14,6 +22,9 @@ from typing import Callable, Optional
 import numpy as np
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
+#: The test metrics that runs copy into ``summary.json["test"]`` (and TensorBoard).
+TEST_KEYS = ("success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode",
+             "mean_return", "route_completion")
 
 
 def run_episode(policy_fn: PolicyFn, env, seed: int, on_reset: Optional[Callable] = None) -> dict:
@@ -23,19 +34,24 @@ def run_episode(policy_fn: PolicyFn, env, seed: int, on_reset: Optional[Callable
     obs, info = env.reset(seed=seed)
     if on_reset is not None:
         on_reset(env)
-    episode_return, episode_cost, length, speeds = 0.0, 0.0, 0, []
+    episode_return, episode_cost, length, speeds, crashed_steps = 0.0, 0.0, 0, [], 0
     terminated = truncated = False
     while not (terminated or truncated):
         obs, reward, terminated, truncated, info = env.step(policy_fn(obs))
         episode_return += float(reward)
         episode_cost += float(info.get("cost", 0.0))
+        crashed_steps += int(bool(info.get("crashed", False)))
         speeds.append(float(info.get("speed", 0.0)))
         length += 1
+    success = bool(info.get("arrived", False))
+    collisions = episode_collisions(info, crashed_steps)
     return {
         "seed": int(seed),
         "scene_seed": int(info.get("scene_seed", -1)),
-        "success": bool(info.get("arrived", False)),
-        "crashed": bool(info.get("crashed", False)),
+        "success": success,
+        "safe_success": bool(success and episode_cost == 0.0),
+        "crashed": collisions > 0,
+        "collisions": collisions,
         "out_of_road": bool(info.get("out_of_road", False)),
         "cost": episode_cost,
         "return": episode_return,
@@ -43,6 +59,12 @@ def run_episode(policy_fn: PolicyFn, env, seed: int, on_reset: Optional[Callable
         "mean_speed": float(np.mean(speeds)) if speeds else 0.0,
         "length": length,
     }
+
+
+def episode_collisions(last_info: dict, crashed_steps: int = 0) -> int:
+    """Collisions (contact events) of an episode: ``info["collisions"]`` of its last step where
+    the env reports it, else ``crashed_steps`` (the steps with ``info["crashed"]``)."""
+    return int(last_info.get("collisions", crashed_steps))
 
 
 def summarize(records: list[dict]) -> dict:
@@ -53,7 +75,9 @@ def summarize(records: list[dict]) -> dict:
     return {
         "episodes": len(records),
         "success_rate": mean("success"),
+        "safe_success_rate": mean("safe_success"),
         "mean_cost": mean("cost"),
+        "collisions_per_episode": mean("collisions"),
         "mean_return": mean("return"),
         "route_completion": mean("route_completion"),
         "crash_rate": mean("crashed"),

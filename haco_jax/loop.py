@@ -3,7 +3,8 @@
 :class:`Trainer` drives one run and owns its outputs under ``runs/<name>/``:
 ``config.json``, ``metrics.csv`` (one row per episode), ``eval.json`` (periodic and final test
 evaluations), TensorBoard events (``tb/``), checkpoints (``checkpoints/<step>/``: train state,
-loop counters and the replay buffer) and PNG curves (``curves.png``).
+loop counters and the replay buffer), PNG curves (``curves.png``), ``summary.json`` and the final
+actor, ``policy.msgpack`` (:mod:`haco_jax.policy_file`; ``haco eval --policy``).
 
 Two modes:
 
@@ -43,10 +44,12 @@ from haco_jax import train_state as ts
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.checkpoint import Checkpointer
 from haco_jax.config import ExperimentConfig
-from haco_jax.evaluate import evaluate, haco_policy
+from haco_jax.evaluate import TEST_KEYS, episode_collisions, evaluate, haco_policy
+from haco_jax.policy_file import POLICY_FILE, env_config_of, save_policy
 
 METRIC_COLUMNS = (
-    "episode", "env_steps", "length", "return", "env_cost", "arrived", "crashed", "out_of_road",
+    "episode", "env_steps", "length", "return", "env_cost", "arrived", "crashed", "collisions",
+    "out_of_road",
     "route_completion", "takeover_steps", "takeover_starts", "takeover_rate", "intervention_cost",
     "total_takeover_rate", "total_takeover_steps", "total_intervention_cost",
     "total_safety_violations", "successes", "updates", "wall_s", "updates_per_s",
@@ -216,13 +219,14 @@ class Trainer:
     def _end_episode(self, info: dict) -> None:
         c = self.counters
         arrived = bool(info.get("arrived", False))
+        collisions = episode_collisions(info, int(bool(info.get("crashed", False))))
         c.successes += int(arrived)
         c.episodes += 1
         wall = self.wall_seconds()
         row = {
             "episode": c.episodes, "env_steps": c.env_steps, "length": c.ep_steps,
             "return": c.ep_return, "env_cost": c.ep_env_cost, "arrived": int(arrived),
-            "crashed": int(bool(info.get("crashed", False))),
+            "crashed": int(collisions > 0), "collisions": collisions,
             "out_of_road": int(bool(info.get("out_of_road", False))),
             "route_completion": float(info.get("route_completion", 0.0)),
             "takeover_steps": c.ep_takeover_steps, "takeover_starts": c.ep_takeover_starts,
@@ -383,7 +387,7 @@ class Trainer:
             self.eval_history.append(result)
         if self.tb is not None:
             prefix = "final" if final else "test"
-            for key in ("success_rate", "mean_cost", "mean_return", "route_completion"):
+            for key in TEST_KEYS:
                 self.tb.add_scalar(f"{prefix}/{key}", result[key], self.counters.env_steps)
         self._write_eval_json()
         return result
@@ -489,6 +493,9 @@ class Trainer:
         if not interrupted and run.final_eval_episodes and self.final_eval is None:
             self._evaluate(run.final_eval_episodes, final=True)
         self.save_checkpoint()
+        save_policy(os.path.join(self.run_dir, POLICY_FILE), self.state, "haco", env_config_of(self.env),
+                    {"env_steps": self.counters.env_steps, "updates": self.counters.updates,
+                     "interrupted": bool(interrupted)})
         summary = self.summary(interrupted)
         with open(os.path.join(self.run_dir, "summary.json"), "w") as f:
             json.dump(summary, f, indent=2)
@@ -516,8 +523,7 @@ class Trainer:
             "total_intervention_cost": c.intervention_cost,
             "total_safety_violations": c.safety_violations,
             "train_successes": c.successes,
-            "test": {k: final[k] for k in ("success_rate", "mean_cost", "mean_return", "route_completion")
-                     if k in final},
+            "test": {k: final[k] for k in TEST_KEYS if k in final},
             "wall_s": self.wall_seconds(),
             **({"realtime": self.frame_stats} if self.frame_stats else {}),
         }

@@ -70,6 +70,22 @@ def test_bc_config_validation():
         BCConfig(lr=0.0)
 
 
+def _check_policy_file(path, state, method):
+    """The committed actor of a run acts as the run's final train state."""
+    from haco_jax.policy_file import load_policy
+    from haco_jax.train_state import act
+
+    policy = load_policy(str(path))
+    assert policy.meta["method"] == method and policy.meta["obs_dim"] == state.obs_dim
+    obs = np.random.default_rng(0).uniform(-1, 1, (16, state.obs_dim)).astype(np.float32)
+    np.testing.assert_array_equal(haco_policy(policy)(obs), haco_policy(state)(obs))
+    import jax
+
+    key = jax.random.PRNGKey(3)
+    np.testing.assert_array_equal(np.asarray(act(policy, obs[0], key, deterministic=True)[0]),
+                                  np.asarray(act(state, obs[0], key, deterministic=True)[0]))
+
+
 def test_sac_driver_tiny_run(tmp_path):
     from haco_jax.baselines.sac_loop import METRIC_COLUMNS, SACTrainer
     from haco_jax.config import RunConfig, SACConfig
@@ -87,7 +103,10 @@ def test_sac_driver_tiny_run(tmp_path):
     for name in ("config.json", "metrics.csv", "eval.json", "summary.json"):
         assert (run_dir / name).exists(), name
     assert summary["env_steps"] == 250 and summary["updates"] == 201
-    assert set(summary["test"]) == {"success_rate", "mean_cost", "mean_return", "route_completion"}
+    assert set(summary["test"]) == {"success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode",
+                                    "mean_return", "route_completion"}
+    assert summary["test"]["safe_success_rate"] <= summary["test"]["success_rate"]
+    _check_policy_file(run_dir / "policy.msgpack", trainer.state, "sac-rs")
     rep = summary["reports"]["150"]
     assert rep["env_steps"] == 150 and rep["total_safety_violations"] <= summary["total_safety_violations"]
     ev = json.loads((run_dir / "eval.json").read_text())
@@ -98,3 +117,26 @@ def test_sac_driver_tiny_run(tmp_path):
     assert os.path.isdir(run_dir / "checkpoints")
     with pytest.raises(FileExistsError):
         SACTrainer(SACConfig(hidden_sizes=(16, 16)), run=run)
+
+
+def test_bc_cli_writes_its_policy(tmp_path):
+    from haco_jax.baselines import bc
+    from haco_jax.buffer import ReplayBuffer
+
+    rng = np.random.default_rng(0)
+    n, obs_dim = 64, 260
+    obs = rng.uniform(-1, 1, (n, obs_dim)).astype(np.float32)
+    action = np.tile(np.array([[0.5, 0.0]], np.float32), (n, 1))
+    zeros = np.zeros(n, np.float32)
+    buf = ReplayBuffer(n, obs_dim, 2)
+    buf.add_batch({"obs": obs, "agent_action": action, "behavior_action": action, "human_action": action,
+                   "takeover": zeros + 1, "intervention_cost": zeros, "next_obs": obs, "terminated": zeros,
+                   "truncated": zeros, "reward": zeros, "env_cost": zeros})
+    buf.save(str(tmp_path / "demos.npz"))
+    out = tmp_path / "bc"
+    assert bc.main(["--demos", str(tmp_path / "demos.npz"), "--out", str(out), "--steps", "20", "--batch-size", "8",
+                    "--hidden-sizes", "8", "--eval-episodes", "1", "--no-progress"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert {"success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode"} <= set(summary["test"])
+    state = bc.train_bc({"obs": obs, "action": action}, bc.BCConfig(batch_size=8, hidden_sizes=(8,)), steps=20, seed=0)
+    _check_policy_file(out / "policy.msgpack", state, "bc")

@@ -144,8 +144,8 @@ def _with_obstacle_ahead(**kw):
     return env
 
 
-def test_collision_terminates_and_costs():
-    env = _with_obstacle_ahead()
+def test_collision_terminates_and_costs_in_strict_mode():
+    env = _with_obstacle_ahead(crash_terminates=True)
     for _ in range(100):
         _, r, te, tr, info = env.step(np.array([1.0, 0.0]))
         if te:
@@ -154,8 +154,8 @@ def test_collision_terminates_and_costs():
     assert r < 0
 
 
-def test_collision_not_terminal_when_configured():
-    env = _with_obstacle_ahead(crash_terminates=False)
+def test_collision_not_terminal_by_default():  # details: test_contact_protocol.py
+    env = _with_obstacle_ahead()
     costs, crash_te = [], []
     for _ in range(40):
         _, r, te, tr, info = env.step(np.array([1.0, 0.0]))

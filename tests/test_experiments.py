@@ -46,7 +46,8 @@ def test_sac_report_view_and_table(tmp_path):
     rows = [common.Row("SAC-RS", "ours", common.aggregate([view]), 1, "at 30,000 steps"),
             common.paper_row("HACO", common.PAPER_TABLE1)]
     md = common.write_table(str(tmp_path), rows, common.TABLE1_COLUMNS, "T")
-    assert "| SAC-RS (at 30,000 steps) | ours | 1 | 900.00 | 30,000 | 0 | 100.00 | 2.00 | 0.10 |" in md
+    assert "| SAC-RS (at 30,000 steps) | ours | 1 | 900.00 | 30,000 | 0 | 100.00 | 2.00 | 0.10 | - |" in md
+    assert "Test success rate | Test safe success rate |" in md  # the safe-success column, after success
     assert "30.14 ± 11.36" in md and "8,316 ± 498" in md and "0.83 ± 0.04" in md
     payload = json.loads((tmp_path / "table.json").read_text())
     assert payload["rows"][1]["stats"]["test_success"] == {"mean": 0.83, "std": 0.04}
@@ -135,6 +136,10 @@ def test_main_expert_only_and_ablation_table(tmp_path):
     assert main_script.main(["--only", "expert", "--tiny", "--seeds", "1", "--out", str(out)]) == 0
     md = (out / "table.md").read_text()
     assert "| Expert (rule-based, simulated human) | ours | 1 | - | - | - |" in md
+    expert = json.loads((out / "runs" / "expert" / "summary.json").read_text())["test"]
+    assert {"safe_success_rate", "collisions_per_episode", "success_rate", "mean_cost"} <= set(expert)
+    row = [line for line in md.splitlines() if line.startswith("| Expert (rule-based")][0]
+    assert row.endswith(f"| {expert['success_rate']:.2f} | {expert['safe_success_rate']:.2f} |")
     assert json.loads((out / "table.json").read_text())["rows"]
     log = (out / "commands.md").read_text()
     assert log.startswith("# Commands that produced this folder")
@@ -147,13 +152,15 @@ def test_main_expert_only_and_ablation_table(tmp_path):
     run_dir = out / "runs" / "haco-s0"
     run_dir.mkdir(parents=True)
     (run_dir / "config.json").write_text(json.dumps({"run": {"total_steps": 200}}))
-    (run_dir / "summary.json").write_text(json.dumps(_fake_summary(1, 200, 50, 123.0, 0.5, 0.25)))
+    fake = _fake_summary(1, 200, 50, 123.0, 0.5, 0.25)
+    fake["test"]["safe_success_rate"] = 0.125
+    (run_dir / "summary.json").write_text(json.dumps(fake))
     abl = tmp_path / "abl"
     assert ablations.main(["--steps", "200", "--seeds", "1", "--only", "haco", "--main-out", str(out),
                            "--out", str(abl), "--table-only"]) == 0
     md = (abl / "table.md").read_text()
-    assert "| HACO | ours | 1 | 123.00 | 0.50 | 0.25 |" in md
-    assert "| (a) Human intervenes less frequently | paper | - | 220.03 | 0.87 | 0.40 |" in md
+    assert "| HACO | ours | 1 | 123.00 | 0.50 | 0.25 | 0.12 |" in md
+    assert "| (a) Human intervenes less frequently | paper | - | 220.03 | 0.87 | 0.40 | - |" in md
     assert "table only" in (abl / "commands.md").read_text()
     assert ablations.build_jobs(ablations.parse_args(["--steps", "200", "--seeds", "1", "--only", "haco",
                                                       "--main-out", str(out), "--out", str(abl)]), [0]) == []

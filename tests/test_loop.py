@@ -70,9 +70,13 @@ def test_outputs_and_metrics(tmp_path):
     summary = trainer.run()
     trainer.close()
     run_dir = trainer.run_dir
-    for name in ("config.json", "metrics.csv", "eval.json", "curves.png", "summary.json"):
+    for name in ("config.json", "metrics.csv", "eval.json", "curves.png", "summary.json", "policy.msgpack"):
         assert os.path.exists(os.path.join(run_dir, name)), name
     assert os.listdir(os.path.join(run_dir, "tb"))
+    assert {"success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode"} <= set(summary["test"])
+    from tests.test_baselines import _check_policy_file
+
+    _check_policy_file(os.path.join(run_dir, "policy.msgpack"), trainer.state, "haco")
     assert sorted(os.listdir(os.path.join(run_dir, "checkpoints"))) == ["10", "15"]
     rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
     assert [int(r["env_steps"]) for r in rows] == [5, 10, 15]
@@ -164,7 +168,7 @@ def test_cli_smoke_run_writes_every_output(tmp_path):
             "--haco.batch_size", "16", "--haco.learning_starts", "50"]
     assert main(args) == 0
     run_dir = tmp_path / "cli"
-    for name in ("config.json", "metrics.csv", "eval.json", "curves.png", "summary.json"):
+    for name in ("config.json", "metrics.csv", "eval.json", "curves.png", "summary.json", "policy.msgpack"):
         assert (run_dir / name).exists(), name
     assert list((run_dir / "tb").iterdir())
     assert sorted(os.listdir(run_dir / "checkpoints")) == ["300", "600"]
@@ -173,6 +177,16 @@ def test_cli_smoke_run_writes_every_output(tmp_path):
     assert len(ev["history"]) == 2 and ev["final"]["episodes"] == 2
     assert main(["eval", "--checkpoint", str(run_dir / "checkpoints" / "300"), "--episodes", "1"]) == 0
     assert (run_dir / "eval_step300_test.json").exists()
+    # the committed policy drives exactly as the final checkpoint
+    seeds = ["--scene-seeds", "100003,7", "--env.horizon", "150"]
+    assert main(["eval", "--checkpoint", str(run_dir / "checkpoints" / "600"), *seeds]) == 0
+    assert main(["eval", "--policy", str(run_dir / "policy.msgpack"), *seeds]) == 0
+    by_ckpt = json.loads((run_dir / "eval_step600_seeds.json").read_text())
+    by_policy = json.loads((run_dir / "eval_policy_seeds.json").read_text())
+    assert by_policy["episodes"] == 2 and by_policy["scene_seeds"] == [100003, 7] and by_policy["method"] == "haco"
+    assert [e["scene_seed"] for e in by_policy["episodes_detail"]] == [100003, 7]
+    assert by_policy["episodes_detail"] == by_ckpt["episodes_detail"]
+    assert "safe_success_rate" in by_policy and not by_policy["crash_terminates"]
     assert main(["plot", str(run_dir)]) == 0
 
 
@@ -182,6 +196,10 @@ def test_cli_smoke_run_writes_every_output(tmp_path):
     (["train", "--run.realtime", "maybe"], "realtime"),
     (["train", "--bogus", "1"], "unrecognized"),
     (["eval", "--checkpoint", "/nonexistent/run"], "neither"),
+    (["eval", "--policy", "/nonexistent/policy.msgpack"], "no such policy file"),
+    (["eval"], "required"),
+    (["eval", "--policy", "p.msgpack", "--checkpoint", "run"], "not allowed"),
+    (["eval", "--policy", "p.msgpack", "--scene-seeds", "1,x"], "scene-seeds"),
     (["train", "--gate.style", "sometimes"], "style"),
 ])
 def test_cli_errors_are_one_line(argv, message, capsys):
@@ -190,3 +208,13 @@ def test_cli_errors_are_one_line(argv, message, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err
+
+
+def test_cli_crash_terminates_flag_restores_the_strict_protocol():
+    from haco_jax.cli import build_parser, config_from_args
+
+    parser = build_parser()
+    assert not config_from_args(parser.parse_args(["train"])).env.crash_terminates  # the default
+    for text, strict in (("true", True), ("false", False), ("1", True), ("no", False)):
+        config = config_from_args(parser.parse_args(["train", "--env.crash_terminates", text]))
+        assert config.env.crash_terminates is strict

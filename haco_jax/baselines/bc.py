@@ -17,7 +17,8 @@ device from the whole dataset, so training is deterministic given ``seed``.
 The returned :class:`BCState` has the fields ``actor``, ``config``, ``act_dim`` and ``obs_dim``,
 so :func:`haco_jax.train_state.act` and :func:`haco_jax.evaluate.haco_policy` work on it.
 
-CLI (train on a demo buffer, evaluate on the test split, write ``<out>/summary.json``)::
+CLI (train on a demo buffer, evaluate on the test split, write ``<out>/summary.json`` and the
+actor, ``<out>/policy.msgpack``: :mod:`haco_jax.policy_file`, ``haco eval --policy``)::
 
     python -m haco_jax.baselines.bc --demos runs/demos/expert_36k.npz --out runs/bc-s0 --seed 0
 """
@@ -151,7 +152,8 @@ def train_bc(dataset: Any, config: BCConfig = BCConfig(), steps: Optional[int] =
 # ---------------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
     from haco_jax.envs import EnvConfig, make_env
-    from haco_jax.evaluate import evaluate, haco_policy
+    from haco_jax.evaluate import TEST_KEYS, evaluate, haco_policy
+    from haco_jax.policy_file import POLICY_FILE, save_policy
 
     p = argparse.ArgumentParser(description="Train BC on expert demos and evaluate it on test scenes.")
     p.add_argument("--demos", required=True, help="ReplayBuffer .npz (experiments/collect_demos.py)")
@@ -177,6 +179,8 @@ def main(argv=None) -> int:
     state = train_bc({"obs": obs, "action": action}, config, seed=args.seed, history=history,
                      progress=not args.no_progress)
     train_s = time.perf_counter() - start
+    save_policy(os.path.join(args.out, POLICY_FILE), state, "bc", EnvConfig(),
+                {"gradient_steps": int(config.steps), "dataset_size": int(len(obs)), "seed": args.seed})
     result = evaluate(haco_policy(state), make_env(EnvConfig(split="test")), args.eval_episodes)
     with open(os.path.join(args.out, "losses.json"), "w") as f:
         json.dump(history, f)
@@ -188,7 +192,7 @@ def main(argv=None) -> int:
         "takeover_steps": int(len(obs)),  # every demo step is a human (expert) action
         "total_safety_violations": None,  # offline: no training-time interaction
         "gradient_steps": int(config.steps), "final_loss": history[-1]["bc/loss"] if history else None,
-        "test": {k: result[k] for k in ("success_rate", "mean_cost", "mean_return", "route_completion")},
+        "test": {k: result[k] for k in TEST_KEYS},
         "wall_s": time.perf_counter() - start, "train_s": train_s,
     }
     with open(os.path.join(args.out, "summary.json"), "w") as f:

@@ -15,6 +15,7 @@ Outputs under ``<run.run_root>/<run.name>/``:
 * ``summary.json``: HACO's summary keys (``env_steps``, ``total_safety_violations``, ``test``, ...)
   plus ``"reports": {"30000": {"env_steps", "total_safety_violations", "test": {...}}}``
 * ``checkpoints/<step>/``: the final SAC state (``run.checkpoint_every > 0``: also periodic)
+* ``policy.msgpack``: the final actor (:mod:`haco_jax.policy_file`; ``haco eval --policy``)
 
 Deterministic given ``run.seed`` (networks, policy noise, batch sampling, episode scenes).
 There is no resume; a rerun into an existing folder is refused.
@@ -43,15 +44,15 @@ from haco_jax import train_state as ts
 from haco_jax.baselines import sac
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import RunConfig, SACConfig
-from haco_jax.evaluate import evaluate, haco_policy
+from haco_jax.evaluate import TEST_KEYS, episode_collisions, evaluate, haco_policy
 from haco_jax.loop import episode_seed
+from haco_jax.policy_file import POLICY_FILE, env_config_of, save_policy
 
 METRIC_COLUMNS = (
-    "episode", "env_steps", "length", "return", "env_cost", "arrived", "crashed", "out_of_road",
-    "route_completion", "total_safety_violations", "successes", "updates", "wall_s",
+    "episode", "env_steps", "length", "return", "env_cost", "arrived", "crashed", "collisions",
+    "out_of_road", "route_completion", "total_safety_violations", "successes", "updates", "wall_s",
     "sac/q_loss", "policy/log_prob", "alpha/value",
 )
-TEST_KEYS = ("success_rate", "mean_cost", "mean_return", "route_completion")
 
 
 def _strip(result: dict) -> dict:
@@ -159,11 +160,12 @@ class SACTrainer:
                         self.updates += 1
                 if terminated or truncated:
                     arrived = bool(info.get("arrived", False))
+                    collisions = episode_collisions(info, int(bool(info.get("crashed", False))))
                     self.successes += int(arrived)
                     self.episodes += 1
                     row = {"episode": self.episodes, "env_steps": self.env_steps, "length": ep_len,
                            "return": ep_ret, "env_cost": ep_cost, "arrived": int(arrived),
-                           "crashed": int(bool(info.get("crashed", False))),
+                           "crashed": int(collisions > 0), "collisions": collisions,
                            "out_of_road": int(bool(info.get("out_of_road", False))),
                            "route_completion": float(info.get("route_completion", 0.0)),
                            "total_safety_violations": self.safety_violations,
@@ -218,6 +220,8 @@ class SACTrainer:
                     self.reports[str(step)] = self._report(self.final_eval)
         self._write_eval()
         self.save_checkpoint()
+        save_policy(os.path.join(self.run_dir, POLICY_FILE), self.state, "sac-rs", env_config_of(self.env),
+                    {"env_steps": self.env_steps, "updates": self.updates, "interrupted": bool(interrupted)})
         final = self.final_eval or {}
         summary = {
             "run_dir": self.run_dir, "method": "sac-rs", "interrupted": interrupted,

@@ -93,8 +93,12 @@ class EnvConfig:
     towards higher lane indices). Allowed (0, pi/3]."""
 
     # ----- episode logic ---------------------------------------------------------------------
-    crash_terminates: bool = True
-    """Collisions end the episode (otherwise each colliding step costs 1 and the ego continues)."""
+    crash_terminates: bool = False
+    """False (default, the paper's MetaDrive protocol): a collision with a vehicle or an object
+    costs 1 once per contact event (a step with a new contact costs 1.0; the ego stops, the
+    episode goes on; see ``safe_driving.py``), arrival after a collision still counts, only road
+    departure ends the episode. True (the strict protocol): any collision ends the episode,
+    costs 1, and is never an arrival."""
     out_of_road_terminates: bool = True
     """Road departure ends the episode."""
     out_of_road_margin: float = 0.0
@@ -108,7 +112,8 @@ class EnvConfig:
     arrival_reward: float = 10.0
     """Bonus on arrival."""
     crash_penalty: float = 5.0
-    """Penalty (subtracted) on collision or road departure."""
+    """Penalty (subtracted) on a step that costs: a new contact event (strict protocol: a
+    collision) or road departure."""
 
     # ----- observation -----------------------------------------------------------------------
     lidar_beams: int = 240

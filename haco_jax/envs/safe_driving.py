@@ -25,17 +25,41 @@ Observation float32 ``(20 + lidar_beams,)`` = 260 by default, every entry in fix
 
 Reward (baselines / test return only)
     ``progress along the route [m] + 0.1 * speed / max_speed`` per step, ``+10`` on arrival,
-    ``-5`` on collision or road departure.
+    ``-5`` (``crash_penalty``) on a step that costs (a new contact event or road departure).
+
+Collisions (``crash_terminates``)
+    Default ``False``, the protocol of the paper's MetaDrive env: a collision with a vehicle or
+    an object costs and the episode goes on; only road departure ends it.
+
+    * Contacts: in each physics step the road records the objects (by id) the ego touches:
+      those whose bodies overlap the ego's, and those whose push-back (highway-env's ``impact``,
+      set when the bodies were about to overlap) the ego takes in that step. A policy step's
+      contact set is the union over its physics sub-steps.
+    * A *new contact event* is an object in contact on this policy step that was not in
+      contact on the previous one: an object stops counting while the two stay in contact, and
+      counts again after they separate and touch again.
+    * A collision costs 1 once per contact event: ``info["cost"]`` is 1.0 on a step with at
+      least one new contact event or a road departure, else 0.0 (two new contacts within the
+      same 0.1 s step cost 1 together; ``info["collisions"]`` counts both).
+    * A new contact sets the ego speed to 0; highway-env's push separates the bodies, and while
+      they stay in contact the ego keeps its speed (zeroing it on every overlapping step pins
+      the car to what it hit). A traffic car that is hit brakes to a stop and stays stopped
+      (highway-env marks it crashed). Arrival after a collision is an arrival.
+
+    ``True`` is the strict protocol: any collision (``info["crashed"]``) ends the episode,
+    costs 1, and an arrival step with a collision is not an arrival.
 
 Termination / info
-    ``terminated`` on arrival (``info["arrived"]``), road departure (``info["out_of_road"]``: the
-    ego centre is more than half the road width (+``out_of_road_margin``) from the centre line,
-    or behind the start) and collision (``info["crashed"]``; terminal unless
-    ``crash_terminates=False``, in which case the ego is stopped and every colliding step costs
-    1). ``truncated`` at
-    ``horizon`` (1000) steps. ``info["cost"]`` = 1 for a collision or road departure else 0;
-    also ``route_completion`` in [0, 1], ``speed`` [m/s], ``scene_seed``, ``progress``,
-    ``steps``.
+    ``terminated`` on arrival (``info["arrived"]``: within ``arrival_distance`` of the route's
+    end and on the road), road departure (``info["out_of_road"]``: the ego centre is more than
+    half the road width (+``out_of_road_margin``) from the centre line, or behind the start) and,
+    with ``crash_terminates=True``, collision. ``truncated`` at ``horizon`` (1000) steps.
+    ``info["cost"]`` = 1.0 on a step with a new contact event (strict: a collision) or a road
+    departure, else 0.0; ``info["crashed"]`` = a new contact event this step (strict: the ego
+    collided); ``info["in_contact"]`` = the ego touches something this step;
+    ``info["episode_cost"]`` / ``info["collisions"]`` = the episode's running totals of cost and
+    of contact events; also ``route_completion`` in [0, 1], ``speed`` [m/s], ``scene_seed``,
+    ``progress``, ``steps``.
 
 For other components
     ``env.unwrapped.vehicle`` (ego, ``EgoVehicle``: position, heading, speed, route_s, route_d,
@@ -130,6 +154,9 @@ class SafeDrivingEnv(AbstractEnv):
         self._route_cache: dict[int, Route] = {}
         self._lidar = Lidar(config.lidar_beams, config.lidar_range)
         self._t = 0
+        self._prev_contacts: set[int] = set()  # ids of the objects in contact on the last step
+        self._episode_cost = 0.0
+        self._collisions = 0
         self._last_obs = None
         if render_mode == "rgb_array" and "SDL_VIDEODRIVER" not in os.environ \
                 and not os.environ.get("DISPLAY"):
@@ -286,6 +313,9 @@ class SafeDrivingEnv(AbstractEnv):
         self.time = 0.0
         self.steps = 0
         self._t = 0
+        self._prev_contacts = set()
+        self._episode_cost = 0.0
+        self._collisions = 0
         self.done = False
         self._build_scene(scene)
         obs = self._observe()
@@ -313,22 +343,35 @@ class SafeDrivingEnv(AbstractEnv):
         s0 = ego.route_s
         dt = 1.0 / cfg.simulation_frequency
         road = self.road
+        contacts: set[int] = set()
         for _ in range(self.frames_per_step):
             road.act()
             road.step(dt)
+            contacts |= road.ego_contacts
             self.steps += 1
             self.time += dt
         self._t += 1
 
         route = self.route
         progress = ego.route_s - s0
-        crashed = bool(ego.crashed)
-        if crashed and not cfg.crash_terminates:
-            ego.speed = 0.0  # a non-terminal collision stops the car
+        if cfg.crash_terminates:  # strict protocol: any collision ends the episode
+            crashed = in_contact = bool(ego.crashed)
+            new_contacts = 1 if crashed else 0
+        else:  # contact events: an object counts when the contact with it starts
+            new_contacts = len(contacts - self._prev_contacts)
+            crashed = new_contacts > 0
+            in_contact = bool(contacts) or bool(ego.crashed)
+            if crashed:
+                # A new contact stops the car. Only a new one: zeroing the speed on every
+                # overlapping step pins the ego to what it hit (with the speed zeroed, the
+                # push-back keeps it touching and it cannot turn away; measured: a car steering
+                # round a broken-down car ahead did not get past in 600 steps).
+                ego.speed = 0.0
+        self._prev_contacts = contacts
         out_of_road = bool(abs(ego.route_d) > route.half_width + cfg.out_of_road_margin
                            or ego.route_s < -2.0)
         arrived = bool(ego.route_s >= route.length - cfg.arrival_distance and not out_of_road
-                       and not crashed)
+                       and not (crashed and cfg.crash_terminates))
         unsafe = crashed or out_of_road
         reward = progress + cfg.speed_reward * ego.speed / cfg.max_speed
         if arrived:
@@ -338,15 +381,18 @@ class SafeDrivingEnv(AbstractEnv):
         terminated = bool(arrived or (out_of_road and cfg.out_of_road_terminates)
                           or (crashed and cfg.crash_terminates))
         truncated = bool(self._t >= cfg.horizon and not terminated)
+        cost = 1.0 if unsafe else 0.0
+        self._episode_cost += cost
+        self._collisions += new_contacts
         obs = self._observe()
-        info = self._make_info(crashed, out_of_road, arrived, 1.0 if unsafe else 0.0)
+        info = self._make_info(crashed, out_of_road, arrived, cost, in_contact)
         info["progress"] = float(progress)
         self.done = terminated or truncated
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), terminated, truncated, info
 
-    def _make_info(self, crashed, out_of_road, arrived, cost) -> dict:
+    def _make_info(self, crashed, out_of_road, arrived, cost, in_contact=False) -> dict:
         ego = self.vehicle
         r = self.route
         comp = 1.0 if arrived else min(max(ego.route_s / (r.length - self.env_config
@@ -356,6 +402,9 @@ class SafeDrivingEnv(AbstractEnv):
             "out_of_road": bool(out_of_road),
             "arrived": bool(arrived),
             "cost": float(cost),
+            "in_contact": bool(in_contact),
+            "episode_cost": float(self._episode_cost),
+            "collisions": int(self._collisions),
             "route_completion": float(comp),
             "speed": float(ego.speed),
             "scene_seed": int(self.scene_seed),

@@ -250,7 +250,11 @@ class TrafficVehicle(DriverMixin, IDMVehicle):
 
 
 class FastRoad(Road):
-    """A highway-env ``Road`` aware of the ``Route``, with cached route coordinates."""
+    """A highway-env ``Road`` aware of the ``Route``, with cached route coordinates.
+
+    After each ``step``, ``ego_contacts`` holds the ids of the objects the ego touched in it
+    (overlapping bodies, or highway-env's push-back of two bodies about to overlap applied to
+    the ego in that step); the env turns them into contact events."""
 
     LANE_MARGIN = 0.0  # an object counts in a lane if its body overlaps it by more than this [m]
 
@@ -265,6 +269,8 @@ class FastRoad(Road):
         self._hw = np.zeros(0)
         self._not_ego = np.zeros(0, dtype=bool)
         self.ego = None
+        self.ego_contacts: set[int] = set()  # ids of the objects the ego touched in the last step
+        self._ego_impact_from: set[int] = set()  # ids whose push the ego takes in its next step
 
     # --------------------------------------------------------------------------------------
     def refresh_cache(self) -> None:
@@ -326,11 +332,28 @@ class FastRoad(Road):
         # obstacles, as in highway-fast); vectorised broad phase over the cache, then
         # highway-env's exact polygon test
         ego = self.ego
-        if ego is not None and len(self._objs) > 1:
+        if ego is None:
+            return
+        # Contacts of this step: the objects whose push (``impact``, set by the previous step's
+        # check because the bodies were about to overlap) the ego just took in ``ego.step``,
+        # and those it overlaps now. ``ego.crashed`` / ``ego.impact`` end as highway-env sets them.
+        contacts = self._ego_impact_from
+        self._ego_impact_from = set()
+        if len(self._objs) > 1:
             diff = self._pos - ego.position
             dist2 = np.einsum("ij,ij->i", diff, diff)
             thresh = 0.5 * ego.diagonal + 3.5 + abs(ego.speed) * dt + 40.0 * dt
             for i in np.flatnonzero(dist2 < thresh * thresh).tolist():
                 o = self._objs[i]
                 if o is not ego:
+                    crashed, impact = ego.crashed, ego.impact
+                    ego.crashed, ego.impact = False, None
                     ego.handle_collisions(o, dt)
+                    if ego.crashed:
+                        contacts.add(id(o))
+                    if ego.impact is None:
+                        ego.impact = impact
+                    else:
+                        self._ego_impact_from.add(id(o))
+                    ego.crashed = ego.crashed or crashed
+        self.ego_contacts = contacts
