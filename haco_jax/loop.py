@@ -40,6 +40,7 @@ from typing import Any, Optional
 import jax
 import numpy as np
 
+from haco_jax import diagnostics
 from haco_jax import train_state as ts
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.checkpoint import Checkpointer
@@ -381,6 +382,7 @@ class Trainer:
         result = evaluate(haco_policy(self.state), self.eval_env, episodes)
         result["env_steps"] = self.counters.env_steps
         result["updates"] = self.counters.updates
+        result.update(self._intervention_q_diagnostics(final))
         if final:
             self.final_eval = result
         else:
@@ -391,6 +393,28 @@ class Trainer:
                 self.tb.add_scalar(f"{prefix}/{key}", result[key], self.counters.env_steps)
         self._write_eval_json()
         return result
+
+    def _intervention_q_diagnostics(self, final: bool) -> dict:
+        """Q_int next to the Monte-Carlo discounted future intervention cost
+        (:func:`haco_jax.diagnostics.intervention_q_diagnostics`; keys ``q_int_*``,
+        ``mc_int_cost_*``, ``int_diag_*``) on the complete training episodes that ended in the
+        last ``run.eval_every`` env steps (every held one when periodic evaluation is off; the
+        newest one if none ended), within the newest ``diagnostics.DEFAULT_MAX_ROWS`` rows.
+        Also written to TensorBoard under ``int_q_diag/`` (``final_int_q_diag/``)."""
+        try:
+            window = self.config.run.eval_every or self.buffer.total_added
+            idx = diagnostics.recent_episode_indices(self.buffer, self.buffer.total_added - window)
+            diag = diagnostics.intervention_q_diagnostics(
+                self.state, self.buffer.gather(idx, diagnostics.DIAGNOSTIC_FIELDS))
+        except Exception as err:  # a diagnostic must never lose a run
+            print(f"warning: intervention-Q diagnostics failed: {err!r}")
+            return {}
+        if self.tb is not None:
+            prefix = "final_int_q_diag" if final else "int_q_diag"
+            for key, value in diag.items():
+                if isinstance(value, (int, float)):  # skips None (no rows) and the aggregation name
+                    self.tb.add_scalar(f"{prefix}/{key}", value, self.counters.env_steps)
+        return diag
 
     def _write_eval_json(self) -> None:
         def strip(r):

@@ -59,10 +59,10 @@ STYLE_PRESETS: dict[str, dict[str, Any]] = {
 #: (RMS ~0.45) and a random agent's (~1.2): it stops erratic driving, not a different but sound
 #: line; pointing off the road, straddling a lane, danger and crawling have their own triggers.
 #:
-#: * ``frequent-short``: step in at RMS 1.0, look 1 s ahead, hold 0.5 s, hand back after 0.3 s
-#:   of agreement.
-#: * ``rare-long``: tolerate RMS 1.3 for 0.3 s, look 0.7 s ahead, then hold 3 s and hand back
-#:   after 0.5 s of agreement.
+#: * ``frequent-short``: step in at RMS 1.0, a heading off the road for 0.3 s, crawling for 1 s,
+#:   look 1 s ahead, hold 0.5 s, hand back after 0.3 s of agreement.
+#: * ``rare-long``: tolerate RMS 1.3 for 0.3 s, a heading off the road for 0.6 s, crawling for
+#:   2 s, look 0.7 s ahead, then hold 3 s and hand back after 0.5 s of agreement.
 BEHAVIOUR_STYLE_PRESETS: dict[str, dict[str, Any]] = {
     "frequent-short": dict(
         deviation_threshold=1.0,
@@ -71,6 +71,8 @@ BEHAVIOUR_STYLE_PRESETS: dict[str, dict[str, Any]] = {
         min_takeover_steps=5,
         release_agreement_steps=3,
         forecast_horizon_steps=10,
+        heading_patience_steps=3,
+        slow_patience_steps=10,
     ),
     "rare-long": dict(
         deviation_threshold=1.3,
@@ -79,6 +81,8 @@ BEHAVIOUR_STYLE_PRESETS: dict[str, dict[str, Any]] = {
         min_takeover_steps=30,
         release_agreement_steps=5,
         forecast_horizon_steps=7,
+        heading_patience_steps=6,
+        slow_patience_steps=20,
     ),
 }
 
@@ -185,9 +189,9 @@ class GateConfig:
     judge_window_steps: int = 10
     motion_smoothing_steps: int = 3
     slow_speed_fraction: float = 0.5
-    slow_patience_steps: int = 10
+    slow_patience_steps: Optional[int] = None
     heading_limit_rad: float = 0.35
-    heading_patience_steps: int = 3
+    heading_patience_steps: Optional[int] = None
     lane_offset_fraction: float = 0.3
     lane_patience_steps: int = 15
     reaction_delay_jitter_steps: int = 1
@@ -261,9 +265,9 @@ class GateConfig:
         integer("judge_window_steps", 1)
         integer("motion_smoothing_steps", 1)
         num("slow_speed_fraction", 0.0, 1.0)
-        integer("slow_patience_steps", 1)
+        integer("slow_patience_steps", 1, optional=True)
         num("heading_limit_rad", 0.0, 3.1416, lo_open=True)
-        integer("heading_patience_steps", 1)
+        integer("heading_patience_steps", 1, optional=True)
         num("lane_offset_fraction", 0.0, 0.5, lo_open=True)
         integer("lane_patience_steps", 1)
         integer("reaction_delay_jitter_steps", 0)
