@@ -23,8 +23,10 @@ Per step (``a_n`` = agent action, ``a_e`` = expert action, both (2,) ``[accel, s
       ``deviation_patience_steps`` consecutive steps
       (zero-mean noise of pre-tanh std [0.10, 0.22] has RMS ~0.45; a uniformly random agent ~1.2);
     - too slow: speed below ``slow_speed_fraction`` x the expert's target speed while the expert
-      would accelerate (``a_e[0] > SLOW_GO_ACCEL``), for ``slow_patience_steps`` consecutive steps
-      (no free stand-still).
+      would accelerate (``a_e[0] > SLOW_GO_ACCEL``) and the car accelerates at less than half the
+      expert's rate (``m[0] < a_e[0] / 2``), for ``slow_patience_steps`` consecutive steps: no
+      free stand-still, and no settling at a crawl just above a lower threshold (a car that
+      picks up speed like the expert is not "slow").
   Each trigger is acted on after a reaction delay drawn uniformly from ``reaction_delay_steps ..
   reaction_delay_steps + reaction_delay_jitter_steps`` (0.2-0.3 s by default); the decision is
   committed (the takeover happens even if the agent corrects meanwhile -- the late takeover the
@@ -115,10 +117,10 @@ class BehaviourHuman(SimulatedHuman):
         """Imminent danger: :meth:`_danger` within ``urgent_horizon_steps``."""
         return bool(self._danger(env, motion, a_e, self.config.urgent_horizon_steps))
 
-    def _too_slow(self, env, a_e) -> bool:
+    def _too_slow(self, env, motion, a_e) -> bool:
         st = _speed_and_target(env, self.expert)
         slow = (st is not None and st[0] < self.config.slow_speed_fraction * st[1]
-                and a_e[0] > SLOW_GO_ACCEL)
+                and a_e[0] > SLOW_GO_ACCEL and motion[0] < 0.5 * a_e[0])
         self._slow_count = self._slow_count + 1 if slow else 0
         return self._slow_count >= self.config.slow_patience_steps
 
@@ -173,7 +175,7 @@ class BehaviourHuman(SimulatedHuman):
         judged = len(self._sq_devs) >= max(1, cfg.judge_window_steps // 2)
         over = judged and self._rms(cfg.judge_window_steps) > cfg.deviation_threshold
         self._dev_count = self._dev_count + 1 if over else 0
-        if self._too_slow(env, a_e):
+        if self._too_slow(env, motion, a_e):
             self.trigger_counts["slow"] += 1
             return True, "slow", False
         if self._dev_count >= cfg.deviation_patience_steps:

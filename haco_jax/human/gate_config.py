@@ -127,7 +127,8 @@ class GateConfig:
         motion_smoothing_steps: the car's current motion is the EMA of its executed controls with
             span this many steps (``lambda = 2 / (span + 1)``); the danger forecast holds it (>= 1).
         slow_speed_fraction: "too slow" below this fraction of the expert's target speed while
-            the expert would accelerate, in [0, 1].
+            the expert would accelerate and the car does not, in [0, 1]. (At 0.5 HACO agents
+            learned to cruise at 8-9 m/s, just above it, where the expert drives 16.)
         slow_patience_steps: ... for this many consecutive steps (>= 1).
         heading_limit_rad: "pointing off the road" when the heading error to the road exceeds
             this [rad], for ``heading_patience_steps`` consecutive steps (>= 1).
@@ -188,7 +189,7 @@ class GateConfig:
     # simulated human: behaviour judge
     judge_window_steps: int = 10
     motion_smoothing_steps: int = 3
-    slow_speed_fraction: float = 0.5
+    slow_speed_fraction: float = 0.75
     slow_patience_steps: Optional[int] = None
     heading_limit_rad: float = 0.35
     heading_patience_steps: Optional[int] = None
