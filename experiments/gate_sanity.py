@@ -167,8 +167,10 @@ def checks(rows: list[dict]) -> list[dict]:
                     out.append(dict(judge=judge, split=split, agent=agent, P5_starts_per_100=[
                         fs[0]["starts_per_100"], rl[0]["starts_per_100"]], P5_mean_length=[
                         fs[0]["mean_takeover_length"], rl[0]["mean_takeover_length"]],
+                        # fewer starts, and longer takeovers where rare-long took over at all
                         P5_ok=(rl[0]["starts_per_100"] < fs[0]["starts_per_100"]
-                               and rl[0]["mean_takeover_length"] > fs[0]["mean_takeover_length"])))
+                               and (rl[0]["starts_per_100"] == 0
+                                    or rl[0]["mean_takeover_length"] > fs[0]["mean_takeover_length"]))))
     return out
 
 
@@ -201,6 +203,11 @@ def main(argv=None) -> None:
                           f"{r['mean_takeover_length']:>6.1f}{r['violations_per_1000']:>8.2f}"
                           f"{r['arrival_rate']:>7.2f}{r['mean_reaction_delay_steps']:>6.2f}"
                           f"{r['reflex_share']:>7.2f}", flush=True)
+    write_report(rows, args)
+
+
+def write_report(rows: list[dict], args) -> None:
+    """Print the P1-P5 verdicts of ``rows`` and write them with the rows to ``args.json``."""
     verdicts = checks(rows)
     for c in verdicts:
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in c.items()})
