@@ -127,14 +127,20 @@ class HACOConfig(_SoftActorCriticChecks):
             (default) picks bfloat16 where the hardware multiplies it fast (GPU; CPU with
             AMX/AVX512-BF16) and float32 elsewhere; the resolved value is what the config holds
             and what ``config.json`` records.
-        grad_clip_norm: stability switch (off by default). A number ``c > 0`` chains
+        grad_clip_norm: stability switch, **10** by default (a deviation from the paper and the
+            official release, which use plain Adam; ``None`` restores that). A number ``c > 0`` chains
             ``optax.clip_by_global_norm(c)`` before Adam in the actor's optimizer and in each
             critic pair's optimizer: the actor's gradient, the proxy-Q pair's gradient and the
             Q_int pair's gradient are each rescaled to global L2 norm at most ``c`` (the two
             members of a twin pair share one norm; the three are clipped independently). The
-            temperature's scalar gradient is never clipped. ``None`` (default): plain Adam, as
-            the paper and the official release. With clipping on, the update also reports the
-            pre-clip norms ``grad_norm/actor``, ``grad_norm/proxy_q`` (and ``grad_norm/int_q``).
+            temperature's scalar gradient is never clipped. ``None``: plain Adam. With clipping
+            on, the update also reports the pre-clip norms ``grad_norm/actor``,
+            ``grad_norm/proxy_q`` (and ``grad_norm/int_q``). Why 10 (README, "Proxy-Q
+            stability"): without it the proxy-Q human-minus-agent gap on takeover rows, which
+            the linear conservative term leaves unbounded below at the agent action, blew up
+            (35 -> 100-600, TD loss spikes to 2e3) and 2 of 3 seeds collapsed to 0.00 test
+            success by 30K; the proxy-Q gradient norm is 200-550, so 10 rescales every step and
+            keeps Adam's moments from being dominated by the spikes.
         td_loss: stability switch for the TD regression terms: ``"mse"`` (default, the paper's
             ``0.5 * (Q - y)^2``) or ``"huber"`` (``optax.huber_loss`` with ``huber_delta``:
             ``0.5 * e^2`` for ``|e| <= delta``, ``delta * (|e| - delta / 2)`` beyond, i.e. the
@@ -167,7 +173,7 @@ class HACOConfig(_SoftActorCriticChecks):
     q_int_aggregation: str = "min"
     buffer_capacity: int = 1_000_000
     matmul_dtype: str = "auto"
-    grad_clip_norm: Optional[float] = None
+    grad_clip_norm: Optional[float] = 10.0
     td_loss: str = "mse"
     huber_delta: float = 1.0
 

@@ -57,7 +57,8 @@ METRIC_COLUMNS = (
 )
 UPDATE_METRIC_KEYS = (
     "proxy_q/td_loss", "proxy_q/cql_loss", "proxy_q/human_minus_agent", "int_q/loss",
-    "int_q/q_agent", "policy/loss", "policy/log_prob", "alpha/value",
+    "int_q/q_agent", "policy/loss", "policy/log_prob", "alpha/value", "proxy_q/q_behavior",
+    "grad_norm/actor", "grad_norm/proxy_q", "grad_norm/int_q",  # pre-clip; with grad_clip_norm only
 )
 WALL_CLOCK_COLUMNS = ("wall_s", "updates_per_s")
 PREFETCH_FILE = "next_block_indices.npy"  # the prefetched update block's buffer rows

@@ -12,7 +12,7 @@ def test_defaults_are_the_papers_values():
     assert c.resolved_target_entropy(2) == -2.0
     assert HACOConfig(target_entropy=-1.5).resolved_target_entropy(2) == -1.5
     # Stability switches: off by default (today's behaviour).
-    assert c.grad_clip_norm is None and c.td_loss == "mse" and c.huber_delta == 1.0
+    assert c.grad_clip_norm == 10.0 and c.td_loss == "mse" and c.huber_delta == 1.0
 
 
 @pytest.mark.parametrize(

@@ -147,13 +147,16 @@ def max_change(before, after):
     return max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(after)))
 
 
-def test_default_optimizers_are_plain_adam(rng):
-    """Defaults keep today's optimizer state layout (checkpoints stay loadable) and metrics."""
-    state = ts.create(CONFIG, OBS, ACT, seed=0)
+def test_unclipped_optimizers_are_plain_adam(rng):
+    """``grad_clip_norm=None`` is the paper's plain Adam (state layout and metrics)."""
+    state = ts.create(dataclasses.replace(CONFIG, grad_clip_norm=None), OBS, ACT, seed=0)
     plain = optax.adam(CONFIG.critic_lr).init(state.proxy_q.params)
     assert jax.tree_util.tree_structure(state.proxy_q.opt_state) == jax.tree_util.tree_structure(plain)
     _, metrics = ts.update(state, make_batch(rng, B, OBS, ACT))
     assert not any(k.startswith("grad_norm/") or k.endswith("mse") for k in metrics)
+    _, clipped = ts.update(ts.create(HACOConfig(hidden_sizes=(32, 32), batch_size=B), OBS, ACT, seed=0),
+                           make_batch(rng, B, OBS, ACT))
+    assert HACOConfig().grad_clip_norm == 10.0 and "grad_norm/proxy_q" in clipped  # the default clips
 
 
 def test_grad_clip_bounds_the_gradient_adam_sees_and_the_update(rng):
