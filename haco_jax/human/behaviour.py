@@ -189,12 +189,7 @@ class BehaviourHuman(SimulatedHuman):
     def _decide(self, obs, agent_action, env):
         cfg = self.config
         a_n = agent_action
-        a_e = np.asarray(self.expert.act(env), np.float32)
-        a_e = np.clip(a_e.reshape(2), -1.0, 1.0)
-        if cfg.action_noise_std > 0:
-            a_h = np.clip(a_e + self.rng.normal(0.0, cfg.action_noise_std, size=2), -1.0, 1.0)
-        else:
-            a_h = a_e.copy()
+        a_e, a_h = self._expert_and_human_action(env)
         dev = self.deviation(a_n, a_e)
         self._sq_devs.append(dev * dev)
         self._proposals.append(np.asarray(a_n, np.float64))

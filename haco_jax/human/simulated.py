@@ -153,14 +153,18 @@ class SimulatedHuman(HumanGate):
         return False, "", False
 
     # ------------------------------------------------------------------ decision
+    def _expert_and_human_action(self, env) -> Tuple[np.ndarray, np.ndarray]:
+        """The expert's action ``a_e`` and the human's ``a_h = clip(a_e + noise)``, both (2,)."""
+        a_e = as_action(self.expert.act(env))
+        std = self.config.action_noise_std
+        if std > 0:
+            return a_e, np.clip(a_e + self.rng.normal(0.0, std, size=2), -1.0, 1.0)
+        return a_e, a_e.copy()
+
     def _decide(self, obs, agent_action, env):
         cfg = self.config
         a_n = agent_action
-        a_e = as_action(self.expert.act(env))
-        if cfg.action_noise_std > 0:
-            a_h = np.clip(a_e + self.rng.normal(0.0, cfg.action_noise_std, size=2), -1.0, 1.0)
-        else:
-            a_h = a_e.copy()
+        a_e, a_h = self._expert_and_human_action(env)
         dev = self.deviation(a_n, a_e)
         info = {"expert_action": a_e, "deviation": dev, "reason": "", "pending": -1}
 
