@@ -12,8 +12,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -e '.[dev]'
 	touch $(STAMP)
 
+# ARGS: extra flags, e.g. make run ARGS="--resume runs/haco" to continue an interrupted run.
 run: $(STAMP)
-	$(BIN)/haco train
+	$(BIN)/haco train $(ARGS)
 
 test: $(STAMP)
 	SDL_VIDEODRIVER=offscreen SDL_AUDIODRIVER=dummy JAX_PLATFORMS=cpu $(BIN)/python -m pytest

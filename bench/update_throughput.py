@@ -63,14 +63,11 @@ def separate_losses_step(state, batch):
     """HACO update that differentiates the four separate pure losses (each critic call scores
     its own actions, so the state projection of ``s`` is computed per loss): the unfused
     reference for :func:`haco_jax.losses.haco_objective`."""
-    import optax
-
     from haco_jax import losses
-    from haco_jax.train_state import _apply_adam, networks, optimizers
+    from haco_jax.train_state import networks
 
     config = state.config
     actor, critic, _ = networks(config, state.act_dim)
-    actor_opt, critic_opt, alpha_opt = optimizers(config)
     rng, k_next, k_now = jax.random.split(state.rng, 3)
     shape = (batch["obs"].shape[0], state.act_dim)
     noise_next, noise_now = jax.random.normal(k_next, shape), jax.random.normal(k_now, shape)
@@ -79,8 +76,8 @@ def separate_losses_step(state, batch):
     na, nl = losses.sg(na), losses.sg(nl)
 
     def total(p):
-        lq, _ = losses.proxy_q_loss(p["proxy_q"], state.proxy_q_target, critic, batch, na, nl, alpha, config.gamma, config.cql_weight)
-        lc, _ = losses.intervention_q_loss(p["int_q"], state.int_q_target, critic, batch, na, config.gamma, "min")
+        lq, _ = losses.proxy_q_loss(p["proxy_q"], state.proxy_q.target_params, critic, batch, na, nl, alpha, config.gamma, config.cql_weight)
+        lc, _ = losses.intervention_q_loss(p["int_q"], state.int_q.target_params, critic, batch, na, config.gamma, "min")
         lp, m = losses.policy_loss(p["actor"], p["proxy_q"], p["int_q"], actor, critic, batch["obs"], noise_now, alpha, "min")
         la, _ = losses.temperature_loss(p["temperature"], m["policy/log_prob"], config.resolved_target_entropy(state.act_dim))
         return lq + lc + lp + la, m
@@ -88,12 +85,11 @@ def separate_losses_step(state, batch):
     params = {"actor": state.actor.params, "proxy_q": state.proxy_q.params,
               "int_q": state.int_q.params, "temperature": state.temperature.params}
     (_, metrics), g = jax.value_and_grad(total, has_aux=True)(params)
-    q, qc = _apply_adam(critic_opt, state.proxy_q, g["proxy_q"]), _apply_adam(critic_opt, state.int_q, g["int_q"])
     return state.replace(
-        step=state.step + 1, rng=rng, actor=_apply_adam(actor_opt, state.actor, g["actor"]),
-        proxy_q=q, proxy_q_target=optax.incremental_update(q.params, state.proxy_q_target, config.tau),
-        int_q=qc, int_q_target=optax.incremental_update(qc.params, state.int_q_target, config.tau),
-        temperature=_apply_adam(alpha_opt, state.temperature, g["temperature"]),
+        step=state.step + 1, rng=rng, actor=state.actor.apply_gradients(grads=g["actor"]),
+        proxy_q=state.proxy_q.apply_gradients(grads=g["proxy_q"]).soft_update(config.tau),
+        int_q=state.int_q.apply_gradients(grads=g["int_q"]).soft_update(config.tau),
+        temperature=state.temperature.apply_gradients(grads=g["temperature"]),
     ), metrics
 
 

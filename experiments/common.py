@@ -242,29 +242,37 @@ def haco_run_dir(root: str, variant: str, seed: int) -> str:
     return os.path.join(root, "runs", f"{variant}-s{seed}")
 
 
-def haco_job(root: str, variant: str, seed: int, steps: int, flags: Sequence[str] = (),
-             final_eval_episodes: Optional[int] = None) -> Job:
-    """``haco train`` for one seed (``--resume`` when an interrupted run is there)."""
-    run_dir = haco_run_dir(root, variant, seed)
+def train_job(root: str, name: str, seed: int, steps: int, flags: Sequence[str] = (),
+              final_eval_episodes: Optional[int] = None) -> Job:
+    """``haco train`` of run ``<root>/runs/<name>`` (``--resume`` when an interrupted run is there)."""
+    run_dir = os.path.join(root, "runs", name)
     eval_flags = [] if final_eval_episodes is None else ["--run.final_eval_episodes", str(final_eval_episodes)]
     if os.path.exists(os.path.join(run_dir, "metrics.csv")) and not os.path.exists(os.path.join(run_dir, "summary.json")):
         cmd = [PY, "-m", "haco_jax.cli", "train", "--resume", os.path.abspath(run_dir)]
     else:
-        cmd = [PY, "-m", "haco_jax.cli", "train", "--run.name", f"{variant}-s{seed}",
+        cmd = [PY, "-m", "haco_jax.cli", "train", "--run.name", name,
                "--run.run_root", os.path.abspath(os.path.join(root, "runs")), "--run.seed", str(seed),
                "--run.total_steps", str(steps), *eval_flags, *flags]
-    return Job(f"{variant}-s{seed}", cmd, os.path.join(run_dir, "summary.json"), os.path.join(run_dir + ".log"))
+    return Job(name, cmd, os.path.join(run_dir, "summary.json"), os.path.join(run_dir + ".log"))
+
+
+def haco_run_dir(root: str, variant: str, seed: int) -> str:
+    return os.path.join(root, "runs", f"{variant}-s{seed}")
+
+
+def haco_job(root: str, variant: str, seed: int, steps: int, flags: Sequence[str] = (),
+             final_eval_episodes: Optional[int] = None) -> Job:
+    """``haco train`` of one HACO variant and seed (run ``<variant>-s<seed>``)."""
+    return train_job(root, f"{variant}-s{seed}", seed, steps, flags, final_eval_episodes)
 
 
 def sac_job(root: str, seed: int, steps: int, report_at: Sequence[int], flags: Sequence[str] = (),
             final_eval_episodes: Optional[int] = None) -> Job:
-    run_dir = os.path.join(root, "runs", f"sac-s{seed}")
-    eval_flags = [] if final_eval_episodes is None else ["--run.final_eval_episodes", str(final_eval_episodes)]
-    cmd = [PY, "-m", "haco_jax.baselines.sac_loop", "--run.name", f"sac-s{seed}",
-           "--run.run_root", os.path.abspath(os.path.join(root, "runs")), "--run.seed", str(seed),
-           "--run.total_steps", str(steps), "--report-at", ",".join(str(s) for s in report_at),
-           *eval_flags, *flags]
-    return Job(f"sac-s{seed}", cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log")
+    """``haco train --method sac-rs`` of one seed (run ``sac-s<seed>``): evaluated every 5K steps
+    and on all test scenes at each ``report_at`` step."""
+    sac_flags = ["--method", "sac-rs", "--run.eval_every", "5000",
+                 "--run.report_at", ",".join(str(s) for s in report_at), *flags]
+    return train_job(root, f"sac-s{seed}", seed, steps, sac_flags, final_eval_episodes)
 
 
 def demos_job(path: str, steps: int, log_dir: str) -> Job:

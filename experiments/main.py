@@ -7,7 +7,7 @@
 Rows (mean ± std over seeds, population std):
 
 * **Expert**: the rule-based expert driving the 50 test scenes (``<out>/runs/expert``).
-* **SAC-RS**: ``haco_jax.baselines.sac_loop`` per seed, ``--sac-steps`` env steps; reported at
+* **SAC-RS**: ``haco train --method sac-rs`` per seed, ``--sac-steps`` env steps; reported at
   ``--steps`` (30K, HACO's budget) and at the end (the issue asks for both).
 * **BC**: expert demos (``experiments/collect_demos.py``, ``--demo-steps`` 36K, collected once
   to ``--demos``), ``haco_jax.baselines.bc`` per seed, evaluated on the 50 test scenes.

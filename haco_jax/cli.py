@@ -20,7 +20,8 @@ import os
 import sys
 from typing import Any, Optional, Sequence
 
-SECTIONS = ("haco", "env", "gate", "run")
+SECTIONS = ("haco", "sac", "env", "gate", "run")
+METHODS = ("haco", "sac-rs")  # haco_jax.config.METHODS (not imported here: keeps `haco --help` fast)
 
 
 class CLIError(Exception):
@@ -33,11 +34,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _section_classes():
-    from haco_jax.config import HACOConfig, RunConfig
+    from haco_jax.config import HACOConfig, RunConfig, SACConfig
     from haco_jax.envs.env_config import EnvConfig
     from haco_jax.human.gate_config import GateConfig
 
-    return {"haco": HACOConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}
+    return {"haco": HACOConfig, "sac": SACConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}
 
 
 def _parse_scalar(text: str, type_name: str, default: Any, flag: str):
@@ -83,7 +84,14 @@ def config_from_args(args: argparse.Namespace, base=None):
     """Apply the ``--section.field`` flags given on the command line to ``base`` (or defaults)."""
     from haco_jax.config import ExperimentConfig
 
-    base = base or ExperimentConfig()
+    method = getattr(args, "method", None)
+    try:
+        if base is None:
+            base = ExperimentConfig.for_method(method or "haco")
+        elif method is not None and method != base.method:
+            raise CLIError(f"this run was trained with --method {base.method}; it cannot continue as {method}")
+    except ValueError as err:
+        raise CLIError(str(err)) from None
     classes = _section_classes()
     changes: dict[str, dict] = {s: {} for s in SECTIONS}
     for key, text in vars(args).items():
@@ -97,7 +105,7 @@ def config_from_args(args: argparse.Namespace, base=None):
         changes[section][name] = _parse_scalar(text, str(field.type), current, f"--{key}")
     try:
         sections = {s: dataclasses.replace(getattr(base, s), **changes[s]) for s in SECTIONS}
-        return ExperimentConfig(**sections)
+        return ExperimentConfig(method=base.method, **sections)
     except (ValueError, TypeError) as err:
         raise CLIError(str(err)) from None
 
@@ -108,8 +116,11 @@ def _load_run_config(run_dir: str):
     path = os.path.join(run_dir, "config.json")
     if not os.path.exists(path):
         raise CLIError(f"{run_dir} has no config.json: not a run folder")
-    with open(path) as f:
-        return ExperimentConfig.from_dict(json.load(f))
+    try:
+        with open(path) as f:
+            return ExperimentConfig.from_dict(json.load(f))
+    except (OSError, ValueError, TypeError) as err:
+        raise CLIError(f"{path} is not a usable run config: {err}") from None
 
 
 # ---------------------------------------------------------------------------------- commands
@@ -130,16 +141,16 @@ def cmd_train(args, realtime_device: Optional[str] = None) -> int:
         )
     try:
         trainer = Trainer(config, run_dir=run_dir, resume=bool(args.resume))
-    except (FileExistsError, FileNotFoundError) as err:
+    except (FileExistsError, FileNotFoundError, RuntimeError, ValueError) as err:
         raise CLIError(str(err)) from None
-    print(f"run folder: {trainer.run_dir}", flush=True)
+    print(f"run folder: {trainer.run_dir.path}", flush=True)
     try:
         summary = trainer.run()
     finally:
         trainer.close()
     print(json.dumps({k: v for k, v in summary.items() if k != "run_dir"}, indent=2))
     if summary["interrupted"]:
-        print(f"interrupted: continue with  haco train --resume {trainer.run_dir}")
+        print(f"interrupted: continue with  haco train --resume {trainer.run_dir.path}")
     return 0
 
 
@@ -207,21 +218,23 @@ def _eval_tag(args) -> str:
 def cmd_eval(args) -> int:
     if args.policy is not None:
         return cmd_eval_policy(args)
-    from haco_jax import train_state as ts
-    from haco_jax.checkpoint import Checkpointer
+    from haco_jax.checkpoint import CheckpointError, Checkpointer
     from haco_jax.envs import make_env
+    from haco_jax.learners import make_learner
 
     run_dir, step = _checkpoint_location(args.checkpoint)
     config = _load_run_config(run_dir)
     env = make_env(_eval_env_config(args, config.env))
-    template = ts.create(config.haco, int(env.observation_space.shape[0]), int(env.action_space.shape[0]), seed=0)
-    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
+    template = make_learner(config).create(int(env.observation_space.shape[0]), int(env.action_space.shape[0]), seed=0)
+    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), writer=False)
     try:
         try:
-            state, counters = ckpt.restore(template, step)
-        except FileNotFoundError as err:
+            if step is None:
+                step, state, _, _ = ckpt.restore_latest(template)
+            else:
+                state, _, _ = ckpt.restore(template, step)
+        except (FileNotFoundError, CheckpointError) as err:
             raise CLIError(str(err)) from None
-        step = ckpt.latest_step() if step is None else step
         return _run_eval(args, state, env, {"checkpoint_step": step, "run_dir": run_dir},
                          os.path.join(run_dir, f"eval_step{step}_{_eval_tag(args)}.json"))
     finally:
@@ -282,6 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     train = sub.add_parser("train", help="train HACO with the simulated human (paper's main experiment by default)")
     train.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run")
+    train.add_argument("--method", choices=tuple(METHODS), default=None,
+                       help="the learner: haco (default) or sac-rs (SAC with reward shaping, no human; its "
+                            "settings are the --sac.* flags and it needs --gate.kind none, the default for it)")
     add_config_flags(train)
     drive = sub.add_parser("drive", help="a person copilots in real time (keyboard or joystick)")
     drive.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard")
@@ -289,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_flags(drive)
     ev = sub.add_parser("eval", help="evaluate a checkpoint or a policy file on test scenes without the guardian")
     what = ev.add_mutually_exclusive_group(required=True)
-    what.add_argument("--checkpoint", help="run folder or <run>/checkpoints/<step> (haco train runs)")
+    what.add_argument("--checkpoint", help="run folder or <run>/checkpoints/<step> (any haco train run)")
     what.add_argument("--policy", metavar="FILE", help="a policy file (<run>/policy.msgpack of any training run)")
     ev.add_argument("--episodes", type=int, default=None,
                     help="episodes (default: 50, or one per --scene-seeds seed); episode k drives scene k mod n")

@@ -218,6 +218,7 @@ class SACConfig(_SoftActorCriticChecks):
     batch_size: int = 256
     learning_starts: int = 10_000
     updates_per_step: int = 1
+    update_block: int = 1
     target_entropy: Optional[float] = None
     initial_alpha: float = 1.0
     hidden_sizes: tuple[int, ...] = (256, 256)
@@ -230,6 +231,7 @@ class SACConfig(_SoftActorCriticChecks):
     def __post_init__(self) -> None:
         self._check_common()
         _check_range(self, "cost_penalty", 0.0, 1e6)
+        _check_range(self, "update_block", 1, 10_000)
 
 
 BC_LOSSES = ("mle", "mse")
@@ -288,6 +290,9 @@ class RunConfig:
         render: show the driving window (real-time mode always renders).
         progress: show a progress bar.
         tensorboard: write TensorBoard event files.
+        report_at: env steps at which to evaluate on ``final_eval_episodes`` test scenes and
+            record the training counters (``eval.json`` / ``summary.json`` "reports"), e.g. SAC-RS
+            at HACO's 30K budget in a 200K run; a step at or beyond the end is the final eval.
     """
 
     name: str = "haco"
@@ -304,6 +309,7 @@ class RunConfig:
     render: bool = False
     progress: bool = True
     tensorboard: bool = True
+    report_at: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or self.name in (".", ".."):
@@ -316,6 +322,9 @@ class RunConfig:
         _check_range(self, "checkpoint_every", 0, 1 << 40)
         _check_range(self, "keep_checkpoints", 1, 1000)
         _check_range(self, "policy_hz", 0.1, 1000.0)
+        object.__setattr__(self, "report_at", tuple(sorted(int(s) for s in self.report_at)))
+        if any(s < 1 for s in self.report_at):
+            raise ValueError(f"RunConfig.report_at={self.report_at!r} is invalid: expected positive env steps")
 
 
 def _lazy_env_gate():
@@ -325,29 +334,80 @@ def _lazy_env_gate():
     return EnvConfig, GateConfig
 
 
+# method -> (the ExperimentConfig section holding its config, whether a human gate drives it)
+METHODS = {"haco": ("haco", True), "sac-rs": ("sac", False)}
+
+
 @dataclasses.dataclass(frozen=True)
 class ExperimentConfig:
-    """Everything one run needs: learner, environment, human gate and loop settings."""
+    """Everything one run needs: the method and its learner settings, environment, human gate
+    and loop settings.
+
+    ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
+    its settings come from (``haco`` or ``sac``); the other learner sections are recorded but
+    unused. Methods without a human (``sac-rs``) need ``gate.kind="none"`` (the agent drives
+    alone); :meth:`for_method` sets it.
+    """
 
     haco: HACOConfig = dataclasses.field(default_factory=HACOConfig)
     env: Any = None  # EnvConfig (filled in __post_init__ to keep imports light)
     gate: Any = None  # GateConfig
     run: RunConfig = dataclasses.field(default_factory=RunConfig)
+    method: str = "haco"
+    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
 
     def __post_init__(self) -> None:
         EnvConfig, GateConfig = _lazy_env_gate()
+        if self.method not in METHODS:
+            raise ValueError(f"method={self.method!r} is invalid: expected one of {tuple(METHODS)}")
         if self.env is None:
             object.__setattr__(self, "env", EnvConfig())
         if self.gate is None:
-            object.__setattr__(self, "gate", GateConfig())
+            object.__setattr__(self, "gate", GateConfig(kind="simulated" if self.needs_human else "none"))
+        if not self.needs_human and self.gate.kind != "none":
+            raise ValueError(f"method {self.method!r} learns without a human: gate.kind must be 'none', "
+                             f"got {self.gate.kind!r}")
+        if self.needs_human and self.gate.kind == "none":
+            raise ValueError(f"method {self.method!r} needs a human gate: gate.kind 'none' leaves it no demonstrations")
+
+    @property
+    def needs_human(self) -> bool:
+        return METHODS[self.method][1]
+
+    @property
+    def learner(self) -> Any:
+        """The settings of the method's learner (``self.haco`` or ``self.sac``)."""
+        return getattr(self, METHODS[self.method][0])
+
+    @classmethod
+    def for_method(cls, method: str, **sections) -> "ExperimentConfig":
+        """The defaults of ``method`` (its gate kind, ``run.name`` = the method) with ``sections``."""
+        _, GateConfig = _lazy_env_gate()
+        if method not in METHODS:
+            raise ValueError(f"method={method!r} is invalid: expected one of {tuple(METHODS)}")
+        sections.setdefault("gate", GateConfig(kind="simulated" if METHODS[method][1] else "none"))
+        sections.setdefault("run", RunConfig(name=method))
+        return cls(method=method, **sections)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> "ExperimentConfig":
+        """The config of a ``config.json``; also reads the layout of earlier SAC-RS runs
+        (``report_at`` at the top level, no ``gate`` section). ``"overrides"`` (the record of
+        settings changed on resume) is skipped: the sections hold the values in effect."""
         EnvConfig, GateConfig = _lazy_env_gate()
-        sections = {"haco": HACOConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}
+        data = dict(data)
+        data.pop("overrides", None)  # settings changed on resume (haco_jax.resume), already applied
+        method = data.pop("method", "haco")
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r} (expected one of {tuple(METHODS)})")
+        if "report_at" in data:  # earlier SAC-RS runs
+            data["run"] = {**data.get("run", {}), "report_at": data.pop("report_at")}
+        if "gate" not in data and not METHODS[method][1]:
+            data["gate"] = {"kind": "none"}
+        sections = {"haco": HACOConfig, "sac": SACConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}
         unknown = set(data) - set(sections)
         if unknown:
             raise ValueError(f"unknown config sections {sorted(unknown)}")
@@ -362,7 +422,7 @@ class ExperimentConfig:
                 if isinstance(values.get(f.name), list):
                     values[f.name] = tuple(values[f.name])
             kwargs[key] = section(**values)
-        return cls(**kwargs)
+        return cls(method=method, **kwargs)
 
 
 def __getattr__(name):  # re-export EnvConfig / GateConfig without importing them eagerly

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
+import flax.struct as struct
 import jax
 import jax.numpy as jnp
 import optax
@@ -199,24 +200,55 @@ def temperature_loss(
     return loss, {"alpha/loss": loss, "alpha/value": jnp.exp(log_alpha)}
 
 
+@struct.dataclass
+class ObjectiveSettings:
+    """The static hyper-parameters of :func:`haco_objective` (from :class:`HACOConfig`).
+
+    Attributes:
+        gamma: discount factor.
+        cql_weight: weight of the conservative term.
+        aggregation: ``"min"``/``"max"`` over the twin intervention critics.
+        target_entropy: the temperature loss's entropy target (nats).
+        use_intervention_q: ``False`` drops Q_int (ablation c).
+        td_loss, huber_delta: the TD regression penalty of both critics (:func:`td_regression`).
+    """
+
+    gamma: float = struct.field(pytree_node=False)
+    cql_weight: float = struct.field(pytree_node=False)
+    aggregation: str = struct.field(pytree_node=False, default="min")
+    target_entropy: float = struct.field(pytree_node=False, default=-2.0)
+    use_intervention_q: bool = struct.field(pytree_node=False, default=True)
+    td_loss: str = struct.field(pytree_node=False, default="mse")
+    huber_delta: float = struct.field(pytree_node=False, default=1.0)
+
+    @classmethod
+    def from_config(cls, config: Any, act_dim: int) -> "ObjectiveSettings":
+        """The settings of a :class:`~haco_jax.config.HACOConfig` for ``act_dim`` actions."""
+        return cls(config.gamma, config.cql_weight, config.q_int_aggregation,
+                   config.resolved_target_entropy(act_dim), config.use_intervention_q,
+                   config.td_loss, config.huber_delta)
+
+
+@struct.dataclass
+class PolicySamples:
+    """The policy samples of one update, drawn before the objective (shapes ``B`` rows, ``A``
+    action dims): ``next_action`` ``a' ~ pi(.|s')`` (B, A) and ``next_log_prob`` (B,)
+    (stop-gradient), ``noise`` (B, A) standard normal for ``a ~ pi(.|s)``."""
+
+    next_action: jax.Array
+    next_log_prob: jax.Array
+    noise: jax.Array
+
+
 def haco_objective(
     params: Mapping[str, Params],
-    q_target_params: Params,
-    qc_target_params: Params,
+    targets: Mapping[str, Params],
     actor: TanhGaussianActor,
     critic: CriticEnsemble,
     batch: Batch,
-    next_action: jax.Array,
-    next_log_prob: jax.Array,
-    noise: jax.Array,
+    samples: PolicySamples,
     alpha: jax.Array,
-    gamma: float,
-    cql_weight: float,
-    aggregation: str,
-    target_entropy: float,
-    use_intervention_q: bool = True,
-    td_loss: str = "mse",
-    huber_delta: float = 1.0,
+    settings: ObjectiveSettings,
 ) -> tuple[jax.Array, dict]:
     """All four HACO objectives in one pass: ``L_Q + L_C + L_pi + L_alpha``.
 
@@ -229,31 +261,33 @@ def haco_objective(
     computed (``action_grad_from``).
 
     ``params`` holds ``actor``, ``proxy_q``, ``temperature`` and (if ``use_intervention_q``)
-    ``int_q``. ``td_loss``/``huber_delta`` as in :func:`proxy_q_loss` (both critics).
+    ``int_q``; ``targets`` the target parameters ``proxy_q`` and ``int_q``.
     """
     obs = batch["obs"]
+    st = settings
+    next_action, next_log_prob, noise = samples.next_action, samples.next_log_prob, samples.noise
     action, log_prob = policy_action(actor, params["actor"], obs, noise)
 
     q = critic.apply(
         params["proxy_q"], obs, jnp.stack([batch["behavior_action"], batch["agent_action"], action]),
         trainable=2, action_grad_from=2,
     )  # (M, 3, B)
-    q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
-    total, metrics = _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight,
-                                  td_loss, huber_delta)
+    q_next = jnp.min(critic.apply(targets["proxy_q"], batch["next_obs"], next_action), axis=0)
+    total, metrics = _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, st.gamma,
+                                  st.cql_weight, st.td_loss, st.huber_delta)
     q_policy = jnp.min(q[:, 2], axis=0)
     objective = alpha * log_prob - q_policy
     metrics.update({"policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q_policy)})
-    if use_intervention_q:
+    if st.use_intervention_q:
         qc = critic.apply(params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1,
                           action_grad_from=1)
-        qc_next = aggregate_members(critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation)
-        qc_loss, qc_metrics = _intervention_terms(qc[:, 0], qc_next, batch, gamma, td_loss, huber_delta)
-        qc_policy = aggregate_members(qc[:, 1], aggregation)
+        qc_next = aggregate_members(critic.apply(targets["int_q"], batch["next_obs"], next_action), st.aggregation)
+        qc_loss, qc_metrics = _intervention_terms(qc[:, 0], qc_next, batch, st.gamma, st.td_loss, st.huber_delta)
+        qc_policy = aggregate_members(qc[:, 1], st.aggregation)
         objective = objective + qc_policy
         total = total + qc_loss
         metrics.update({**qc_metrics, "policy/q_int": jnp.mean(qc_policy)})
     pi_loss = jnp.mean(objective)
-    alpha_loss, alpha_metrics = temperature_loss(params["temperature"], sg(jnp.mean(log_prob)), target_entropy)
+    alpha_loss, alpha_metrics = temperature_loss(params["temperature"], sg(jnp.mean(log_prob)), st.target_entropy)
     metrics.update({"policy/loss": pi_loss, **alpha_metrics})
     return total + pi_loss + alpha_loss, metrics

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from types import SimpleNamespace
 from typing import Any, Optional
 
 import jax
@@ -31,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from haco_jax.train_state import Model, inference_actor
+from haco_jax.train_state import inference_actor
 
 __all__ = ["POLICY_FILE", "PolicyFileError", "ActorSpec", "PolicyState", "save_policy",
            "load_policy", "env_config_of"]
@@ -60,7 +61,7 @@ class PolicyState:
     :func:`haco_jax.evaluate.haco_policy` (``actor.params``, ``config``, ``obs_dim``,
     ``act_dim``)."""
 
-    actor: Model
+    actor: Any  # has ``params``: the actor's parameters
     config: ActorSpec
     obs_dim: int
     act_dim: int
@@ -141,4 +142,4 @@ def load_policy(path: str) -> PolicyState:
         raise _bad(path, f"its parameters do not fit a {list(spec.hidden_sizes)} actor for "
                          f"{obs_dim} observations and {act_dim} actions")
     params = jax.tree_util.tree_map(jnp.asarray, params)
-    return PolicyState(Model(params, None), spec, obs_dim, act_dim, dict(meta))
+    return PolicyState(SimpleNamespace(params=params), spec, obs_dim, act_dim, dict(meta))

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from flax.training.train_state import TrainState
 
 from haco_jax import losses
 from haco_jax.config import HACOConfig
@@ -44,12 +45,15 @@ BATCH_KEYS = (
 Params = Any
 
 
-@struct.dataclass
-class Model:
-    """Parameters of one trainable component and its optimizer state."""
+class TargetTrainState(TrainState):
+    """A :class:`flax.training.train_state.TrainState` (``params``, ``tx``, ``opt_state``,
+    ``step``) with Polyak-averaged ``target_params`` (a critic and its target network)."""
 
-    params: Params
-    opt_state: Any
+    target_params: Params
+
+    def soft_update(self, tau: float) -> "TargetTrainState":
+        """``target <- tau * params + (1 - tau) * target``."""
+        return self.replace(target_params=optax.incremental_update(self.params, self.target_params, tau))
 
 
 @struct.dataclass
@@ -58,12 +62,10 @@ class HACOState:
 
     step: jax.Array  # int32 scalar: gradient updates done
     rng: jax.Array  # uint32 (2,) PRNG key for the update's policy samples
-    actor: Model
-    proxy_q: Model
-    proxy_q_target: Params
-    int_q: Model
-    int_q_target: Params
-    temperature: Model
+    actor: TrainState
+    proxy_q: TargetTrainState
+    int_q: TargetTrainState
+    temperature: TrainState
     config: HACOConfig = struct.field(pytree_node=False)
     obs_dim: int = struct.field(pytree_node=False)
     act_dim: int = struct.field(pytree_node=False)
@@ -86,11 +88,13 @@ def networks(config: HACOConfig, act_dim: int):
     return actor, critic, temperature
 
 
+@functools.lru_cache(maxsize=None)
 def optimizers(config: HACOConfig):
     """``(actor, critic, temperature)`` optimizers: Adam, with ``clip_by_global_norm`` chained
     before it for the actor and the critics when ``config.grad_clip_norm`` is set (the critic
     optimizer is applied to each critic pair separately, so each pair's gradient is clipped to
-    its own global norm). The temperature's optimizer is plain Adam."""
+    its own global norm). The temperature's optimizer is plain Adam. Cached per config, so the
+    states of equal configs have equal (static) ``tx`` fields and share compiled updates."""
     clip = getattr(config, "grad_clip_norm", None)
 
     def clipped_adam(lr):
@@ -121,40 +125,42 @@ def create(config: HACOConfig, obs_dim: int, act_dim: int, seed: int) -> HACOSta
     return HACOState(
         step=jnp.zeros((), jnp.int32),
         rng=k_rng,
-        actor=Model(actor_params, actor_opt.init(actor_params)),
-        proxy_q=Model(q_params, critic_opt.init(q_params)),
-        proxy_q_target=jax.tree_util.tree_map(jnp.copy, q_params),
-        int_q=Model(qc_params, critic_opt.init(qc_params)),
-        int_q_target=jax.tree_util.tree_map(jnp.copy, qc_params),
-        temperature=Model(temp_params, alpha_opt.init(temp_params)),
+        actor=train_state(actor, actor_params, actor_opt),
+        proxy_q=critic_state(critic, q_params, critic_opt),
+        int_q=critic_state(critic, qc_params, critic_opt),
+        temperature=train_state(temperature, temp_params, alpha_opt),
         config=config,
         obs_dim=int(obs_dim),
         act_dim=int(act_dim),
     )
 
 
-def _apply_adam(opt: optax.GradientTransformation, model: Model, grads: Params) -> Model:
-    updates, opt_state = opt.update(grads, model.opt_state, model.params)
-    return Model(optax.apply_updates(model.params, updates), opt_state)
+def train_state(module, params: Params, tx: optax.GradientTransformation) -> TrainState:
+    """A fresh :class:`TrainState` of ``module`` (its ``step`` an int32 array, so that the
+    state's leaf types do not change across updates, e.g. in ``lax.scan``)."""
+    return TrainState(step=jnp.zeros((), jnp.int32), apply_fn=module.apply, params=params, tx=tx,
+                      opt_state=tx.init(params))
+
+
+def critic_state(critic, params: Params, tx: optax.GradientTransformation) -> TargetTrainState:
+    """A critic's train state, its target a copy of its parameters."""
+    return TargetTrainState(step=jnp.zeros((), jnp.int32), apply_fn=critic.apply, params=params, tx=tx,
+                            opt_state=tx.init(params), target_params=jax.tree_util.tree_map(jnp.copy, params))
 
 
 def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACOState, dict]:
     """One HACO gradient step (traced; see :func:`update`)."""
     config = state.config
     actor, critic, _ = networks(config, state.act_dim)
-    actor_opt, critic_opt, alpha_opt = optimizers(config)
     use_int = config.use_intervention_q
     batch_size = batch["obs"].shape[0]
 
     rng, k_next, k_now = jax.random.split(state.rng, 3)
     noise_next = jax.random.normal(k_next, (batch_size, state.act_dim), jnp.float32)
     noise_now = jax.random.normal(k_now, (batch_size, state.act_dim), jnp.float32)
-    log_alpha = state.temperature.params["params"]["log_alpha"]
-    alpha = jnp.exp(log_alpha)
-    next_action, next_log_prob = losses.policy_action(
-        actor, state.actor.params, batch["next_obs"], noise_next
-    )
-    next_action, next_log_prob = losses.sg(next_action), losses.sg(next_log_prob)
+    alpha = jnp.exp(state.temperature.params["params"]["log_alpha"])
+    next_action, next_log_prob = losses.policy_action(actor, state.actor.params, batch["next_obs"], noise_next)
+    samples = losses.PolicySamples(losses.sg(next_action), losses.sg(next_log_prob), noise_now)
 
     trainable = {
         "actor": state.actor.params,
@@ -163,32 +169,25 @@ def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACO
     }
     if use_int:
         trainable["int_q"] = state.int_q.params
+    targets = {"proxy_q": state.proxy_q.target_params, "int_q": state.int_q.target_params}
     (_, metrics), grads = jax.value_and_grad(losses.haco_objective, has_aux=True)(
-        trainable, state.proxy_q_target, state.int_q_target, actor, critic, batch, next_action,
-        next_log_prob, noise_now, alpha, config.gamma, config.cql_weight,
-        config.q_int_aggregation, config.resolved_target_entropy(state.act_dim), use_int,
-        config.td_loss, config.huber_delta,
+        trainable, targets, actor, critic, batch, samples, alpha,
+        losses.ObjectiveSettings.from_config(config, state.act_dim),
     )
     if config.grad_clip_norm is not None:  # pre-clip norms (the clip computes them anyway)
         for name in trainable:
             if name != "temperature":
                 metrics[f"grad_norm/{name}"] = optax.global_norm(grads[name])
 
-    proxy_q = _apply_adam(critic_opt, state.proxy_q, grads["proxy_q"])
     new_state = state.replace(
         step=state.step + 1,
         rng=rng,
-        actor=_apply_adam(actor_opt, state.actor, grads["actor"]),
-        proxy_q=proxy_q,
-        proxy_q_target=optax.incremental_update(proxy_q.params, state.proxy_q_target, config.tau),
-        temperature=_apply_adam(alpha_opt, state.temperature, grads["temperature"]),
+        actor=state.actor.apply_gradients(grads=grads["actor"]),
+        proxy_q=state.proxy_q.apply_gradients(grads=grads["proxy_q"]).soft_update(config.tau),
+        temperature=state.temperature.apply_gradients(grads=grads["temperature"]),
     )
     if use_int:
-        int_q = _apply_adam(critic_opt, state.int_q, grads["int_q"])
-        new_state = new_state.replace(
-            int_q=int_q,
-            int_q_target=optax.incremental_update(int_q.params, state.int_q_target, config.tau),
-        )
+        new_state = new_state.replace(int_q=state.int_q.apply_gradients(grads=grads["int_q"]).soft_update(config.tau))
     metrics["takeover_fraction"] = jnp.mean(batch["takeover"].astype(jnp.float32))
     return new_state, metrics
 
@@ -266,8 +265,3 @@ def act(state: HACOState, obs, key: jax.Array, deterministic: bool = False):
     if obs.shape[-1] != state.obs_dim or obs.ndim not in (1, 2):
         raise ValueError(f"obs has shape {obs.shape}; expected ({state.obs_dim},) or (N, {state.obs_dim})")
     return _act_fn(state.config, state.act_dim, bool(deterministic))(state.actor.params, obs, key)
-
-
-def params_to_numpy(tree: Params) -> Params:
-    """Host copy of a parameter pytree (for tests, references and logging)."""
-    return jax.tree_util.tree_map(np.asarray, tree)

@@ -86,23 +86,36 @@ def _check_policy_file(path, state, method):
                                   np.asarray(act(state, obs[0], key, deterministic=True)[0]))
 
 
-def test_sac_driver_tiny_run(tmp_path):
-    from haco_jax.baselines.sac_loop import METRIC_COLUMNS, SACTrainer
-    from haco_jax.config import RunConfig, SACConfig
+def test_sac_rs_runs_through_the_one_trainer_and_resumes(tmp_path):
+    from haco_jax.config import ExperimentConfig, RunConfig, SACConfig
+    from haco_jax.loop import Trainer
+    from haco_jax.loop_state import METRIC_COLUMNS
     from haco_jax.plotting import read_metrics
 
-    run = RunConfig(name="sac-tiny", run_root=str(tmp_path), seed=0, total_steps=250, eval_every=125,
-                    eval_episodes=1, final_eval_episodes=2, checkpoint_every=0, progress=False)
-    trainer = SACTrainer(SACConfig(hidden_sizes=(16, 16), batch_size=16, learning_starts=50), run=run,
-                         report_at=(150,))
+    def config(total_steps):
+        run = RunConfig(name="sac-tiny", run_root=str(tmp_path), seed=0, total_steps=total_steps, eval_every=125,
+                        eval_episodes=1, final_eval_episodes=2, checkpoint_every=0, progress=False,
+                        tensorboard=False, report_at=(150,))
+        return ExperimentConfig.for_method("sac-rs", sac=SACConfig(hidden_sizes=(16, 16), batch_size=16,
+                                                                    learning_starts=50), run=run)
+
+    trainer = Trainer(config(250))
     try:
-        summary = trainer.run_loop()
+        assert type(trainer.gate).__name__ == "NullGate"
+        part = trainer.run(max_steps=140)  # interrupted: a checkpoint at step 140
+        assert part["interrupted"] and part["env_steps"] == 140
+    finally:
+        trainer.close()
+    trainer = Trainer(config(250), run_dir=str(tmp_path / "sac-tiny"), resume=True)
+    try:
+        summary = trainer.run()
     finally:
         trainer.close()
     run_dir = tmp_path / "sac-tiny"
     for name in ("config.json", "metrics.csv", "eval.json", "summary.json"):
         assert (run_dir / name).exists(), name
-    assert summary["env_steps"] == 250 and summary["updates"] == 201
+    assert summary["method"] == "sac-rs" and summary["run_dir"] == "."
+    assert summary["env_steps"] == 250 and summary["updates"] == 201 and summary["takeover_steps"] == 0
     assert set(summary["test"]) == {"success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode",
                                     "mean_return", "route_completion"}
     assert summary["test"]["safe_success_rate"] <= summary["test"]["success_rate"]
@@ -112,11 +125,25 @@ def test_sac_driver_tiny_run(tmp_path):
     ev = json.loads((run_dir / "eval.json").read_text())
     assert [h["env_steps"] for h in ev["history"]] == [125, 250] and ev["final"]["episodes"] == 2
     m = read_metrics(str(run_dir))
-    assert len(m["env_steps"]) >= 1 and set(METRIC_COLUMNS) <= set(m)
-    assert np.all(np.diff(m["total_safety_violations"]) >= 0)
-    assert os.path.isdir(run_dir / "checkpoints")
+    assert len(m["env_steps"]) >= 1 and set(METRIC_COLUMNS) <= set(m) and "sac/q_loss" in m
+    assert np.all(np.diff(m["total_safety_violations"]) >= 0) and np.all(m["takeover_steps"] == 0)
+    saved = json.loads((run_dir / "config.json").read_text())
+    assert saved["method"] == "sac-rs" and saved["gate"]["kind"] == "none" and "overrides" not in saved
     with pytest.raises(FileExistsError):
-        SACTrainer(SACConfig(hidden_sizes=(16, 16)), run=run)
+        Trainer(config(250))
+
+
+def test_haco_eval_works_on_a_sac_rs_run_folder(tmp_path):
+    from haco_jax.cli import main
+
+    root = str(tmp_path)
+    assert main(["train", "--method", "sac-rs", "--run.run_root", root, "--run.name", "s", "--run.total_steps", "60",
+                 "--sac.hidden_sizes", "16,16", "--sac.batch_size", "8", "--sac.learning_starts", "20",
+                 "--run.eval_every", "0", "--run.final_eval_episodes", "1", "--run.progress", "false",
+                 "--run.tensorboard", "false"]) == 0
+    out = tmp_path / "ev.json"
+    assert main(["eval", "--checkpoint", str(tmp_path / "s"), "--episodes", "1", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["episodes"] == 1
 
 
 def test_bc_cli_writes_its_policy(tmp_path):

@@ -178,7 +178,7 @@ def test_evaluation_records_the_intervention_q_diagnostics(tmp_path):
     trainer.tb = RecordingWriter()
     trainer.run()
     trainer.close()
-    ev = json.load(open(os.path.join(trainer.run_dir, "eval.json")))
+    ev = json.load(open(os.path.join(trainer.run_dir.path, "eval.json")))
     periodic, final = ev["history"][0], ev["final"]
     # At step 10: the two episodes (rows 0-9) ended in the last 10 steps; starts at rows 0, 3, 5.
     assert (periodic["int_diag_rows"], periodic["int_diag_episodes"], periodic["int_diag_start_rows"]) == (10, 2, 3)

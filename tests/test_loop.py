@@ -69,7 +69,7 @@ def test_outputs_and_metrics(tmp_path):
     trainer = tiny_trainer(tmp_path, {0, 1, 2}, eval_every=10, tensorboard=True, checkpoint_every=10)
     summary = trainer.run()
     trainer.close()
-    run_dir = trainer.run_dir
+    run_dir = trainer.run_dir.path
     for name in ("config.json", "metrics.csv", "eval.json", "curves.png", "summary.json", "policy.msgpack"):
         assert os.path.exists(os.path.join(run_dir, name)), name
     assert os.listdir(os.path.join(run_dir, "tb"))
@@ -107,7 +107,9 @@ def test_keyboard_escape_saves_and_quits(tmp_path):
     pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_ESCAPE, mod=0, unicode="", scancode=0))
     summary = trainer.run()
     assert summary["interrupted"] and summary["env_steps"] < 50
-    assert trainer.checkpointer.latest_step() == summary["env_steps"]
+    from haco_jax.resume import checkpointer
+
+    assert checkpointer(trainer).latest_step() == summary["env_steps"]
     trainer.close()
 
 

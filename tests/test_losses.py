@@ -196,8 +196,9 @@ def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_i
         return total + pi + losses.temperature_loss(p["temperature"], losses.sg(m["policy/log_prob"]), -2.0)[0]
 
     def fused(p):
-        return losses.haco_objective(p, params["q_t"], params["qc_t"], actor, critic, batch, na, nl, noise,
-                                     alpha, 0.99, 10.0, "min", -2.0, use_int)[0]
+        return losses.haco_objective(p, {"proxy_q": params["q_t"], "int_q": params["qc_t"]}, actor, critic, batch,
+                                     losses.PolicySamples(na, nl, noise), alpha,
+                                     losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, use_int))[0]
 
     np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)
     chex.assert_trees_all_close(jax.grad(fused)(trainable), jax.grad(separate)(trainable), rtol=2e-4, atol=1e-5)
@@ -272,8 +273,9 @@ def test_fused_objective_with_huber_equals_sum_of_losses(setup):
         return total + pi + losses.temperature_loss(p["temperature"], losses.sg(m["policy/log_prob"]), -2.0)[0]
 
     def fused(p):
-        return losses.haco_objective(p, params["q_t"], params["qc_t"], actor, critic, batch, na, nl, noise,
-                                     alpha, 0.99, 10.0, "min", -2.0, True, **huber)[0]
+        return losses.haco_objective(p, {"proxy_q": params["q_t"], "int_q": params["qc_t"]}, actor, critic, batch,
+                                     losses.PolicySamples(na, nl, noise), alpha,
+                                     losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, True, **huber))[0]
 
     np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)
     chex.assert_trees_all_close(jax.grad(fused)(trainable), jax.grad(separate)(trainable), rtol=2e-4, atol=1e-5)

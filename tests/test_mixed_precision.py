@@ -75,8 +75,9 @@ def objectives(dtype, params, targets, batch, noise, next_noise):
                   params["int_q"]),
         "policy": (lambda p: losses.policy_loss(p, params["proxy_q"], params["int_q"], actor, critic, batch["obs"],
                                                 noise, alpha, "min")[0], params["actor"]),
-        "fused": (lambda p: losses.haco_objective(p, targets["q"], targets["qc"], actor, critic, batch, na, nl, noise,
-                                                  alpha, 0.99, 10.0, "min", -2.0)[0], params),
+        "fused": (lambda p: losses.haco_objective(p, {"proxy_q": targets["q"], "int_q": targets["qc"]}, actor, critic,
+                                                  batch, losses.PolicySamples(na, nl, noise), alpha,
+                                                  losses.ObjectiveSettings(0.99, 10.0))[0], params),
     }
     return {name: jax.jit(jax.value_and_grad(fn))(arg) for name, (fn, arg) in fns.items()}
 

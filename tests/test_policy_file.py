@@ -14,7 +14,7 @@ from haco_jax import train_state as ts
 from haco_jax.config import BCConfig, HACOConfig, SACConfig
 from haco_jax.evaluate import haco_policy
 from haco_jax.policy_file import PolicyFileError, load_policy, save_policy
-from haco_jax.train_state import Model, actor_module
+from haco_jax.train_state import actor_module
 
 
 def _trained_state(obs_dim=260, hidden=(16, 16), moved=True, config=None):
@@ -27,7 +27,7 @@ def _trained_state(obs_dim=260, hidden=(16, 16), moved=True, config=None):
         rng = np.random.default_rng(1)
         params = jax.tree_util.tree_map(
             lambda x: (np.asarray(x) + 0.3 * rng.normal(size=x.shape)).astype(np.float32), params)
-    return SimpleNamespace(actor=Model(params, None), config=config, obs_dim=obs_dim, act_dim=2)
+    return SimpleNamespace(actor=SimpleNamespace(params=params), config=config, obs_dim=obs_dim, act_dim=2)
 
 
 def test_round_trip_gives_the_train_states_deterministic_actions(tmp_path):

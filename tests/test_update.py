@@ -19,8 +19,8 @@ CONFIG = HACOConfig(hidden_sizes=(32, 32), batch_size=B, matmul_dtype="float32")
 
 def params_of(state):
     return {
-        "actor": state.actor.params, "q": state.proxy_q.params, "q_t": state.proxy_q_target,
-        "qc": state.int_q.params, "qc_t": state.int_q_target, "alpha": state.temperature.params,
+        "actor": state.actor.params, "q": state.proxy_q.params, "q_t": state.proxy_q.target_params,
+        "qc": state.int_q.params, "qc_t": state.int_q.target_params, "alpha": state.temperature.params,
     }
 
 
@@ -71,7 +71,7 @@ def test_no_intervention_q_freezes_q_int_and_changes_policy_gradient(rng):
     a, ma = ts.update(with_int, batch)
     b, mb = ts.update(without, batch)
     assert_trees_bit_equal(b.int_q.params, without.int_q.params)
-    assert_trees_bit_equal(b.int_q_target, without.int_q_target)
+    assert_trees_bit_equal(b.int_q.target_params, without.int_q.target_params)
     assert_trees_bit_equal(b.int_q.opt_state, without.int_q.opt_state)
     assert "int_q/loss" in ma and "int_q/loss" not in mb and "policy/q_int" not in mb
     # Same critics, same noise: only the Q_int term differs, so the actor step must differ.
@@ -112,8 +112,8 @@ def test_targets_follow_polyak_average(rng):
     cfg = dataclasses.replace(CONFIG, tau=0.25)
     state = ts.create(cfg, OBS, ACT, seed=0)
     new, _ = ts.update(state, make_batch(rng, B, OBS, ACT))
-    expected = jax.tree_util.tree_map(lambda o, t: 0.25 * o + 0.75 * t, new.proxy_q.params, state.proxy_q_target)
-    chex.assert_trees_all_close(new.proxy_q_target, expected, rtol=1e-6, atol=1e-7)
+    expected = jax.tree_util.tree_map(lambda o, t: 0.25 * o + 0.75 * t, new.proxy_q.params, state.proxy_q.target_params)
+    chex.assert_trees_all_close(new.proxy_q.target_params, expected, rtol=1e-6, atol=1e-7)
 
 
 def test_act_shapes_bounds_and_determinism(rng):

@@ -39,20 +39,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from flax.training.train_state import TrainState
 
 from haco_jax.config import BC_LOSSES, BCConfig
 from haco_jax.networks import TanhGaussianActor, gaussian_log_prob, tanh_log_det
-from haco_jax.train_state import Model, _apply_adam, networks
+from haco_jax.train_state import networks, train_state
 
 ACTION_CLIP = 1.0 - 1e-6
-LOSSES = BC_LOSSES
 
 
 @struct.dataclass
 class BCState:
     step: jax.Array
     rng: jax.Array
-    actor: Model
+    actor: TrainState
     config: BCConfig = struct.field(pytree_node=False)
     obs_dim: int = struct.field(pytree_node=False)
     act_dim: int = struct.field(pytree_node=False)
@@ -66,7 +66,7 @@ def create(config: BCConfig, obs_dim: int, act_dim: int, seed: int) -> BCState:
     k_actor, k_rng = jax.random.split(jax.random.PRNGKey(seed))
     params = _actor(config, act_dim).init(k_actor, jnp.zeros((1, obs_dim), jnp.float32))
     return BCState(step=jnp.zeros((), jnp.int32), rng=k_rng,
-                   actor=Model(params, optax.adam(config.lr).init(params)),
+                   actor=train_state(_actor(config, act_dim), params, optax.adam(config.lr)),
                    config=config, obs_dim=int(obs_dim), act_dim=int(act_dim))
 
 
@@ -88,7 +88,7 @@ def _step(state: BCState, obs_all: jax.Array, act_all: jax.Array):
     idx = jax.random.randint(k, (config.batch_size,), 0, obs_all.shape[0])
     (_, metrics), grads = jax.value_and_grad(bc_loss, has_aux=True)(
         state.actor.params, _actor(config, state.act_dim), obs_all[idx], act_all[idx], config.loss)
-    actor = _apply_adam(optax.adam(config.lr), state.actor, grads)
+    actor = state.actor.apply_gradients(grads=grads)
     return state.replace(step=state.step + 1, rng=rng, actor=actor), metrics
 
 
@@ -162,7 +162,7 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=BCConfig.steps)
     p.add_argument("--batch-size", type=int, default=BCConfig.batch_size)
     p.add_argument("--lr", type=float, default=BCConfig.lr)
-    p.add_argument("--loss", choices=LOSSES, default=BCConfig.loss)
+    p.add_argument("--loss", choices=BC_LOSSES, default=BCConfig.loss)
     p.add_argument("--hidden-sizes", default="256,256")
     p.add_argument("--eval-episodes", type=int, default=50)
     p.add_argument("--no-progress", action="store_true")

@@ -2,54 +2,52 @@
 
 The critic regresses onto ``r - cost_penalty * c_env + gamma (1 - d)(min Qtarg - alpha log pi)``;
 the actor and temperature reuse :func:`haco_jax.losses.policy_loss` (without Q_int) and
-:func:`haco_jax.losses.temperature_loss`. Same state layout as HACO (``Model`` pieces), so the
-loop, checkpoints and ``act`` work unchanged.
+:func:`haco_jax.losses.temperature_loss`. The state has the layout of HACO's (flax
+``TrainState``s, the critic's with its target), so ``train_state.act``, evaluation, checkpoints
+and policy files work unchanged.
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Mapping
 
 import flax.struct as struct
 import jax
 import jax.numpy as jnp
 import optax
+from flax.training.train_state import TrainState
 
 from haco_jax import losses
 from haco_jax.config import SACConfig
-from haco_jax.train_state import Model, _apply_adam, networks
+from haco_jax.train_state import TargetTrainState, critic_state, networks, train_state
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated")
 
 
 @struct.dataclass
 class SACState:
-    step: jax.Array
-    rng: jax.Array
-    actor: Model
-    q: Model
-    q_target: Any
-    temperature: Model
+    step: jax.Array  # int32 scalar: gradient updates done
+    rng: jax.Array  # PRNG key of the update's policy samples
+    actor: TrainState
+    q: TargetTrainState
+    temperature: TrainState
     config: SACConfig = struct.field(pytree_node=False)
     obs_dim: int = struct.field(pytree_node=False)
     act_dim: int = struct.field(pytree_node=False)
 
 
 def create(config: SACConfig, obs_dim: int, act_dim: int, seed: int) -> SACState:
+    """A fresh SAC-RS state: random networks, the critic's target equal to it."""
     actor, critic, temperature = networks(config, act_dim)
     k_actor, k_q, k_rng = jax.random.split(jax.random.PRNGKey(seed), 3)
     obs = jnp.zeros((1, obs_dim), jnp.float32)
     action = jnp.zeros((1, act_dim), jnp.float32)
-    actor_params = actor.init(k_actor, obs)
-    q_params = critic.init(k_q, obs, action)
-    temp_params = temperature.init(jax.random.PRNGKey(0))
     return SACState(
         step=jnp.zeros((), jnp.int32),
         rng=k_rng,
-        actor=Model(actor_params, optax.adam(config.actor_lr).init(actor_params)),
-        q=Model(q_params, optax.adam(config.critic_lr).init(q_params)),
-        q_target=jax.tree_util.tree_map(jnp.copy, q_params),
-        temperature=Model(temp_params, optax.adam(config.alpha_lr).init(temp_params)),
+        actor=train_state(actor, actor.init(k_actor, obs), optax.adam(config.actor_lr)),
+        q=critic_state(critic, critic.init(k_q, obs, action), optax.adam(config.critic_lr)),
+        temperature=train_state(temperature, temperature.init(jax.random.PRNGKey(0)), optax.adam(config.alpha_lr)),
         config=config,
         obs_dim=int(obs_dim),
         act_dim=int(act_dim),
@@ -64,7 +62,7 @@ def critic_loss(q_params, q_target_params, critic, batch, next_action, next_log_
     q = critic.apply(q_params, batch["obs"], batch["behavior_action"])  # (M, B)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
     target = losses.sg(reward + gamma * not_done * (q_next - alpha * next_log_prob))
-    loss = jnp.sum(0.5 * jnp.mean((q - target) ** 2, axis=-1))
+    loss = losses.td_regression(q, target)
     return loss, {"sac/q_loss": loss, "sac/q": jnp.mean(q)}
 
 
@@ -80,7 +78,7 @@ def _update_step(state: SACState, batch: Mapping[str, jax.Array]):
     next_action, next_log_prob = losses.sg(next_action), losses.sg(next_log_prob)
 
     def total(trainable):
-        q_loss, metrics = critic_loss(trainable["q"], state.q_target, critic, batch, next_action,
+        q_loss, metrics = critic_loss(trainable["q"], state.q.target_params, critic, batch, next_action,
                                       next_log_prob, alpha, config.gamma, config.cost_penalty)
         pi_loss, pi_metrics = losses.policy_loss(trainable["actor"], trainable["q"], None, actor, critic,
                                                  batch["obs"], noise_now, alpha, "min")
@@ -90,14 +88,12 @@ def _update_step(state: SACState, batch: Mapping[str, jax.Array]):
 
     trainable = {"actor": state.actor.params, "q": state.q.params, "temperature": state.temperature.params}
     (_, metrics), grads = jax.value_and_grad(total, has_aux=True)(trainable)
-    q = _apply_adam(optax.adam(config.critic_lr), state.q, grads["q"])
     return state.replace(
         step=state.step + 1,
         rng=rng,
-        actor=_apply_adam(optax.adam(config.actor_lr), state.actor, grads["actor"]),
-        q=q,
-        q_target=optax.incremental_update(q.params, state.q_target, config.tau),
-        temperature=_apply_adam(optax.adam(config.alpha_lr), state.temperature, grads["temperature"]),
+        actor=state.actor.apply_gradients(grads=grads["actor"]),
+        q=state.q.apply_gradients(grads=grads["q"]).soft_update(config.tau),
+        temperature=state.temperature.apply_gradients(grads=grads["temperature"]),
     ), metrics
 
 
@@ -109,14 +105,18 @@ def _update_many_jit(state, batches):
     return jax.lax.scan(_update_step, state, batches)
 
 
-def _select(batch: Mapping[str, Any]) -> dict:
+def _select(batch: Mapping) -> dict:
+    missing = [k for k in BATCH_KEYS if k not in batch]
+    if missing:
+        raise KeyError(f"batch is missing keys {missing}; expected {list(BATCH_KEYS)}")
     return {k: jnp.asarray(batch[k], jnp.float32) for k in BATCH_KEYS}
 
 
-def update(state: SACState, batch: Mapping[str, Any]):
+def update(state: SACState, batch: Mapping) -> tuple[SACState, dict]:
     """One jitted SAC-RS update (keys ``BATCH_KEYS``; extras ignored)."""
     return _update_jit(state, _select(batch))
 
 
-def update_many(state: SACState, batches: Mapping[str, Any]):
+def update_many(state: SACState, batches: Mapping) -> tuple[SACState, dict]:
+    """``K`` updates in one ``lax.scan`` (every array with a leading ``K`` axis)."""
     return _update_many_jit(state, _select(batches))

@@ -1,0 +1,157 @@
+"""The learner protocol: what the one trainer (:mod:`haco_jax.loop`) needs from a method.
+
+A :class:`Learner` wraps one method's pure functions around its config:
+
+* ``create(obs_dim, act_dim, seed) -> state``: a fresh, immutable train state (a pytree of flax
+  ``TrainState``s);
+* ``update(state, batch) -> (state, metrics)``: one jitted gradient step on a batch dict of
+  ``(B, ...)`` arrays (:attr:`batch_keys`); ``update_many(state, batches)``: ``K`` steps in one
+  ``lax.scan`` over ``(K, B, ...)`` arrays;
+* ``act(state, obs, key, deterministic=False) -> (action, key)``: the tanh-Gaussian policy's
+  action for ``(O,)`` or ``(N, O)`` observations (every learner has HACO's actor);
+  :meth:`policy` is the deterministic policy ``obs -> action`` used by evaluation.
+
+plus the update schedule read from its config (``batch_size``, ``learning_starts``,
+``updates_per_step``, ``update_block``, ``takeover_fraction``), the metric columns it logs
+(:attr:`metric_keys`) and whether a human gate drives its data (:attr:`needs_human`).
+:func:`make_learner` picks the learner of an :class:`~haco_jax.config.ExperimentConfig`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Mapping
+
+import numpy as np
+
+from haco_jax import train_state as ts
+from haco_jax.config import METHODS
+
+
+class Learner:
+    """One learning method around its config (see the module docstring)."""
+
+    method: ClassVar[str]
+    needs_human: ClassVar[bool]
+    batch_keys: ClassVar[tuple[str, ...]]
+    metric_keys: ClassVar[tuple[str, ...]]
+
+    def __init__(self, config: Any):
+        self.config = config
+
+    # the pure functions -----------------------------------------------------------------
+    def create(self, obs_dim: int, act_dim: int, seed: int) -> Any:
+        raise NotImplementedError
+
+    def update(self, state: Any, batch: Mapping[str, Any]) -> tuple[Any, dict]:
+        raise NotImplementedError
+
+    def update_many(self, state: Any, batches: Mapping[str, Any]) -> tuple[Any, dict]:
+        raise NotImplementedError
+
+    def act(self, state: Any, obs, key, deterministic: bool = False):
+        return ts.act(state, obs, key, deterministic)
+
+    def policy(self, state: Any):
+        """The deterministic policy ``obs (O,) -> action (A,)`` (numpy) of ``state``."""
+        from haco_jax.evaluate import haco_policy
+
+        return haco_policy(state)
+
+    def diagnostics(self, state: Any, buffer, since_row: int) -> dict:
+        """Extra evaluation entries from the buffer rows added since ``since_row`` (none)."""
+        return {}
+
+    # the update schedule ----------------------------------------------------------------
+    @property
+    def batch_size(self) -> int:
+        return self.config.batch_size
+
+    @property
+    def learning_starts(self) -> int:
+        return self.config.learning_starts
+
+    @property
+    def updates_per_step(self) -> int:
+        return self.config.updates_per_step
+
+    @property
+    def update_block(self) -> int:
+        return self.config.update_block
+
+    @property
+    def takeover_fraction(self) -> float:
+        return float(getattr(self.config, "takeover_fraction", 0.0))
+
+    def sample_indices(self, buffer, rng: np.random.Generator) -> np.ndarray:
+        """Buffer rows of one update block: ``(B,)`` for ``update_block`` 1, else ``(K, B)``."""
+        if self.update_block == 1:
+            return buffer.sample_indices(self.batch_size, rng, self.takeover_fraction)
+        return buffer.sample_many_indices(self.update_block, self.batch_size, rng, self.takeover_fraction)
+
+
+class HACOLearner(Learner):
+    """HACO (:mod:`haco_jax.train_state`, :mod:`haco_jax.losses`)."""
+
+    method = "haco"
+    needs_human = True
+    batch_keys = ts.BATCH_KEYS
+    metric_keys = (
+        "proxy_q/td_loss", "proxy_q/cql_loss", "proxy_q/human_minus_agent", "int_q/loss",
+        "int_q/q_agent", "policy/loss", "policy/log_prob", "alpha/value", "proxy_q/q_behavior",
+        "grad_norm/actor", "grad_norm/proxy_q", "grad_norm/int_q",  # pre-clip; with grad_clip_norm only
+    )
+
+    def create(self, obs_dim, act_dim, seed):
+        return ts.create(self.config, obs_dim, act_dim, seed)
+
+    def update(self, state, batch):
+        return ts.update(state, batch)
+
+    def update_many(self, state, batches):
+        return ts.update_many(state, batches)
+
+    def diagnostics(self, state, buffer, since_row):
+        """Q_int next to the Monte-Carlo discounted future intervention cost on the complete
+        training episodes that ended since ``since_row`` (:mod:`haco_jax.diagnostics`)."""
+        from haco_jax import diagnostics
+
+        idx = diagnostics.recent_episode_indices(buffer, since_row)
+        return diagnostics.intervention_q_diagnostics(state, buffer.gather(idx, diagnostics.DIAGNOSTIC_FIELDS))
+
+
+class SACLearner(Learner):
+    """SAC with reward shaping, the agent driving alone (:mod:`haco_jax.baselines.sac`)."""
+
+    method = "sac-rs"
+    needs_human = False
+    metric_keys = ("sac/q_loss", "sac/q", "policy/loss", "policy/log_prob", "alpha/value")
+
+    @property
+    def batch_keys(self):
+        from haco_jax.baselines import sac
+
+        return sac.BATCH_KEYS
+
+    def create(self, obs_dim, act_dim, seed):
+        from haco_jax.baselines import sac
+
+        return sac.create(self.config, obs_dim, act_dim, seed)
+
+    def update(self, state, batch):
+        from haco_jax.baselines import sac
+
+        return sac.update(state, batch)
+
+    def update_many(self, state, batches):
+        from haco_jax.baselines import sac
+
+        return sac.update_many(state, batches)
+
+
+LEARNERS: dict[str, type[Learner]] = {"haco": HACOLearner, "sac-rs": SACLearner}
+assert set(LEARNERS) == set(METHODS), "config.METHODS and learners.LEARNERS must name the same methods"
+
+
+def make_learner(config) -> Learner:
+    """The learner of an :class:`~haco_jax.config.ExperimentConfig` (``config.method``)."""
+    return LEARNERS[config.method](config.learner)

@@ -1,0 +1,181 @@
+"""Checkpoint and resume of a :class:`~haco_jax.loop.Trainer` run.
+
+A checkpoint (``checkpoints/<step>/``, :class:`haco_jax.checkpoint.Checkpointer`) holds, in one
+atomic commit, the learner's train state, the replay buffer (and the prefetched update block's
+row indices) as arrays, and the :class:`~haco_jax.loop_state.LoopState` as JSON: it is complete
+or absent. Resuming picks the newest intact checkpoint (an unreadable newest one is skipped with
+a one-line warning), truncates ``metrics.csv`` to the rows the checkpoint had seen, and replays
+the current episode: the checkpoint holds the gate's ``state_dict`` at the episode's start, and
+the episode's stored agent actions are stepped again through the env and the gate, so the run
+continues exactly as an uninterrupted one would. A gate that cannot be replayed (a person)
+keeps the data and starts a fresh episode.
+
+Resuming with other settings: another method, or another network shape, is refused in one line;
+any other changed setting is applied and recorded in ``config.json`` under ``"overrides"`` with
+the env step it took effect.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import numpy as np
+
+from haco_jax.buffer import ReplayBuffer
+from haco_jax.checkpoint import CheckpointError, Checkpointer
+from haco_jax.loop_state import Counters, EpisodeStart, LoopState
+
+PREFETCH = "prefetch"  # the arrays entry of the prefetched update block's buffer rows
+BUFFER_PREFIX = "buffer/"
+
+
+class ResumeError(RuntimeError):
+    """A run that cannot be resumed as asked (one-line message)."""
+
+
+def checkpointer(trainer) -> Checkpointer:
+    return Checkpointer(trainer.run_dir.file("checkpoints"), trainer.config.run.keep_checkpoints)
+
+
+def episode_start(trainer, seed: int) -> EpisodeStart:
+    """The snapshot of the episode that has just begun (after ``env.reset`` and ``gate.reset``)."""
+    gate = trainer.gate
+    replayable = bool(getattr(gate, "replayable", False)) and not trainer.config.run.realtime
+    return EpisodeStart(seed=seed, start_row=trainer.buffer.total_added,
+                        counters=dataclasses.asdict(trainer.counters),
+                        gate=gate.state_dict() if replayable else None)
+
+
+def save_checkpoint(trainer) -> None:
+    """Checkpoint the train state, buffer, RNGs, counters and the episode-start snapshot."""
+    loop = LoopState(
+        counters=dataclasses.asdict(trainer.counters),
+        episode=dataclasses.asdict(trainer.episode_start) if trainer.episode_start else {},
+        act_key=np.asarray(trainer.act_key).tolist(),
+        sample_rng=trainer.schedule.sample_rng.bit_generator.state,
+        pending_updates=trainer.schedule.pending_updates,
+        metrics_rows=trainer.run_dir.metrics_rows,
+        last_update_metrics=trainer.last_update_metrics,
+        eval_history=trainer.evals.history,
+        reports=trainer.evals.reports,
+        wall_s=trainer.wall_seconds(),
+        prefetched=trainer.schedule.prefetched is not None,
+    )
+    arrays = {BUFFER_PREFIX + k: v for k, v in trainer.buffer.state_arrays().items()}
+    if trainer.schedule.prefetched is not None:
+        arrays[PREFETCH] = np.asarray(trainer.schedule.prefetched[0])
+    ckpt = checkpointer(trainer)
+    try:
+        ckpt.save(trainer.counters.env_steps, trainer.state, loop.to_dict(), arrays)
+    finally:
+        ckpt.close()
+    trainer.run_dir.flush()
+
+
+def check_settings(trainer) -> None:
+    """Refuse a resume with another method or network shape; record other changed settings."""
+    saved = trainer.run_dir.read_config()
+    new = trainer.config.to_dict()
+    if saved.get("method", "haco") != new["method"]:
+        raise ResumeError(f"{trainer.run_dir.path} was trained with method {saved.get('method', 'haco')!r}; "
+                          f"it cannot resume as {new['method']!r}")
+    section = {"haco": "haco", "sac-rs": "sac"}[new["method"]]
+    old_hidden = saved.get(section, {}).get("hidden_sizes")
+    if old_hidden is not None and list(old_hidden) != list(new[section]["hidden_sizes"]):
+        raise ResumeError(f"{trainer.run_dir.path} has {section}.hidden_sizes {tuple(old_hidden)}; "
+                          f"it cannot resume with {tuple(new[section]['hidden_sizes'])}")
+    overrides = list(saved.get("overrides", []))
+    changes = {}
+    for name, values in new.items():
+        if not isinstance(values, dict):
+            continue
+        for key, value in values.items():
+            before = saved.get(name, {}).get(key, value)
+            if _plain(before) != _plain(value):
+                changes[f"{name}.{key}"] = [before, value]
+    if changes:
+        overrides.append({"env_step": trainer.counters.env_steps, "changes": changes})
+        print("resume: settings changed from the run's config.json (recorded there under 'overrides'): "
+              + ", ".join(f"{k} {v[0]!r} -> {v[1]!r}" for k, v in changes.items()))
+    trainer.run_dir.write_config({**new, **({"overrides": overrides} if overrides else {})})
+
+
+def _plain(value):
+    return list(value) if isinstance(value, tuple) else value
+
+
+def resume(trainer) -> None:
+    """Continue ``trainer``'s run from the newest intact checkpoint (see the module docstring)."""
+    ckpt = checkpointer(trainer)
+    try:
+        if not ckpt.steps():
+            raise ResumeError(f"no checkpoint to resume under {ckpt.directory} "
+                              f"(the run stopped before its first save; start it again under another name)")
+        try:
+            step, trainer.state, meta, arrays = ckpt.restore_latest(trainer.state)
+        except CheckpointError as err:
+            raise ResumeError(str(err)) from None
+    finally:
+        ckpt.close()
+    loop = LoopState.from_dict(meta)
+    buffer = ReplayBuffer.from_state_arrays(
+        {k[len(BUFFER_PREFIX):]: v for k, v in arrays.items() if k.startswith(BUFFER_PREFIX)})
+    trainer.buffer = trainer.schedule.buffer = _grown(buffer, trainer.buffer.capacity)
+    trainer.counters = Counters(**loop.counters)
+    check_settings(trainer)
+    if loop.prefetched and PREFETCH in arrays:
+        trainer.schedule.prefetched = trainer.schedule.draw(np.asarray(arrays[PREFETCH]))
+    trainer.act_key = jax.numpy.asarray(np.asarray(loop.act_key, np.uint32))
+    trainer.schedule.sample_rng.bit_generator.state = loop.sample_rng
+    trainer.schedule.pending_updates = int(loop.pending_updates)
+    trainer.last_update_metrics = dict(loop.last_update_metrics)
+    trainer.evals.history = list(loop.eval_history)
+    trainer.evals.reports = dict(loop.reports)
+    trainer._wall_offset, trainer._wall_start = float(loop.wall_s), time.perf_counter()
+    trainer.run_dir.truncate_metrics(int(loop.metrics_rows))
+    trainer.evals.write()
+    snapshot = EpisodeStart(**loop.episode) if loop.episode else None
+    if snapshot is not None and snapshot.gate is not None and getattr(trainer.gate, "replayable", False):
+        _replay_episode(trainer, snapshot)
+    else:  # a person's gate cannot be replayed: keep the data, start a fresh episode
+        trainer.begin_episode()
+
+
+def _grown(buffer: ReplayBuffer, capacity: int) -> ReplayBuffer:
+    """``buffer``, moved into a larger one when this run needs more rows than it was made with
+    (``--run.total_steps`` raised on resume) and it has not wrapped around yet."""
+    if capacity <= buffer.capacity or buffer.total_added > buffer.capacity:
+        return buffer
+    grown = ReplayBuffer(capacity, buffer.obs_dim, buffer.act_dim)
+    if len(buffer):
+        grown.add_batch(buffer.gather(np.arange(len(buffer))))
+    return grown
+
+
+def _replay_episode(trainer, snapshot: EpisodeStart) -> None:
+    """Rebuild env and gate state mid-episode by replaying the stored steps."""
+    saved = trainer.counters
+    trainer.counters = Counters(**snapshot.counters)
+    trainer.obs, _ = trainer.env.reset(seed=snapshot.seed)
+    trainer.gate.reset(trainer.env)
+    trainer.gate.load_state_dict(snapshot.gate)
+    trainer.episode_start = snapshot
+    buffer = trainer.buffer
+    first, last = snapshot.start_row, buffer.total_added
+    if last - first > buffer.capacity:
+        raise ResumeError("the current episode is longer than the buffer; cannot replay it")
+    for global_row in range(first, last):
+        i = global_row % buffer.capacity
+        stored = {k: v[i] for k, v in buffer.data.items()}
+        if not np.allclose(stored["obs"], trainer.obs, atol=1e-6):
+            raise ResumeError(f"resume replay diverged at buffer row {global_row}: observation differs")
+        *_, decision = trainer.env_step(stored["agent_action"])
+        if bool(decision.takeover) != bool(stored["takeover"]):
+            raise ResumeError(f"resume replay diverged at buffer row {global_row}: takeover differs")
+    # the replayed steps are already in the cumulative counters that were saved
+    trainer.counters = dataclasses.replace(saved, **trainer.counters.episode_part())
+
+
+__all__ = ["ResumeError", "save_checkpoint", "resume", "episode_start", "check_settings", "checkpointer"]
