@@ -67,7 +67,13 @@ def _speed_and_target(env, expert) -> Optional[tuple[float, float]]:
 
 
 class BehaviourHuman(SimulatedHuman):
-    """Simulated human judging the car's behaviour (see the module docstring for the rules)."""
+    """Simulated human judging the car's behaviour (see the module docstring for the rules).
+
+    State (:meth:`state_dict`): as :class:`SimulatedHuman` (statistics, ``seed``, ``rng``,
+    ``forecast_calls``, ``trigger_counts`` -- here also with ``slow`` / ``heading`` / ``lane``).
+    The judged windows (recent deviations and proposals), the car's motion and the posture /
+    slow counters are per-episode (cleared by ``reset``) and not included.
+    """
 
     JUDGE = "behaviour"
 
@@ -96,6 +102,10 @@ class BehaviourHuman(SimulatedHuman):
 
     def _reset(self, env) -> None:
         super()._reset(env)
+        self._reset_windows()
+
+    def _clear_episode_state(self) -> None:
+        super()._clear_episode_state()
         self._reset_windows()
 
     def _reaction_delay(self) -> int:

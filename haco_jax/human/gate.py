@@ -17,6 +17,17 @@ and is charged the cost. Subclasses implement :meth:`HumanGate._decide` (and opt
 Loop contract for real-person gates: when ``gate.paused`` is True the loop must not step the env;
 it should call ``gate.poll()`` (which pumps device events, so the person can un-pause) at its
 frame rate. When ``gate.quit_requested`` becomes True the loop saves a checkpoint and exits.
+
+Resuming mid-episode (``state_dict`` / ``load_state_dict``): a gate whose class attribute
+``replayable`` is True decides deterministically from its construction arguments, its
+:meth:`HumanGate.state_dict` taken at an episode start (right after ``reset(env)``) and the inputs
+(observations, agent actions, env). The loop saves ``gate.state_dict()`` (a small JSON-able dict)
+at each episode start; to resume it builds a fresh gate from the same config and arguments,
+resets the env with the episode's seed, calls ``gate.reset(env)`` (optional for the built-in
+gates) and then ``gate.load_state_dict(state)`` -- in that order: ``load_state_dict`` overwrites
+the counters ``reset`` advanced -- and replays the episode's stored agent actions. Per-episode
+history that ``reset`` clears is not part of the state. Real-person gates (keyboard, joystick)
+have ``replayable = False``: their state dict holds only the statistics.
 """
 
 from __future__ import annotations
@@ -27,6 +38,51 @@ from typing import Any, Callable, Iterable, Optional, Union
 import numpy as np
 
 from haco_jax.human.costs import CostFn, get_cost_fn
+
+#: Version of the :meth:`HumanGate.state_dict` layout.
+STATE_VERSION = 1
+_HEADER_KEYS = ("gate", "version", "stats")
+#: Cumulative statistics (not cleared by ``reset``) held in every state dict under ``"stats"``.
+STAT_KEYS = ("total_steps", "total_takeover_steps", "total_takeover_starts", "total_cost", "episodes")
+_SAFE_INT = 2 ** 53  # larger ints are written as hex strings (JSON readers with 64-bit / double ints)
+
+
+def rng_state_to_json(rng: np.random.Generator) -> dict:
+    """``rng.bit_generator.state`` as plain JSON values: numpy ints/arrays become Python ints/lists
+    and ints of magnitude >= 2**53 (PCG64's 128-bit state) hex strings ``"0x..."``."""
+
+    def enc(v):
+        if isinstance(v, dict):
+            return {str(k): enc(x) for k, x in v.items()}
+        if isinstance(v, np.ndarray):
+            return [enc(x) for x in v.tolist()]
+        if isinstance(v, (list, tuple)):
+            return [enc(x) for x in v]
+        if isinstance(v, (bool, np.bool_)):
+            return bool(v)
+        if isinstance(v, (int, np.integer)):
+            v = int(v)
+            return v if abs(v) < _SAFE_INT else ("-" if v < 0 else "") + hex(abs(v))
+        if isinstance(v, (float, np.floating)):
+            return float(v)
+        return v
+
+    return enc(rng.bit_generator.state)
+
+
+def rng_state_from_json(rng: np.random.Generator, state: dict) -> None:
+    """Restore ``rng``'s bit-generator state from :func:`rng_state_to_json`'s output."""
+
+    def dec(v):
+        if isinstance(v, dict):
+            return {k: dec(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [dec(x) for x in v]
+        if isinstance(v, str) and v.lstrip("-").startswith("0x"):
+            return int(v, 16)
+        return v
+
+    rng.bit_generator.state = dec(state)
 
 
 def as_action(a) -> np.ndarray:
@@ -71,7 +127,17 @@ class HumanGate:
     ``total_takeover_starts``, ``total_cost``, ``episode_steps``, ``episode_takeover_steps``,
     ``episode_cost``, ``episodes`` (number of ``reset`` calls), and the properties
     ``takeover_rate`` / ``episode_takeover_rate``.
+
+    State (:meth:`state_dict`): ``{"gate": class name, "version": STATE_VERSION, "stats":
+    {the cumulative statistics STAT_KEYS}}`` plus the subclass's entries (:meth:`_state`).
+    The per-episode statistics and the previous-takeover flag are cleared by ``reset`` and are
+    not part of it.
     """
+
+    #: True when decisions are a deterministic function of the construction arguments, the
+    #: :meth:`state_dict` at an episode start and the inputs, so that the loop can resume
+    #: mid-episode by ``load_state_dict`` + replaying the episode. False for real-person gates.
+    replayable: bool = True
 
     def __init__(self, cost_fn: Union[str, CostFn] = "cosine") -> None:
         self.cost_fn: CostFn = get_cost_fn(cost_fn) if isinstance(cost_fn, str) else cost_fn
@@ -134,6 +200,64 @@ class HumanGate:
     def close(self) -> None:
         """Release devices / windows. Safe to call twice."""
 
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        """The gate's state at an episode start, as a small JSON-serialisable dict.
+
+        Holds what is not derived from the config / construction arguments and that decisions
+        after the next step depend on: the cumulative statistics and the subclass's entries
+        (RNG state, counters, flags). Meant to be taken right after :meth:`reset`; per-episode
+        history that ``reset`` clears is not included (taken mid-episode it describes the gate as
+        if that episode had just started).
+        """
+        stats = {k: getattr(self, k) for k in STAT_KEYS}
+        stats = {k: float(v) if k == "total_cost" else int(v) for k, v in stats.items()}
+        state = {"gate": type(self).__name__, "version": STATE_VERSION, "stats": stats}
+        extra = self._state()
+        clash = set(extra) & set(_HEADER_KEYS)
+        if clash:  # pragma: no cover - programming error in a subclass
+            raise RuntimeError(f"{type(self).__name__}._state() uses reserved keys {sorted(clash)}")
+        state.update(extra)
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`'s output into a gate built from the same config.
+
+        Afterwards the gate is as the saved one was right after its ``reset(env)``: the
+        per-episode state is cleared (statistics, previous-takeover flag, the subclass's
+        episode state). Call it *after* ``reset(env)`` if you call that (``reset`` would advance
+        ``episodes`` again). Raises ValueError for another gate class, another layout version or
+        missing / unknown keys.
+        """
+        name = type(self).__name__
+        if state.get("gate") != name:
+            raise ValueError(f"state of gate {state.get('gate')!r} cannot be loaded into {name}")
+        if state.get("version") != STATE_VERSION:
+            raise ValueError(f"{name}: state version {state.get('version')!r}, expected {STATE_VERSION}")
+        extra = {k: v for k, v in state.items() if k not in _HEADER_KEYS}
+        expected = set(self._state())
+        if set(extra) != expected or set(state.get("stats", {})) != set(STAT_KEYS):
+            missing = sorted((expected - set(extra)) | (set(STAT_KEYS) - set(state.get("stats", {}))))
+            unknown = sorted((set(extra) - expected) | (set(state.get("stats", {})) - set(STAT_KEYS)))
+            raise ValueError(f"{name}: state keys differ: missing {missing}, unknown {unknown}")
+        for k in STAT_KEYS:
+            v = state["stats"][k]
+            setattr(self, k, float(v) if k == "total_cost" else int(v))
+        self._prev_takeover = False
+        self._reset_episode_stats()
+        self._clear_episode_state()
+        self._load_state(extra)
+
+    def _state(self) -> dict:
+        """Subclass hook: the subclass's JSON-able entries of :meth:`state_dict`."""
+        return {}
+
+    def _load_state(self, state: dict) -> None:
+        """Subclass hook: restore :meth:`_state`'s entries (keys already validated)."""
+
+    def _clear_episode_state(self) -> None:
+        """Subclass hook: clear per-episode state without an env (used by ``load_state_dict``)."""
+
     # ------------------------------------------------------------------ flags / stats
     @property
     def paused(self) -> bool:
@@ -187,6 +311,10 @@ class ScriptedGate(HumanGate):
             zero action is 0).
         cost_fn: as in :class:`HumanGate`.
         per_episode: see ``schedule``.
+
+    State (:meth:`state_dict`): the base statistics and ``t_global`` (the global step index).
+    ``schedule`` and ``human_action`` are construction arguments (not saved): the gate is
+    replayable as long as they are deterministic functions of their arguments.
     """
 
     def __init__(
@@ -212,6 +340,15 @@ class ScriptedGate(HumanGate):
     def _reset(self, env) -> None:
         self._t_episode = 0
 
+    def _clear_episode_state(self) -> None:
+        self._t_episode = 0
+
+    def _state(self) -> dict:
+        return {"t_global": int(self._t_global)}
+
+    def _load_state(self, state: dict) -> None:
+        self._t_global = int(state["t_global"])
+
     def _decide(self, obs, agent_action, env):
         t = self._t_episode if self.per_episode else self._t_global
         self._t_global += 1
@@ -223,4 +360,5 @@ class ScriptedGate(HumanGate):
         return bool(self._schedule(t)), a_h, {"t": t}
 
 
-__all__ = ["GateDecision", "HumanGate", "ScriptedGate", "as_action"]
+__all__ = ["STATE_VERSION", "STAT_KEYS", "GateDecision", "HumanGate", "ScriptedGate",
+           "as_action", "rng_state_from_json", "rng_state_to_json"]

@@ -54,7 +54,12 @@ class JoystickGate(HumanGate):
 
     Attributes: ``connected`` (bool), ``axes`` (dict axis -> raw value), ``buttons`` (set of held
     buttons), ``joystick`` (the pygame Joystick or None when the device is only known from events).
+
+    Not replayable (``replayable = False``: a person's decisions cannot be replayed); its
+    :meth:`state_dict` holds only the base statistics, so a resumed run keeps their totals.
     """
+
+    replayable = False
 
     def __init__(self, config: Optional[GateConfig] = None, cost_fn="cosine") -> None:
         cfg = config if config is not None else GateConfig(kind="joystick")

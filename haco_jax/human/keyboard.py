@@ -50,7 +50,12 @@ class KeyboardGate(HumanGate):
 
     Attributes: ``held`` (set of held key codes), ``sticky`` (space toggle), ``steer`` (current
     steering command in [-1, 1]).
+
+    Not replayable (``replayable = False``: a person's decisions cannot be replayed); its
+    :meth:`state_dict` holds only the base statistics, so a resumed run keeps their totals.
     """
+
+    replayable = False
 
     def __init__(self, config: Optional[GateConfig] = None, cost_fn="cosine") -> None:
         cfg = config if config is not None else GateConfig(kind="keyboard")

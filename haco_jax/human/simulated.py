@@ -37,7 +37,12 @@ from typing import Callable, Optional, Tuple
 
 import numpy as np
 
-from haco_jax.human.gate import HumanGate, as_action
+from haco_jax.human.gate import (
+    HumanGate,
+    as_action,
+    rng_state_from_json,
+    rng_state_to_json,
+)
 from haco_jax.human.gate_config import GateConfig
 
 ForecastFn = Callable[..., Tuple[bool, str]]
@@ -71,6 +76,13 @@ class SimulatedHuman(HumanGate):
     ``info`` of each decision: ``expert_action`` (2,), ``deviation`` (float), ``reason`` (why a
     takeover was triggered / is held / was released, '' otherwise), ``pending`` (steps until a
     committed takeover begins, or -1).
+
+    State (:meth:`state_dict`), besides the base statistics: ``seed`` (int), ``rng`` (the
+    generator's bit-generator state, :func:`~haco_jax.human.gate.rng_state_to_json`),
+    ``forecast_calls`` (int) and ``trigger_counts`` (dict reason -> int). Not included, because
+    ``reset(env)`` clears or rebuilds it: the takeover machinery (in control, hold / agreement /
+    deviation counts, a pending decision) and the expert (the default ``ExpertDriver`` rebuilds
+    its controller from the env at ``reset(env)``, or lazily at its first ``act`` on a new env).
     """
 
     JUDGE = "proposal"
@@ -108,6 +120,25 @@ class SimulatedHuman(HumanGate):
     def _reset(self, env) -> None:
         self.expert.reset(env)
         self._clear_state()
+
+    # ------------------------------------------------------------------ state
+    def _clear_episode_state(self) -> None:
+        self._clear_state()
+
+    def _state(self) -> dict:
+        return {"seed": int(self.seed), "rng": rng_state_to_json(self.rng),
+                "forecast_calls": int(self.forecast_calls),
+                "trigger_counts": {str(k): int(v) for k, v in self.trigger_counts.items()}}
+
+    def _load_state(self, state: dict) -> None:
+        counts = state["trigger_counts"]
+        if set(counts) != set(self.trigger_counts):
+            raise ValueError(f"{type(self).__name__}: trigger_counts keys {sorted(counts)}, "
+                             f"expected {sorted(self.trigger_counts)}")
+        self.seed = int(state["seed"])
+        rng_state_from_json(self.rng, state["rng"])
+        self.forecast_calls = int(state["forecast_calls"])
+        self.trigger_counts = {k: int(counts[k]) for k in self.trigger_counts}
 
     def _unsafe(self, env, action, horizon: Optional[int] = None) -> Tuple[bool, str]:
         self.forecast_calls += 1
