@@ -1,4 +1,5 @@
-"""Gate state for resuming mid-episode: ``state_dict`` / ``load_state_dict`` and ``replayable``.
+"""Gate state for resuming mid-episode: ``state_dict`` / ``load_state_dict``, ``replayable``,
+and the ``NullGate`` (``GateConfig.kind == "none"``).
 
 The resume property: a gate B built from the same config, given the JSON round trip of gate A's
 ``state_dict()`` taken right after A's ``reset(env)``, decides exactly as A does for the rest of
@@ -15,6 +16,7 @@ from haco_jax.human import (
     BehaviourHuman,
     GateConfig,
     HumanGate,
+    NullGate,
     ScriptedGate,
     SimulatedHuman,
     make_gate,
@@ -264,7 +266,35 @@ def test_load_state_dict_clears_episode_state():
     assert d.takeover_start and d.info["t"] == 0
 
 
-# ---------------------------------------------------------------- replayable flags
+# ---------------------------------------------------------------- NullGate, replayable flags
+def test_null_gate_from_make_gate():
+    cfg = GateConfig(kind="none")
+    assert GateConfig.from_dict(cfg.to_dict()) == cfg
+    gate = make_gate(cfg, cost_fn="constant", seed=3)
+    assert isinstance(gate, NullGate) and isinstance(gate, HumanGate)
+    assert gate.replayable and gate.config is cfg
+    gate.reset(None)
+    for a in ([1.0, 1.0], [-0.3, 0.2], [0.0, 0.0]):
+        d = gate.step(np.zeros(5), a, None)
+        assert d.takeover is False and d.takeover_start is False and d.cost == 0.0
+        assert d.human_action.dtype == np.float32
+        np.testing.assert_array_equal(d.human_action, np.zeros(2, np.float32))
+    assert gate.total_steps == 3 and gate.takeover_rate == 0.0 and gate.total_cost == 0.0
+    gate.reset(None)
+    state = json_round_trip(gate.state_dict())
+    assert set(state) == {"gate", "version", "stats"}
+    assert state["stats"]["total_steps"] == 3 and state["stats"]["episodes"] == 2
+    other = NullGate()
+    other.load_state_dict(state)
+    assert stats(other) == stats(gate)
+    assert pickle.loads(pickle.dumps(gate)).total_steps == 3
+
+
+def test_unknown_kind_still_rejected():
+    with pytest.raises(ValueError, match="kind"):
+        GateConfig(kind="nobody")
+
+
 def test_device_gates_are_not_replayable():
     pytest.importorskip("pygame")
     from haco_jax.human.joystick import JoystickGate

@@ -6,7 +6,7 @@ imported lazily so that ``import haco_jax.human`` does not import pygame; submod
 """
 
 from haco_jax.human.costs import constant_cost, cosine_cost, get_cost_fn
-from haco_jax.human.gate import GateDecision, HumanGate, ScriptedGate
+from haco_jax.human.gate import GateDecision, HumanGate, NullGate, ScriptedGate
 from haco_jax.human.gate_config import BEHAVIOUR_STYLE_PRESETS, STYLE_PRESETS, GateConfig
 from haco_jax.human.simulated import SimulatedHuman, weighted_deviation
 from haco_jax.human.behaviour import BehaviourHuman  # noqa: E402  (subclass of the above)
@@ -28,7 +28,13 @@ def __getattr__(name):
 
 
 def make_gate(config: GateConfig, **kwargs) -> HumanGate:
-    """Build the gate named by ``config.kind`` (kwargs go to its constructor)."""
+    """Build the gate named by ``config.kind`` (kwargs go to its constructor).
+
+    ``kind="none"`` gives a :class:`NullGate` (the agent drives alone; ``cost_fn`` / ``seed``
+    kwargs are accepted and ignored).
+    """
+    if config.kind == "none":
+        return NullGate(config, **kwargs)
     if config.kind == "simulated":
         cls = BehaviourHuman if config.judge == "behaviour" else SimulatedHuman
         return cls(config, **kwargs)
@@ -44,7 +50,7 @@ def make_gate(config: GateConfig, **kwargs) -> HumanGate:
 
 
 __all__ = [
-    "GateConfig", "STYLE_PRESETS", "BEHAVIOUR_STYLE_PRESETS", "BehaviourHuman", "GateDecision", "HumanGate", "ScriptedGate", "SimulatedHuman",
+    "GateConfig", "STYLE_PRESETS", "BEHAVIOUR_STYLE_PRESETS", "BehaviourHuman", "GateDecision", "HumanGate", "NullGate", "ScriptedGate", "SimulatedHuman",
     "KeyboardGate", "JoystickGate", "DrivingWindow", "HudState", "cosine_cost", "constant_cost",
     "get_cost_fn", "weighted_deviation", "make_gate",
 ]

@@ -360,5 +360,24 @@ class ScriptedGate(HumanGate):
         return bool(self._schedule(t)), a_h, {"t": t}
 
 
-__all__ = ["STATE_VERSION", "STAT_KEYS", "GateDecision", "HumanGate", "ScriptedGate",
+class NullGate(HumanGate):
+    """No human: the agent drives alone (``GateConfig.kind == "none"``).
+
+    Every step: ``takeover=False``, ``human_action=zeros(2, float32)``, ``cost=0.0``,
+    ``takeover_start=False``, empty ``info``. Replayable; its state is the base statistics only.
+
+    Args:
+        config: kept as ``self.config`` (may be None).
+        cost_fn, seed: accepted for ``make_gate``'s uniform call and ignored (never charged).
+    """
+
+    def __init__(self, config=None, *, cost_fn=None, seed=None) -> None:
+        super().__init__("cosine")
+        self.config = config
+
+    def _decide(self, obs, agent_action, env):
+        return False, np.zeros(2, np.float32)
+
+
+__all__ = ["STATE_VERSION", "STAT_KEYS", "GateDecision", "HumanGate", "NullGate", "ScriptedGate",
            "as_action", "rng_state_from_json", "rng_state_to_json"]

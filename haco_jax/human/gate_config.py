@@ -17,7 +17,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional
 
-GATE_KINDS = ("simulated", "keyboard", "joystick")
+GATE_KINDS = ("simulated", "keyboard", "joystick", "none")
 STYLES = ("frequent-short", "rare-long")
 #: How the simulated human judges the agent: ``"behaviour"`` (default) watches the car -- its
 #: executed controls over the last second, its forecast motion, its speed -- as a person does
@@ -101,7 +101,8 @@ class GateConfig:
 
     General:
         kind: ``"simulated"`` (rule-based expert + intervention policy), ``"keyboard"`` or
-            ``"joystick"`` (a real person through pygame).
+            ``"joystick"`` (a real person through pygame), or ``"none"`` (no human: the agent
+            drives alone, ``NullGate``).
         seed: seed of the simulated human's ``np.random.default_rng`` (noise, misses).
 
     Simulated human -- judge, style and thresholds (``None`` = take the value of the preset of
