@@ -10,13 +10,24 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from typing import Any, Optional
+
+from haco_jax.validation import check_choice as _check_choice
+from haco_jax.validation import check_range as _check_range
 
 AGGREGATIONS = ("min", "max")
 COST_FNS = ("cosine", "constant")
 MATMUL_DTYPES = ("auto", "bfloat16", "float32")
 TD_LOSSES = ("mse", "huber")
+BC_LOSSES = ("mle", "mse")
+#: The allowed values of every choice field, by class and field (checked in ``__post_init__``;
+#: ``haco --help`` prints them).
+CHOICES: dict[str, dict[str, tuple]] = {
+    "HACOConfig": {"cost_fn": COST_FNS, "q_int_aggregation": AGGREGATIONS, "td_loss": TD_LOSSES,
+                   "matmul_dtype": MATMUL_DTYPES},
+    "SACConfig": {"matmul_dtype": MATMUL_DTYPES},
+    "BCConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
+}
 
 
 @functools.lru_cache(maxsize=None)
@@ -41,28 +52,6 @@ def detect_matmul_dtype() -> str:
 def resolve_matmul_dtype(value: str) -> str:
     """``"auto"`` -> :func:`detect_matmul_dtype`; a concrete dtype name is returned as is."""
     return detect_matmul_dtype() if value == "auto" else value
-
-
-def _check_range(obj: Any, name: str, lo: float, hi: float, lo_open: bool = False,
-                 hi_open: bool = False) -> None:
-    """Raise ``ValueError`` naming ``name`` if ``getattr(obj, name)`` is outside ``[lo, hi]``."""
-    value = getattr(obj, name)
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
-    if not ok:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
-        raise ValueError(
-            f"{type(obj).__name__}.{name}={value!r} is invalid: expected a number in "
-            f"{left}{lo}, {hi}{right}"
-        )
-
-
-def _check_choice(obj: Any, name: str, choices: tuple) -> None:
-    value = getattr(obj, name)
-    if value not in choices:
-        raise ValueError(f"{type(obj).__name__}.{name}={value!r} is invalid: expected one of {choices}")
 
 
 class _SoftActorCriticChecks:
@@ -208,6 +197,22 @@ class SACConfig(_SoftActorCriticChecks):
     The reward-shaped variant trains on ``reward - cost_penalty * env_cost``. ``matmul_dtype``
     as in :class:`HACOConfig`, but float32 by default: SAC-RS is the f32 reference of the
     update benchmark and of the committed Table 1 row.
+
+    Attributes:
+        gamma: discount factor.
+        tau: Polyak factor of the target critics, applied after each update.
+        actor_lr, critic_lr, alpha_lr: Adam learning rates.
+        batch_size: rows per gradient update.
+        learning_starts: env steps collected before the first update (the paper: 10K).
+        updates_per_step: gradient updates per env step once learning has started.
+        target_entropy: ``None`` means ``-dim(A)``.
+        initial_alpha: initial entropy temperature.
+        hidden_sizes: hidden widths of every MLP (actor and each critic).
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        cost_penalty: reward shaping: the learner's reward is ``reward - cost_penalty * env_cost``.
+        buffer_capacity: replay buffer rows.
+        matmul_dtype: dtype of the operands of every matrix product in the networks (as in
+            :class:`HACOConfig`; float32 by default).
     """
 
     gamma: float = 0.99
@@ -232,8 +237,6 @@ class SACConfig(_SoftActorCriticChecks):
         _check_range(self, "cost_penalty", 0.0, 1e6)
 
 
-BC_LOSSES = ("mle", "mse")
-
 
 @dataclasses.dataclass(frozen=True)
 class BCConfig:
@@ -241,6 +244,19 @@ class BCConfig:
 
     ``initial_alpha`` is unused by BC; it is there so that ``train_state.networks`` (which
     :func:`haco_jax.train_state.act` calls) can build the modules from this config.
+
+    Attributes:
+        lr: Adam learning rate.
+        batch_size: demonstration rows per gradient step.
+        steps: gradient steps (the paper: 200K).
+        loss: ``"mle"`` (negative log-likelihood of the expert action under the tanh-Gaussian)
+            or ``"mse"`` (squared error of the mode ``tanh(mu)``); see :mod:`haco_jax.baselines.bc`.
+        hidden_sizes: hidden widths of the actor MLP.
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        initial_alpha: unused by BC (it lets ``train_state.networks`` build the modules).
+        scan_block: gradient steps per jitted ``lax.scan`` call.
+        matmul_dtype: dtype of the operands of every matrix product in the actor (as in
+            :class:`HACOConfig`; float32 by default).
     """
 
     lr: float = 1e-4
@@ -251,8 +267,8 @@ class BCConfig:
     log_std_min: float = -20.0
     log_std_max: float = 2.0
     initial_alpha: float = 1.0
-    scan_block: int = 1000  # gradient steps per jitted scan call
-    matmul_dtype: str = "float32"  # product operand dtype, as in HACOConfig
+    scan_block: int = 1000
+    matmul_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
@@ -260,8 +276,7 @@ class BCConfig:
             raise ValueError(f"BCConfig.lr={self.lr!r} is invalid: expected a number in (0, 1)")
         if self.batch_size < 1 or self.steps < 0 or self.scan_block < 1:
             raise ValueError("BCConfig.batch_size and scan_block must be >= 1, steps >= 0")
-        if self.loss not in BC_LOSSES:
-            raise ValueError(f"BCConfig.loss={self.loss!r} is invalid: expected one of {BC_LOSSES}")
+        _check_choice(self, "loss", BC_LOSSES)
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError("BCConfig.hidden_sizes must be a non-empty tuple of positive widths")
         _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
@@ -274,6 +289,7 @@ class RunConfig:
 
     Attributes:
         name: run folder name under ``run_root`` (``runs/<name>/``).
+        run_root: folder that holds the run folders.
         seed: seeds the networks, the policy noise, batch sampling, episode scenes and the gate.
         total_steps: env steps to collect (the paper: 30K, about 50 minutes of a person's time).
         eval_every: env steps between evaluations on test scenes (0 disables periodic eval).

@@ -12,19 +12,13 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Optional
 
-__all__ = ["EnvConfig"]
+from haco_jax.validation import check_min_max, require
 
+__all__ = ["EnvConfig", "SPLITS"]
 
-def _check(cond: bool, field: str, allowed: str, value) -> None:
-    if not cond:
-        raise ValueError(f"EnvConfig.{field} must be {allowed}; got {value!r}")
-
-
-def _check_range(field: str, value, lo: float, hi: float) -> None:
-    ok = (isinstance(value, tuple) and len(value) == 2
-          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-          and lo <= value[0] <= value[1] <= hi)
-    _check(ok, field, f"a (min, max) tuple with {lo} <= min <= max <= {hi}", value)
+SPLITS = ("train", "test")
+#: The allowed values of the choice fields (``haco --help`` prints them).
+CHOICES: dict[str, dict[str, tuple]] = {"EnvConfig": {"split": SPLITS}}
 
 
 @dataclass(frozen=True)
@@ -123,88 +117,90 @@ class EnvConfig:
 
     # ----- rendering -------------------------------------------------------------------------
     screen_width: int = 800
+    """Width [px] of the rendered view. Allowed 64..4096."""
     screen_height: int = 600
+    """Height [px] of the rendered view. Allowed 64..4096."""
     scaling: float = 5.5
     """Pixels per metre of the rendered view."""
 
     def __post_init__(self) -> None:
-        _check(self.split in ("train", "test"), "split", "'train' or 'test'", self.split)
+        require(self.split in SPLITS, self, "split", "'train' or 'test'", self.split)
         if self.scene_seeds is not None:
             if isinstance(self.scene_seeds, list):
                 object.__setattr__(self, "scene_seeds", tuple(self.scene_seeds))
             ok = (isinstance(self.scene_seeds, tuple) and len(self.scene_seeds) > 0
                   and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
                           for s in self.scene_seeds))
-            _check(ok, "scene_seeds", "None or a non-empty tuple of non-negative ints",
-                   self.scene_seeds)
-        _check(isinstance(self.num_scenes_per_split, int) and 1 <= self.num_scenes_per_split
-               <= 10_000, "num_scenes_per_split", "an int in [1, 10000]",
-               self.num_scenes_per_split)
+            require(ok, self, "scene_seeds", "None or a non-empty tuple of non-negative ints",
+                    self.scene_seeds)
+        require(isinstance(self.num_scenes_per_split, int) and 1 <= self.num_scenes_per_split
+                <= 10_000, self, "num_scenes_per_split", "an int in [1, 10000]",
+                self.num_scenes_per_split)
         for f in ("train_seed_start", "test_seed_start"):
             v = getattr(self, f)
-            _check(isinstance(v, int) and v >= 0, f, "a non-negative int", v)
+            require(isinstance(v, int) and v >= 0, self, f, "a non-negative int", v)
         a0, a1 = self.train_seed_start, self.train_seed_start + self.num_scenes_per_split
         b0, b1 = self.test_seed_start, self.test_seed_start + self.num_scenes_per_split
-        _check(a1 <= b0 or b1 <= a0, "test_seed_start",
-               "such that train and test seed ranges do not overlap", self.test_seed_start)
+        require(a1 <= b0 or b1 <= a0, self, "test_seed_start",
+                "such that train and test seed ranges do not overlap", self.test_seed_start)
         for f in ("num_blocks_range", "lanes_range", "lane_width_range",
                   "curve_radius_range", "curve_angle_range", "straight_length_range",
                   "traffic_speed_range"):
             v = getattr(self, f)
             if isinstance(v, list):
                 object.__setattr__(self, f, tuple(v))
-        _check_range("num_blocks_range", self.num_blocks_range, 1, 12)
-        _check(all(isinstance(v, int) for v in self.num_blocks_range), "num_blocks_range",
-               "a tuple of ints", self.num_blocks_range)
-        _check_range("lanes_range", self.lanes_range, 1, 6)
-        _check(all(isinstance(v, int) for v in self.lanes_range), "lanes_range",
-               "a tuple of ints", self.lanes_range)
-        _check_range("lane_width_range", self.lane_width_range, 2.5, 5.0)
-        _check_range("curve_radius_range", self.curve_radius_range, 20.0, 1000.0)
-        _check_range("curve_angle_range", self.curve_angle_range, 5.0, 120.0)
-        _check_range("straight_length_range", self.straight_length_range, 10.0, 1000.0)
-        _check(20.0 <= self.start_straight_length <= 500.0, "start_straight_length",
-               "in [20, 500]", self.start_straight_length)
-        _check(0.0 <= self.traffic_density <= 1.0, "traffic_density", "in [0, 1]",
-               self.traffic_density)
-        _check(0.0 <= self.obstacle_probability <= 1.0, "obstacle_probability", "in [0, 1]",
-               self.obstacle_probability)
-        _check(0.0 < self.max_speed <= 40.0, "max_speed", "in (0, 40]", self.max_speed)
-        _check_range("traffic_speed_range", self.traffic_speed_range, 0.0, self.max_speed)
-        _check(isinstance(self.horizon, int) and self.horizon >= 1, "horizon", "an int >= 1",
-               self.horizon)
-        _check(isinstance(self.policy_frequency, int) and 1 <= self.policy_frequency <= 100,
-               "policy_frequency", "an int in [1, 100]", self.policy_frequency)
-        _check(isinstance(self.simulation_frequency, int)
-               and self.simulation_frequency >= self.policy_frequency
-               and self.simulation_frequency % self.policy_frequency == 0
-               and self.simulation_frequency <= 200,
-               "simulation_frequency", "an int multiple of policy_frequency, <= 200",
-               self.simulation_frequency)
-        _check(self.spawn_lane_index is None or (isinstance(self.spawn_lane_index, int)
-                                                 and self.spawn_lane_index >= 0),
-               "spawn_lane_index", "None or an int >= 0", self.spawn_lane_index)
-        _check(0.0 <= self.initial_speed <= self.max_speed, "initial_speed",
-               "in [0, max_speed]", self.initial_speed)
-        _check(0.0 < self.ego_target_speed <= self.max_speed, "ego_target_speed",
-               "in (0, max_speed]", self.ego_target_speed)
-        _check(0.0 < self.max_accel <= 20.0, "max_accel", "in (0, 20]", self.max_accel)
-        _check(0.0 < self.max_steer <= 1.0472, "max_steer", "in (0, pi/3]", self.max_steer)
-        _check(-1.0 <= self.out_of_road_margin <= 3.0, "out_of_road_margin", "in [-1, 3]",
-               self.out_of_road_margin)
-        _check(0.5 <= self.arrival_distance <= 50.0, "arrival_distance", "in [0.5, 50]",
-               self.arrival_distance)
+        check_min_max(self, "num_blocks_range", self.num_blocks_range, 1, 12)
+        require(all(isinstance(v, int) for v in self.num_blocks_range), self, "num_blocks_range",
+                "a tuple of ints", self.num_blocks_range)
+        check_min_max(self, "lanes_range", self.lanes_range, 1, 6)
+        require(all(isinstance(v, int) for v in self.lanes_range), self, "lanes_range",
+                "a tuple of ints", self.lanes_range)
+        check_min_max(self, "lane_width_range", self.lane_width_range, 2.5, 5.0)
+        check_min_max(self, "curve_radius_range", self.curve_radius_range, 20.0, 1000.0)
+        check_min_max(self, "curve_angle_range", self.curve_angle_range, 5.0, 120.0)
+        check_min_max(self, "straight_length_range", self.straight_length_range, 10.0, 1000.0)
+        require(20.0 <= self.start_straight_length <= 500.0, self, "start_straight_length",
+                "in [20, 500]", self.start_straight_length)
+        require(0.0 <= self.traffic_density <= 1.0, self, "traffic_density", "in [0, 1]",
+                self.traffic_density)
+        require(0.0 <= self.obstacle_probability <= 1.0, self, "obstacle_probability", "in [0, 1]",
+                self.obstacle_probability)
+        require(0.0 < self.max_speed <= 40.0, self, "max_speed", "in (0, 40]", self.max_speed)
+        check_min_max(self, "traffic_speed_range", self.traffic_speed_range, 0.0, self.max_speed)
+        require(isinstance(self.horizon, int) and self.horizon >= 1, self, "horizon", "an int >= 1",
+                self.horizon)
+        require(isinstance(self.policy_frequency, int) and 1 <= self.policy_frequency <= 100,
+                self, "policy_frequency", "an int in [1, 100]", self.policy_frequency)
+        require(isinstance(self.simulation_frequency, int)
+                and self.simulation_frequency >= self.policy_frequency
+                and self.simulation_frequency % self.policy_frequency == 0
+                and self.simulation_frequency <= 200,
+                self, "simulation_frequency", "an int multiple of policy_frequency, <= 200",
+                self.simulation_frequency)
+        require(self.spawn_lane_index is None or (isinstance(self.spawn_lane_index, int)
+                                                  and self.spawn_lane_index >= 0),
+                self, "spawn_lane_index", "None or an int >= 0", self.spawn_lane_index)
+        require(0.0 <= self.initial_speed <= self.max_speed, self, "initial_speed",
+                "in [0, max_speed]", self.initial_speed)
+        require(0.0 < self.ego_target_speed <= self.max_speed, self, "ego_target_speed",
+                "in (0, max_speed]", self.ego_target_speed)
+        require(0.0 < self.max_accel <= 20.0, self, "max_accel", "in (0, 20]", self.max_accel)
+        require(0.0 < self.max_steer <= 1.0472, self, "max_steer", "in (0, pi/3]", self.max_steer)
+        require(-1.0 <= self.out_of_road_margin <= 3.0, self, "out_of_road_margin", "in [-1, 3]",
+                self.out_of_road_margin)
+        require(0.5 <= self.arrival_distance <= 50.0, self, "arrival_distance", "in [0.5, 50]",
+                self.arrival_distance)
         for f in ("speed_reward", "arrival_reward", "crash_penalty"):
             v = getattr(self, f)
-            _check(isinstance(v, (int, float)) and v >= 0, f, "a float >= 0", v)
-        _check(isinstance(self.lidar_beams, int) and 4 <= self.lidar_beams <= 1024,
-               "lidar_beams", "an int in [4, 1024]", self.lidar_beams)
-        _check(0.0 < self.lidar_range <= 200.0, "lidar_range", "in (0, 200]", self.lidar_range)
-        _check(isinstance(self.screen_width, int) and 64 <= self.screen_width <= 4096,
-               "screen_width", "an int in [64, 4096]", self.screen_width)
-        _check(isinstance(self.screen_height, int) and 64 <= self.screen_height <= 4096,
-               "screen_height", "an int in [64, 4096]", self.screen_height)
-        _check(0.5 <= self.scaling <= 50.0, "scaling", "in [0.5, 50]", self.scaling)
+            require(isinstance(v, (int, float)) and v >= 0, self, f, "a float >= 0", v)
+        require(isinstance(self.lidar_beams, int) and 4 <= self.lidar_beams <= 1024,
+                self, "lidar_beams", "an int in [4, 1024]", self.lidar_beams)
+        require(0.0 < self.lidar_range <= 200.0, self, "lidar_range", "in (0, 200]", self.lidar_range)
+        require(isinstance(self.screen_width, int) and 64 <= self.screen_width <= 4096,
+                self, "screen_width", "an int in [64, 4096]", self.screen_width)
+        require(isinstance(self.screen_height, int) and 64 <= self.screen_height <= 4096,
+                self, "screen_height", "an int in [64, 4096]", self.screen_height)
+        require(0.5 <= self.scaling <= 50.0, self, "scaling", "in [0.5, 50]", self.scaling)
 
     # -------------------------------------------------------------------------------------
     @property

@@ -17,6 +17,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional
 
+from haco_jax.validation import check_choice, check_int, check_range, invalid
+
 GATE_KINDS = ("simulated", "keyboard", "joystick")
 STYLES = ("frequent-short", "rare-long")
 #: How the simulated human judges the agent: ``"behaviour"`` (default) watches the car -- its
@@ -24,6 +26,8 @@ STYLES = ("frequent-short", "rare-long")
 #: (``haco_jax.human.behaviour``); ``"proposal"`` judges each single sampled proposal (the first
 #: simulated human, ``haco_jax.human.simulated``; kept for comparison).
 JUDGES = ("behaviour", "proposal")
+#: The allowed values of the choice fields (``haco --help`` prints them).
+CHOICES: dict[str, dict[str, tuple]] = {"GateConfig": {"kind": GATE_KINDS, "judge": JUDGES, "style": STYLES}}
 
 #: Style presets of the proposal-judging simulated human (paper ablation (a)). Keys are
 #: GateConfig field names.
@@ -91,10 +95,6 @@ PRESETS_BY_JUDGE = {"behaviour": BEHAVIOUR_STYLE_PRESETS, "proposal": STYLE_PRES
 _PRESET_FIELDS = tuple(STYLE_PRESETS["frequent-short"].keys())
 
 
-def _err(field: str, value: Any, allowed: str) -> ValueError:
-    return ValueError(f"GateConfig.{field}={value!r} is invalid: expected {allowed}")
-
-
 @dataclass(frozen=True)
 class GateConfig:
     """Knobs of the human gate (which gate, cost function, simulated-human behaviour, devices).
@@ -112,7 +112,8 @@ class GateConfig:
         deviation_threshold: takeover when the weighted distance between agent and expert action
             (see ``steer_weight`` / ``accel_weight``) exceeds this -- for the behaviour judge its
             RMS over the last ``judge_window_steps`` agent-driven steps. Range (0, inf).
-        deviation_patience_steps: ... for this many consecutive steps (>= 1).
+        deviation_patience_steps: takeover once the deviation has exceeded
+            ``deviation_threshold`` for this many consecutive steps (>= 1).
         release_threshold: the agent "agrees" when its weighted distance is <= this (>= 0); for
             the behaviour judge the RMS over the last ``release_agreement_steps`` proposals.
         min_takeover_steps: a takeover lasts at least this many steps (>= 1).
@@ -129,12 +130,17 @@ class GateConfig:
         slow_speed_fraction: "too slow" below this fraction of the expert's target speed while
             the expert would accelerate and the car does not, in [0, 1]. (At 0.5 HACO agents
             learned to cruise at 8-9 m/s, just above it, where the expert drives 16.)
-        slow_patience_steps: ... for this many consecutive steps (>= 1).
+        slow_patience_steps: takeover once the car has been "too slow" for this many
+            consecutive steps (>= 1).
         heading_limit_rad: "pointing off the road" when the heading error to the road exceeds
             this [rad], for ``heading_patience_steps`` consecutive steps (>= 1).
+        heading_patience_steps: takeover once the car has pointed off the road for this many
+            consecutive steps (>= 1).
         lane_offset_fraction: "straddling a lane line" when the car's centre is more than this
             fraction of the lane width from its lane's centre (0, 0.5], for
-            ``lane_patience_steps`` consecutive steps (>= 1; a lane change crosses in < 1 s).
+            ``lane_patience_steps`` consecutive steps.
+        lane_patience_steps: takeover once the car has straddled a lane line for this many
+            consecutive steps (>= 1; a lane change crosses in < 1 s).
         reaction_delay_jitter_steps: the reaction delay of each trigger is drawn uniformly from
             ``reaction_delay_steps .. reaction_delay_steps + jitter`` (>= 0).
 
@@ -224,75 +230,53 @@ class GateConfig:
     joy_pause_button: int = -1
 
     def __post_init__(self) -> None:
-        if self.kind not in GATE_KINDS:
-            raise _err("kind", self.kind, f"one of {GATE_KINDS}")
-        if self.style not in STYLES:
-            raise _err("style", self.style, f"one of {STYLES}")
-        if self.judge not in JUDGES:
-            raise _err("judge", self.judge, f"one of {JUDGES}")
+        check_choice(self, "kind", GATE_KINDS)
+        check_choice(self, "style", STYLES)
+        check_choice(self, "judge", JUDGES)
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise _err("seed", self.seed, "an int")
-
-        def num(name: str, lo: float, hi: float, lo_open=False, hi_open=False, optional=False):
-            v = getattr(self, name)
-            if v is None and optional:
-                return
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-            if ok:
-                ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-            if not ok:
-                lb = "(" if lo_open else "["
-                rb = ")" if hi_open else "]"
-                raise _err(name, v, f"a number in {lb}{lo}, {hi}{rb}" + (" or None" if optional else ""))
-
-        def integer(name: str, lo: int, optional=False):
-            v = getattr(self, name)
-            if v is None and optional:
-                return
-            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-                raise _err(name, v, f"an int >= {lo}" + (" or None" if optional else ""))
+            raise invalid(self, "seed", self.seed, "an int")
 
         inf = float("inf")
-        num("deviation_threshold", 0.0, inf, lo_open=True, optional=True)
-        integer("deviation_patience_steps", 1, optional=True)
-        num("release_threshold", 0.0, inf, optional=True)
-        integer("min_takeover_steps", 1, optional=True)
-        integer("release_agreement_steps", 1, optional=True)
-        integer("forecast_horizon_steps", 1, optional=True)
-        num("steer_weight", 0.0, inf)
-        num("accel_weight", 0.0, inf)
+        check_range(self, "deviation_threshold", 0.0, inf, lo_open=True, optional=True)
+        check_int(self, "deviation_patience_steps", 1, optional=True)
+        check_range(self, "release_threshold", 0.0, inf, optional=True)
+        check_int(self, "min_takeover_steps", 1, optional=True)
+        check_int(self, "release_agreement_steps", 1, optional=True)
+        check_int(self, "forecast_horizon_steps", 1, optional=True)
+        check_range(self, "steer_weight", 0.0, inf)
+        check_range(self, "accel_weight", 0.0, inf)
         if self.steer_weight == 0 and self.accel_weight == 0:
-            raise _err("steer_weight", self.steer_weight, "steer_weight or accel_weight > 0")
-        integer("judge_window_steps", 1)
-        integer("motion_smoothing_steps", 1)
-        num("slow_speed_fraction", 0.0, 1.0)
-        integer("slow_patience_steps", 1, optional=True)
-        num("heading_limit_rad", 0.0, 3.1416, lo_open=True)
-        integer("heading_patience_steps", 1, optional=True)
-        num("lane_offset_fraction", 0.0, 0.5, lo_open=True)
-        integer("lane_patience_steps", 1)
-        integer("reaction_delay_jitter_steps", 0)
-        integer("reaction_delay_steps", 0)
-        integer("urgent_horizon_steps", 0)
-        num("action_noise_std", 0.0, inf)
-        num("miss_probability", 0.0, 1.0)
+            raise invalid(self, "steer_weight", self.steer_weight, "steer_weight or accel_weight > 0")
+        check_int(self, "judge_window_steps", 1)
+        check_int(self, "motion_smoothing_steps", 1)
+        check_range(self, "slow_speed_fraction", 0.0, 1.0)
+        check_int(self, "slow_patience_steps", 1, optional=True)
+        check_range(self, "heading_limit_rad", 0.0, 3.1416, lo_open=True)
+        check_int(self, "heading_patience_steps", 1, optional=True)
+        check_range(self, "lane_offset_fraction", 0.0, 0.5, lo_open=True)
+        check_int(self, "lane_patience_steps", 1)
+        check_int(self, "reaction_delay_jitter_steps", 0)
+        check_int(self, "reaction_delay_steps", 0)
+        check_int(self, "urgent_horizon_steps", 0)
+        check_range(self, "action_noise_std", 0.0, inf)
+        check_range(self, "miss_probability", 0.0, 1.0)
 
-        num("kb_steer_increment", 0.0, 1.0, lo_open=True)
-        num("kb_steer_decay", 0.0, 1.0)
-        num("kb_throttle", 0.0, 1.0)
-        num("kb_brake", -1.0, 0.0)
+        check_range(self, "kb_steer_increment", 0.0, 1.0, lo_open=True)
+        check_range(self, "kb_steer_decay", 0.0, 1.0)
+        check_range(self, "kb_throttle", 0.0, 1.0)
+        check_range(self, "kb_brake", -1.0, 0.0)
 
-        integer("joy_device_index", 0)
-        integer("joy_steer_axis", 0)
-        integer("joy_throttle_axis", 0)
-        integer("joy_brake_axis", -1)
-        integer("joy_takeover_button", -1)
-        integer("joy_pause_button", -1)
-        num("joy_dead_zone", 0.0, 1.0, hi_open=True)
+        check_int(self, "joy_device_index", 0)
+        check_int(self, "joy_steer_axis", 0)
+        check_int(self, "joy_throttle_axis", 0)
+        check_int(self, "joy_brake_axis", -1)
+        check_int(self, "joy_takeover_button", -1)
+        check_int(self, "joy_pause_button", -1)
+        check_range(self, "joy_dead_zone", 0.0, 1.0, hi_open=True)
         for b in ("kb_invert_steer", "joy_invert_steer", "joy_invert_throttle",
                   "joy_invert_brake", "joy_pedals_rest_at_minus_one"):
             if not isinstance(getattr(self, b), bool):
-                raise _err(b, getattr(self, b), "a bool")
+                raise invalid(self, b, getattr(self, b), "a bool")
 
     # ------------------------------------------------------------------ presets
     def resolved(self) -> "GateConfig":
