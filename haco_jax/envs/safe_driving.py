@@ -159,7 +159,7 @@ class SafeDrivingEnv(AbstractEnv):
         self._collisions = 0
         self._last_obs = None
         if render_mode == "rgb_array" and "SDL_VIDEODRIVER" not in os.environ \
-                and not os.environ.get("DISPLAY"):
+                and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
             os.environ["SDL_VIDEODRIVER"] = "offscreen"
         super().__init__(config=None, render_mode=render_mode)
 

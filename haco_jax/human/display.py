@@ -75,7 +75,8 @@ class DrivingWindow:
     Args:
         frame_size: (width, height) in pixels of the scaled env frame.
         hud_height: height of the HUD panel under the frame.
-        title: window caption.
+        title: window caption (kept: highway-env's viewer, created on the env's first render,
+            renames the window "Highway-env", and :meth:`render` sets it back).
         font_size: HUD font size.
     """
 
@@ -89,6 +90,7 @@ class DrivingWindow:
         self.hud_height = int(hud_height)
         self.size = (self.frame_size[0], self.frame_size[1] + self.hud_height)
         self.screen = pygame.display.set_mode(self.size)
+        self.title = title
         pygame.display.set_caption(title)
         self.font = pygame.font.Font(None, font_size)
         self.big_font = pygame.font.Font(None, font_size * 2)
@@ -161,6 +163,8 @@ class DrivingWindow:
             if hud.status_message:
                 msg = self.font.render(hud.status_message, True, WARN_COLOR)
                 self.screen.blit(msg, (fw // 2 - msg.get_width() // 2, by + banner.get_height() + 10))
+        if pygame.display.get_caption()[:1] != (self.title,):  # highway-env's viewer sets "Highway-env"
+            pygame.display.set_caption(self.title)
         pygame.display.flip()
 
     def process_events(self) -> bool:
