@@ -235,7 +235,7 @@ TINY_HACO = ["--haco.hidden_sizes", "16,16", "--haco.batch_size", "16", "--haco.
 TINY_SAC = ["--sac.hidden_sizes", "16,16", "--sac.batch_size", "16", "--sac.learning_starts", "50",
             "--run.eval_every", "100", "--run.eval_episodes", "1", "--run.final_eval_episodes", "2",
             "--run.checkpoint_every", "0", "--run.progress", "false"]
-TINY_BC = ["--hidden-sizes", "16,16", "--eval-episodes", "2", "--no-progress"]
+TINY_BC = ["--bc.hidden_sizes", "16,16", "--eval-episodes", "2", "--no-progress"]
 
 
 def haco_run_dir(root: str, variant: str, seed: int) -> str:
@@ -278,7 +278,7 @@ def bc_job(root: str, seed: int, demos: str, steps: int, flags: Sequence[str] = 
     run_dir = os.path.join(root, "runs", f"bc-s{seed}")
     eval_flags = [] if eval_episodes is None else ["--eval-episodes", str(eval_episodes)]
     cmd = [PY, "-m", "haco_jax.baselines.bc", "--demos", os.path.abspath(demos), "--out",
-           os.path.abspath(run_dir), "--seed", str(seed), "--steps", str(steps), *eval_flags, *flags]
+           os.path.abspath(run_dir), "--seed", str(seed), "--bc.steps", str(steps), *eval_flags, *flags]
     return Job(f"bc-s{seed}", cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log", after)
 
 

@@ -48,7 +48,7 @@ def parse_args(argv=None):
     p.add_argument("--out", default="results/main")
     p.add_argument("--extra", default="", help="extra flags for every `haco train` (one quoted string)")
     p.add_argument("--sac-extra", default="", help="extra flags for every SAC-RS run")
-    p.add_argument("--bc-extra", default="", help="extra flags for every BC run")
+    p.add_argument("--bc-extra", default="", help="extra flags for every BC run (e.g. '--bc.batch_size 64')")
     p.add_argument("--tiny", action="store_true", help="tiny nets and evals (smoke tests only)")
     p.add_argument("--table-only", action="store_true", help="do not run anything; rebuild the table")
     args = p.parse_args(argv)

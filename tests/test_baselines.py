@@ -134,8 +134,8 @@ def test_bc_cli_writes_its_policy(tmp_path):
                    "truncated": zeros, "reward": zeros, "env_cost": zeros})
     buf.save(str(tmp_path / "demos.npz"))
     out = tmp_path / "bc"
-    assert bc.main(["--demos", str(tmp_path / "demos.npz"), "--out", str(out), "--steps", "20", "--batch-size", "8",
-                    "--hidden-sizes", "8", "--eval-episodes", "1", "--no-progress"]) == 0
+    assert bc.main(["--demos", str(tmp_path / "demos.npz"), "--out", str(out), "--bc.steps", "20", "--bc.batch_size",
+                    "8", "--bc.hidden_sizes", "8", "--eval-episodes", "1", "--no-progress"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert {"success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode"} <= set(summary["test"])
     state = bc.train_bc({"obs": obs, "action": action}, bc.BCConfig(batch_size=8, hidden_sizes=(8,)), steps=20, seed=0)

@@ -21,11 +21,13 @@ CLI (train on a demo buffer, evaluate on the test split, write ``<out>/summary.j
 actor, ``<out>/policy.msgpack``: :mod:`haco_jax.policy_file`, ``haco eval --policy``)::
 
     python -m haco_jax.baselines.bc --demos runs/demos/expert_36k.npz --out runs/bc-s0 --seed 0
+
+Every :class:`~haco_jax.config.BCConfig` field is a flag ``--bc.<field>`` (``--bc.steps 200000
+--bc.batch_size 32 --bc.hidden_sizes 256,256``), as ``haco train``'s ``--<section>.<field>``.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import json
@@ -117,14 +119,16 @@ def dataset_arrays(dataset: Any, action_key: str = "behavior_action") -> tuple[n
     return obs, action
 
 
-def train_bc(dataset: Any, config: BCConfig = BCConfig(), steps: Optional[int] = None, seed: int = 0,
+def train_bc(dataset: Any, config: Optional[BCConfig] = None, steps: Optional[int] = None, seed: int = 0,
              history: Optional[list] = None, progress: bool = False) -> BCState:
     """Fit BC on ``dataset`` (ReplayBuffer / ``.npz`` path / dict with ``obs`` and
-    ``behavior_action`` or ``action``) for ``steps`` gradient steps (default ``config.steps``).
+    ``behavior_action`` or ``action``) with ``config`` (default ``BCConfig()``) for ``steps``
+    gradient steps (default ``config.steps``).
 
     If ``history`` is a list, one dict ``{"step", "bc/loss", "bc/mse"}`` (means over the block)
     is appended per scan block.
     """
+    config = BCConfig() if config is None else config
     obs, action = dataset_arrays(dataset)
     steps = config.steps if steps is None else int(steps)
     state = create(config, obs.shape[1], action.shape[1], seed)
@@ -151,24 +155,25 @@ def train_bc(dataset: Any, config: BCConfig = BCConfig(), steps: Optional[int] =
 
 # ---------------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
+    from haco_jax.cli import CLIError, Parser, add_config_flags, config_from_flags
     from haco_jax.envs import EnvConfig, make_env
     from haco_jax.evaluate import TEST_KEYS, evaluate, haco_policy
     from haco_jax.policy_file import POLICY_FILE, save_policy
 
-    p = argparse.ArgumentParser(description="Train BC on expert demos and evaluate it on test scenes.")
+    p = Parser(prog="python -m haco_jax.baselines.bc",
+               description="Train BC on expert demos and evaluate it on test scenes.")
     p.add_argument("--demos", required=True, help="ReplayBuffer .npz (experiments/collect_demos.py)")
     p.add_argument("--out", required=True, help="output folder (summary.json, config.json, losses.json)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=BCConfig.steps)
-    p.add_argument("--batch-size", type=int, default=BCConfig.batch_size)
-    p.add_argument("--lr", type=float, default=BCConfig.lr)
-    p.add_argument("--loss", choices=LOSSES, default=BCConfig.loss)
-    p.add_argument("--hidden-sizes", default="256,256")
-    p.add_argument("--eval-episodes", type=int, default=50)
-    p.add_argument("--no-progress", action="store_true")
-    args = p.parse_args(argv)
-    config = BCConfig(lr=args.lr, batch_size=args.batch_size, steps=args.steps, loss=args.loss,
-                      hidden_sizes=tuple(int(h) for h in args.hidden_sizes.split(",") if h))
+    p.add_argument("--seed", type=int, default=0, help="seeds the initial actor and the minibatches (default: 0)")
+    p.add_argument("--eval-episodes", type=int, default=50, help="test scenes of the final evaluation (default: 50)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_config_flags(p, {"bc": BCConfig})
+    try:
+        args = p.parse_args(argv)
+        config = config_from_flags(args, "bc", BCConfig)
+    except CLIError as err:
+        print(f"{p.prog}: error: {err}", file=sys.stderr)
+        return 2
     os.makedirs(args.out, exist_ok=True)
     obs, action = dataset_arrays(args.demos)
     with open(os.path.join(args.out, "config.json"), "w") as f:
