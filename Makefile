@@ -1,10 +1,10 @@
-# The two commands: `make run` (the main job) and `make test` (the default test suite).
+# The two commands: `make run` (the main job) and `make test` (the default test suite); `make lint`: ruff.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-slow bench expert clean-venv
+.PHONY: run test lint test-slow bench expert clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,6 +17,10 @@ run: $(STAMP)
 
 test: $(STAMP)
 	SDL_VIDEODRIVER=offscreen SDL_AUDIODRIVER=dummy JAX_PLATFORMS=cpu $(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 
 test-slow: $(STAMP)
 	SDL_VIDEODRIVER=offscreen SDL_AUDIODRIVER=dummy JAX_PLATFORMS=cpu $(BIN)/python -m pytest -m slow
