@@ -9,6 +9,10 @@ Every config field is a flag named ``--<section>.<field>`` with section ``haco``
 ``env``, ``gate`` or ``run``, e.g. ``haco train --run.total_steps 2000 --haco.batch_size 256
 --gate.style rare-long``. Tuples take comma-separated values (``--haco.hidden_sizes 64,64``),
 booleans ``true/false``, optional fields ``none``. A bad flag or value prints one error line.
+``haco <command> --help`` gives each flag a line from its config class's docstring, its allowed
+values and its default.
+
+``haco drive`` opens a window, so it needs a display: without one it stops with an error line.
 """
 
 from __future__ import annotations
@@ -20,94 +24,19 @@ import os
 import sys
 from typing import Any, Optional, Sequence
 
-SECTIONS = ("haco", "sac", "env", "gate", "run")
-METHODS = ("haco", "sac-rs")  # haco_jax.config.METHODS (not imported here: keeps `haco --help` fast)
-
-
-class CLIError(Exception):
-    """A user error: printed as one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, no usage dump
-        raise CLIError(message)
-
-
-def _section_classes():
-    from haco_jax.config import HACOConfig, RunConfig, SACConfig
-    from haco_jax.envs.env_config import EnvConfig
-    from haco_jax.human.gate_config import GateConfig
-
-    return {"haco": HACOConfig, "sac": SACConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}
-
-
-def _parse_scalar(text: str, type_name: str, default: Any, flag: str):
-    t = type_name.replace("typing.", "").replace(" ", "")
-    optional = t.startswith("Optional[") or t.endswith("|None") or t.startswith("None|")
-    if optional and text.lower() in ("none", "null", ""):
-        return None
-    base = t[len("Optional["):-1] if t.startswith("Optional[") else t.replace("|None", "").replace("None|", "")
-    if isinstance(default, bool) or base == "bool":
-        low = text.lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise CLIError(f"{flag}: expected true/false, got {text!r}")
-    if base.startswith("tuple") or isinstance(default, tuple):
-        inner = base[len("tuple["):].split(",")[0].rstrip("]") if base.startswith("tuple[") else (
-            type(default[0]).__name__ if default else "float")
-        parts = [p for p in text.split(",") if p.strip() != ""]
-        return tuple(_parse_scalar(p.strip(), inner, None, flag) for p in parts)
-    try:
-        if base == "int" or isinstance(default, int):
-            return int(text)
-        if base == "float" or isinstance(default, float):
-            return float(text)
-    except ValueError:
-        raise CLIError(f"{flag}: expected a {base}, got {text!r}") from None
-    return text
-
-
-def add_config_flags(parser: argparse.ArgumentParser) -> None:
-    """One ``--section.field`` flag per config field (default: keep the config's value)."""
-    for section, cls in _section_classes().items():
-        group = parser.add_argument_group(f"{section} config ({cls.__name__})")
-        for f in dataclasses.fields(cls):
-            default = f.default if f.default is not dataclasses.MISSING else None
-            group.add_argument(f"--{section}.{f.name}", dest=f"{section}.{f.name}", default=None,
-                               metavar=str(f.type).replace("typing.", ""),
-                               help=f"default: {default!r}")
-
-
-def config_from_args(args: argparse.Namespace, base=None):
-    """Apply the ``--section.field`` flags given on the command line to ``base`` (or defaults)."""
-    from haco_jax.config import ExperimentConfig
-
-    method = getattr(args, "method", None)
-    try:
-        if base is None:
-            base = ExperimentConfig.for_method(method or "haco")
-        elif method is not None and method != base.method:
-            raise CLIError(f"this run was trained with --method {base.method}; it cannot continue as {method}")
-    except ValueError as err:
-        raise CLIError(str(err)) from None
-    classes = _section_classes()
-    changes: dict[str, dict] = {s: {} for s in SECTIONS}
-    for key, text in vars(args).items():
-        if text is None or "." not in key:
-            continue
-        section, name = key.split(".", 1)
-        if section not in classes:
-            continue
-        field = next(f for f in dataclasses.fields(classes[section]) if f.name == name)
-        current = getattr(getattr(base, section), name)
-        changes[section][name] = _parse_scalar(text, str(field.type), current, f"--{key}")
-    try:
-        sections = {s: dataclasses.replace(getattr(base, s), **changes[s]) for s in SECTIONS}
-        return ExperimentConfig(method=base.method, **sections)
-    except (ValueError, TypeError) as err:
-        raise CLIError(str(err)) from None
+from haco_jax.flag_help import field_descriptions, field_help, first_sentence, plain_text  # noqa: F401 (public)
+from haco_jax.flags import (  # noqa: F401 (the public flag API, re-exported)
+    METHODS,
+    SECTIONS,
+    CLIError,
+    Parser,
+    _section_classes,
+    add_config_flags,
+    config_from_args,
+    config_from_flags,
+    parse_flag_value,
+    section_changes,
+)
 
 
 def _load_run_config(run_dir: str):
@@ -124,6 +53,19 @@ def _load_run_config(run_dir: str):
 
 
 # ---------------------------------------------------------------------------------- commands
+def missing_display() -> Optional[str]:
+    """Why no window can be shown here (``None`` when one can): ``SDL_VIDEODRIVER`` is
+    ``offscreen`` / ``dummy``, or, on Linux with no video driver chosen, neither ``DISPLAY`` nor
+    ``WAYLAND_DISPLAY`` is set."""
+    driver = os.environ.get("SDL_VIDEODRIVER", "")
+    if driver.lower() in ("offscreen", "dummy"):
+        return f"SDL_VIDEODRIVER={driver} shows no window"
+    if not driver and sys.platform.startswith("linux") \
+            and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        return "neither DISPLAY nor WAYLAND_DISPLAY is set"
+    return None
+
+
 def cmd_train(args, realtime_device: Optional[str] = None) -> int:
     from haco_jax.loop import Trainer
 
@@ -139,9 +81,16 @@ def cmd_train(args, realtime_device: Optional[str] = None) -> int:
             gate=dataclasses.replace(config.gate, kind=realtime_device),
             run=dataclasses.replace(config.run, realtime=True, render=True),
         )
+    window = None
+    if realtime_device:  # the window names the project and the run (not highway-env's default)
+        from haco_jax.human.display import DrivingWindow
+
+        window = DrivingWindow(title=f"haco-jax: {config.run.name}")
     try:
-        trainer = Trainer(config, run_dir=run_dir, resume=bool(args.resume))
+        trainer = Trainer(config, run_dir=run_dir, resume=bool(args.resume), window=window)
     except (FileExistsError, FileNotFoundError, RuntimeError, ValueError) as err:
+        if window is not None:
+            window.close()
         raise CLIError(str(err)) from None
     print(f"run folder: {trainer.run_dir.path}", flush=True)
     try:
@@ -291,34 +240,44 @@ def cmd_plot(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="haco", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
-    train = sub.add_parser("train", help="train HACO with the simulated human (paper's main experiment by default)")
+    parser = Parser(prog="haco", description=plain_text(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", parser_class=Parser)
+
+    def command(name: str, summary: str, usage: Optional[str] = None) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=summary, description=summary[0].upper() + summary[1:] + ".",
+                              usage=usage)
+
+    train = command("train", "train HACO with the simulated human (paper's main experiment by default)",
+                    "haco train [-h] [--resume RUN_DIR] [--method {haco,sac-rs}] [--<section>.<field> VALUE ...]")
     train.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run")
     train.add_argument("--method", choices=tuple(METHODS), default=None,
                        help="the learner: haco (default) or sac-rs (SAC with reward shaping, no human; its "
                             "settings are the --sac.* flags and it needs --gate.kind none, the default for it)")
     add_config_flags(train)
-    drive = sub.add_parser("drive", help="a person copilots in real time (keyboard or joystick)")
-    drive.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard")
+    drive = command("drive", "a person copilots in real time (keyboard or joystick)",
+                    "haco drive [-h] [--device {keyboard,joystick}] [--resume RUN_DIR] [--<section>.<field> VALUE ...]")
+    drive.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard",
+                       help="what the person drives with (default: keyboard; needs a display)")
     drive.add_argument("--resume", metavar="RUN_DIR", help="continue an earlier session")
     add_config_flags(drive)
-    ev = sub.add_parser("eval", help="evaluate a checkpoint or a policy file on test scenes without the guardian")
+    ev = command("eval", "evaluate a checkpoint or a policy file on test scenes without the guardian",
+                 "haco eval [-h] (--checkpoint RUN_OR_STEP | --policy FILE) [--episodes N] [--split {train,test}]\n"
+                 "                 [--scene-seeds S1,S2,...] [--out OUT] [--env.<field> VALUE ...]")
     what = ev.add_mutually_exclusive_group(required=True)
-    what.add_argument("--checkpoint", help="run folder or <run>/checkpoints/<step> (any haco train run)")
+    what.add_argument("--checkpoint", metavar="RUN_OR_STEP",
+                      help="run folder or <run>/checkpoints/<step> (any haco train run)")
     what.add_argument("--policy", metavar="FILE", help="a policy file (<run>/policy.msgpack of any training run)")
-    ev.add_argument("--episodes", type=int, default=None,
+    ev.add_argument("--episodes", type=int, default=None, metavar="N",
                     help="episodes (default: 50, or one per --scene-seeds seed); episode k drives scene k mod n")
-    ev.add_argument("--split", choices=("train", "test"), default="test")
+    ev.add_argument("--split", choices=("train", "test"), default="test",
+                    help="the 50 scenes to evaluate on (default: test)")
     ev.add_argument("--scene-seeds", type=_scene_seeds, metavar="S1,S2,...",
                     help="explicit scene seeds instead of the split's 50")
     ev.add_argument("--out", help="metrics JSON path (default: beside the checkpoint's run / the policy file)")
-    group = ev.add_argument_group("env config (EnvConfig; default: the run's settings)")
-    for f in dataclasses.fields(_section_classes()["env"]):
-        group.add_argument(f"--env.{f.name}", dest=f"env.{f.name}", default=None,
-                           metavar=str(f.type).replace("typing.", ""))
-    plot = sub.add_parser("plot", help="write curves.png of a run")
-    plot.add_argument("run_dir")
+    add_config_flags(ev, {"env": _section_classes()["env"]}, show_defaults=False,
+                     titles={"env": "env config (EnvConfig; default: the run's settings)"})
+    plot = command("plot", "write curves.png of a run")
+    plot.add_argument("run_dir", help="a run folder (with metrics.csv)")
     return parser
 
 
@@ -345,6 +304,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.command is None:
             parser.print_help()
             return 2
+        if args.command == "drive":
+            reason = missing_display()
+            if reason is not None:
+                raise CLIError(f"haco drive needs a display for its window, and {reason} "
+                               "(run it in a desktop session; haco train drives with the simulated human)")
         configure_dispatch()
         if args.command == "train":
             return cmd_train(args)

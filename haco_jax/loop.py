@@ -166,7 +166,8 @@ class Trainer:
             from haco_jax.realtime import run_realtime
 
             return run_realtime(self, stop_at)
-        bar = safe_progress(run.total_steps, run.name, run.progress, initial=self.counters.env_steps)
+        bar = safe_progress(run.total_steps, run.name, run.progress, initial=self.counters.env_steps,
+                            unit="step", dynamic_ncols=True)
         interrupted = False
         with graceful_shutdown():
             try:

@@ -110,9 +110,11 @@ def resume(trainer) -> None:
     """Continue ``trainer``'s run from the newest intact checkpoint (see the module docstring)."""
     ckpt = checkpointer(trainer)
     try:
-        if not ckpt.steps():
-            raise ResumeError(f"no checkpoint to resume under {ckpt.directory} "
-                              f"(the run stopped before its first save; start it again under another name)")
+        if not ckpt.steps():  # stopped before its first save: nothing to keep
+            print(f"resume: no checkpoint in {trainer.run_dir.path}; starting the run from its beginning")
+            trainer.run_dir.write_config(trainer.config.to_dict())
+            trainer.run_dir.start_metrics()
+            return
         try:
             step, trainer.state, meta, arrays = ckpt.restore_latest(trainer.state)
         except CheckpointError as err:
