@@ -195,20 +195,49 @@ class ReplayBuffer:
         return np.stack([self.sample_indices(batch_size, rng, takeover_fraction) for _ in range(count)])
 
     # -- persistence -------------------------------------------------------------------------
+    _COUNTERS = ("capacity", "obs_dim", "act_dim", "size", "pointer", "total_added")
+
+    def state_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        """The buffer as a flat ``name -> numpy array`` dict (for ``Checkpointer.save(arrays=)``):
+        the counters ``capacity, obs_dim, act_dim, size, pointer, total_added`` as 0-d int64
+        arrays and every field's held rows (``[:size]``, views, no copy). Keys get ``prefix``."""
+        out = {prefix + name: np.asarray(getattr(self, name), np.int64) for name in self._COUNTERS}
+        for name, values in self.data.items():
+            out[prefix + name] = values[: self.size]
+        return out
+
+    @classmethod
+    def from_state_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str = "") -> "ReplayBuffer":
+        """Inverse of :meth:`state_arrays` (keys without ``prefix`` are ignored): the same rows,
+        pointer and counters. Raises ``ValueError`` (one line) on a missing key or a bad shape."""
+        missing = [prefix + k for k in (*cls._COUNTERS, *FIELDS) if prefix + k not in arrays]
+        if missing:
+            raise ValueError(f"saved buffer is missing {missing}")
+        counters = {k: int(np.asarray(arrays[prefix + k])) for k in cls._COUNTERS}
+        buffer = cls(counters["capacity"], counters["obs_dim"], counters["act_dim"])
+        size = counters["size"]
+        if not 0 <= size <= buffer.capacity or not 0 <= counters["pointer"] < buffer.capacity:
+            raise ValueError(f"saved buffer has size {size}, pointer {counters['pointer']} for capacity {buffer.capacity}")
+        for name in FIELDS:
+            values = np.asarray(arrays[prefix + name])
+            if values.shape != (size, *buffer.shapes[name]):
+                raise ValueError(f"saved field {name!r} has shape {values.shape}, expected {(size, *buffer.shapes[name])}")
+            buffer.data[name][:size] = values
+        buffer.size = size
+        buffer.pointer = counters["pointer"]
+        buffer.total_added = counters["total_added"]
+        return buffer
+
     def save(self, path: str | os.PathLike) -> None:
-        """Write the held rows to ``path`` (``.npz``) atomically: temp file + rename."""
+        """Write the held rows to ``path`` (``.npz``, the :meth:`state_arrays` keys) atomically:
+        temp file + rename."""
         path = os.fspath(path)
         directory = os.path.dirname(os.path.abspath(path))
         os.makedirs(directory, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp.npz")
         try:
             with os.fdopen(fd, "wb") as f:
-                np.savez(
-                    f,
-                    capacity=self.capacity, obs_dim=self.obs_dim, act_dim=self.act_dim,
-                    size=self.size, pointer=self.pointer, total_added=self.total_added,
-                    **{name: values[: self.size] for name, values in self.data.items()},
-                )
+                np.savez(f, **self.state_arrays())
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
@@ -219,14 +248,4 @@ class ReplayBuffer:
     def load(cls, path: str | os.PathLike) -> "ReplayBuffer":
         """Inverse of :meth:`save`: the same rows, pointer and counters."""
         with np.load(os.fspath(path)) as f:
-            buffer = cls(int(f["capacity"]), int(f["obs_dim"]), int(f["act_dim"]))
-            size = int(f["size"])
-            for name in FIELDS:
-                values = f[name]
-                if values.shape != (size, *buffer.shapes[name]):
-                    raise ValueError(f"saved field {name!r} has shape {values.shape}")
-                buffer.data[name][:size] = values
-            buffer.size = size
-            buffer.pointer = int(f["pointer"])
-            buffer.total_added = int(f["total_added"])
-        return buffer
+            return cls.from_state_arrays({k: f[k] for k in f.files})
