@@ -25,7 +25,8 @@ def test_round_trip_keeps_last_n_and_continues_bit_identically(tmp_path, rng):
     assert ckpt.steps() == [2, 3] and ckpt.latest_step() == 3
 
     template = ts.create(CONFIG, OBS, ACT, seed=99)  # different values, same structure
-    restored, counters = ckpt.restore(template)
+    restored, counters, arrays = ckpt.restore(template)
+    assert arrays == {}
     assert counters == {"env_steps": 30}
     assert isinstance(restored, ts.HACOState) and restored.config == CONFIG
     assert leaves_equal(restored, state)
@@ -37,6 +38,6 @@ def test_round_trip_keeps_last_n_and_continues_bit_identically(tmp_path, rng):
         b, _ = ts.update(b, batch)
     assert leaves_equal(a, b)
 
-    older, counters = ckpt.restore(template, step=2)
+    older, counters, _ = ckpt.restore(template, step=2)
     assert counters["env_steps"] == 20 and leaves_equal(older, state)
     ckpt.close()
