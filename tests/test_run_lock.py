@@ -1,0 +1,93 @@
+"""One writer per run folder: a second writer is refused, a dead writer's lock is taken over."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from haco_jax.run_lock import RunLock, RunLockedError
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+SECOND_WRITER = textwrap.dedent(
+    """
+    import sys
+    from haco_jax.run_lock import RunLock, RunLockedError
+    try:
+        RunLock(sys.argv[1]).acquire()
+    except RunLockedError as e:
+        print("REFUSED", e)
+    else:
+        print("ACQUIRED")
+    """
+)
+
+
+def run_second_writer(run_dir):
+    env = {**os.environ, "PYTHONPATH": REPO + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.run(
+        [sys.executable, "-c", SECOND_WRITER, str(run_dir)], cwd=REPO, env=env, check=False, capture_output=True, text=True, timeout=60
+    )
+
+
+def test_second_writer_is_refused_and_release_removes_the_file(tmp_path):
+    run_dir = tmp_path / "run"
+    with RunLock(run_dir) as lock:
+        assert lock.held
+        info = json.loads((run_dir / ".lock").read_text())
+        assert info["pid"] == os.getpid() and info["host"] == socket.gethostname() and info["started"]
+        proc = run_second_writer(run_dir)
+        out = proc.stdout.strip()
+        assert out.startswith("REFUSED") and "\n" not in out, (out, proc.stderr)
+        assert f"is in use by pid {os.getpid()} on host {socket.gethostname()} since " in out
+        assert f"if that process is gone, delete {run_dir / '.lock'}" in out
+        with pytest.raises(RunLockedError):  # another RunLock in this same process
+            RunLock(run_dir).acquire()
+    assert not (run_dir / ".lock").exists()
+    lock.release()  # idempotent
+    assert run_second_writer(run_dir).stdout.strip() == "ACQUIRED"
+
+
+def dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_stale_lock_of_a_dead_process_is_taken_over_with_one_warning(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    stale = {"pid": dead_pid(), "host": socket.gethostname(), "started": "2020-01-01T00:00:00"}
+    (run_dir / ".lock").write_text(json.dumps(stale))
+    with RunLock(run_dir):
+        assert json.loads((run_dir / ".lock").read_text())["pid"] == os.getpid()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warning: taking over the stale lock")
+    assert str(stale["pid"]) in err[0]
+    assert not (run_dir / ".lock").exists()
+
+
+def test_killed_holder_leaves_a_stale_lock_that_is_taken_over(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    proc = run_second_writer(run_dir)  # acquires and exits without releasing
+    assert proc.stdout.strip() == "ACQUIRED"
+    assert (run_dir / ".lock").exists()
+    with RunLock(run_dir):
+        pass
+    assert "warning: taking over the stale lock" in capsys.readouterr().err
+
+
+def test_lock_of_another_host_is_not_taken_over(tmp_path):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / ".lock").write_text(json.dumps({"pid": 1, "host": "elsewhere", "started": "T0"}))
+    with pytest.raises(RunLockedError) as info:
+        RunLock(run_dir).acquire()
+    assert str(info.value) == (
+        f"{run_dir} is in use by pid 1 on host elsewhere since T0; "
+        f"if that process is gone, delete {run_dir / '.lock'}"
+    )
