@@ -1,0 +1,138 @@
+"""Orderly shutdown on SIGTERM/SIGHUP, and a progress bar that survives a dead terminal pipe.
+
+* :func:`graceful_shutdown` turns SIGTERM (``kill``, a scheduler's preemption) and SIGHUP (the
+  terminal or ssh session went away) into :class:`RunInterrupted`, a ``KeyboardInterrupt``, so
+  the loop's existing ``except KeyboardInterrupt`` path saves a checkpoint and exits.
+* :func:`safe_progress` is a tqdm bar on stderr whose writes never raise: after ``haco train |
+  tee log`` loses its reader (Ctrl-C kills ``tee`` too), the first failed write disables the bar
+  instead of killing the run with ``BrokenPipeError`` in the middle of a save.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from typing import Any, TextIO
+
+from tqdm import tqdm
+
+DEFAULT_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A shutdown signal arrived; ``signal_name`` is e.g. ``"SIGTERM"``, ``signum`` its number."""
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        self.signal_name = signal.Signals(signum).name
+        super().__init__(f"received {self.signal_name}")
+
+
+class ShutdownState:
+    """What :func:`graceful_shutdown` yields: ``signal_name`` of the first signal, or None."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+        self.ignored: list[str] = []  # names of the further signals that were ignored
+
+    @property
+    def requested(self) -> bool:
+        return self.signal_name is not None
+
+
+@contextlib.contextmanager
+def graceful_shutdown(signals=DEFAULT_SIGNALS) -> Iterator[ShutdownState]:
+    """Within the block, the first of ``signals`` (default SIGTERM, SIGHUP) raises
+    :class:`RunInterrupted` in the main thread at its next Python bytecode (a blocking C call,
+    e.g. a jitted step, finishes first). Every further one of ``signals`` is *ignored* until the
+    block exits (recorded in ``state.ignored``), so the checkpoint saved in the ``except
+    KeyboardInterrupt`` handler — which must therefore run inside the block — is not cut short.
+    SIGINT (Ctrl-C) is left to Python. On exit the previous handlers are restored.
+
+    Outside the main thread signal handlers cannot be installed: the block then runs unchanged.
+    """
+    state = ShutdownState()
+    if threading.current_thread() is not threading.main_thread():
+        yield state
+        return
+
+    def handler(signum, frame):
+        if state.signal_name is not None:
+            state.ignored.append(signal.Signals(signum).name)
+            return
+        state.signal_name = signal.Signals(signum).name
+        raise RunInterrupted(signum)
+
+    previous = {}
+    try:
+        for sig in signals:
+            previous[sig] = signal.signal(sig, handler)
+        yield state
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old if old is not None else signal.SIG_DFL)
+
+
+class _SafeStream:
+    """File wrapper whose ``write``/``flush`` swallow ``OSError``/``ValueError``: after the first
+    failure (dead pipe, closed file) it drops everything and calls ``on_broken`` once."""
+
+    def __init__(self, stream: TextIO):
+        self._stream = stream
+        self.broken = False
+        self.on_broken = None
+
+    def _fail(self) -> None:
+        if not self.broken:
+            self.broken = True
+            if self.on_broken is not None:
+                self.on_broken()
+
+    def write(self, text: str) -> int:
+        if self.broken:
+            return len(text)
+        try:
+            return self._stream.write(text)
+        except (OSError, ValueError):
+            self._fail()
+            return len(text)
+
+    def flush(self) -> None:
+        if self.broken:
+            return
+        try:
+            self._stream.flush()
+        except (OSError, ValueError):
+            self._fail()
+
+    def isatty(self) -> bool:
+        try:
+            return bool(self._stream.isatty())
+        except (OSError, ValueError, AttributeError):
+            return False
+
+    def __getattr__(self, name: str) -> Any:  # encoding, fileno, ...
+        return getattr(self._stream, name)
+
+
+def safe_progress(
+    total: int | None, desc: str = "", enabled: bool = True, file: TextIO | None = None, **kwargs: Any
+) -> tqdm:
+    """A ``tqdm`` bar (``total`` steps, label ``desc``; ``enabled=False``: a silent no-op bar)
+    writing to ``file`` (default: the current ``sys.stderr``). Its writes never raise: the
+    first ``OSError``/``BrokenPipeError``/``ValueError`` from the stream disables the bar for
+    good (``update``/``set_postfix``/``close`` keep working and print nothing). Extra keyword
+    arguments go to ``tqdm``."""
+    stream = _SafeStream(file if file is not None else sys.stderr)
+    bar = tqdm(total=total, desc=desc, disable=not enabled, file=stream, **kwargs)
+    if stream.broken:  # the first draw already failed
+        bar.disable = True
+
+    def disable() -> None:
+        bar.disable = True
+
+    stream.on_broken = disable
+    return bar

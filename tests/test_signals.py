@@ -1,0 +1,103 @@
+"""SIGTERM/SIGHUP become RunInterrupted (a KeyboardInterrupt) and a second signal does not cut
+the save short; the progress bar survives a dead pipe."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+
+import pytest
+
+from haco_jax.signals import RunInterrupted, graceful_shutdown, safe_progress
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+CHILD = textwrap.dedent(
+    """
+    import os, signal, sys, time
+    from haco_jax.signals import graceful_shutdown, RunInterrupted
+
+    marker, name = sys.argv[1], sys.argv[2]
+    sig = getattr(signal, name)
+    before = signal.getsignal(sig)
+    with graceful_shutdown() as state:
+        try:
+            os.kill(os.getpid(), sig)
+            for _ in range(1000):  # the handler raises at the next bytecode
+                time.sleep(0.01)
+            print("no interrupt")
+        except KeyboardInterrupt as e:  # the loop's existing path
+            assert isinstance(e, RunInterrupted) and e.signal_name == name
+            os.kill(os.getpid(), sig)  # a second signal while "saving": ignored
+            time.sleep(0.05)
+            with open(marker, "w") as f:
+                f.write(f"saved {e.signal_name} {state.signal_name} {state.ignored}")
+    assert signal.getsignal(sig) is before
+    print("exited cleanly")
+    """
+)
+
+
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_signal_raises_run_interrupted_and_the_save_completes(tmp_path, name):
+    marker = tmp_path / "marker"
+    env = {**os.environ, "PYTHONPATH": REPO + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD, str(marker), name], cwd=REPO, env=env, check=False, capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "exited cleanly"
+    assert marker.read_text() == f"saved {name} {name} ['{name}']"
+
+
+def test_run_interrupted_is_a_keyboard_interrupt():
+    e = RunInterrupted(signal.SIGTERM)
+    assert isinstance(e, KeyboardInterrupt) and e.signal_name == "SIGTERM" and str(e) == "received SIGTERM"
+
+
+def test_handlers_are_restored_and_other_threads_are_left_alone():
+    before = signal.getsignal(signal.SIGTERM)
+    with graceful_shutdown():
+        assert signal.getsignal(signal.SIGTERM) is not before
+    assert signal.getsignal(signal.SIGTERM) is before
+    seen = []
+
+    def worker():
+        with graceful_shutdown() as state:
+            seen.append(state.requested)
+
+    t = threading.Thread(target=worker)
+    t.start()
+    t.join()
+    assert seen == [False] and signal.getsignal(signal.SIGTERM) is before
+
+
+def test_progress_bar_on_a_dead_pipe_never_raises():
+    read_fd, write_fd = os.pipe()
+    os.close(read_fd)  # nobody reads: every write gets EPIPE (Python ignores SIGPIPE)
+    stream = os.fdopen(write_fd, "w", buffering=1)
+    bar = safe_progress(100, "train", True, file=stream, mininterval=0)
+    for _ in range(100):
+        bar.update(1)
+        bar.set_postfix(loss=1.0)
+    assert bar.disable
+    bar.close()
+    try:
+        stream.close()
+    except OSError:
+        pass
+
+
+def test_progress_bar_on_a_closed_file_and_disabled_bar():
+    read_fd, write_fd = os.pipe()
+    stream = os.fdopen(write_fd, "w")
+    stream.close()
+    bar = safe_progress(10, "x", True, file=stream, mininterval=0)
+    bar.update(5)
+    bar.close()
+    os.close(read_fd)
+    quiet = safe_progress(10, "x", enabled=False)
+    quiet.update(10)
+    quiet.close()
