@@ -8,7 +8,8 @@ Layout: ``<directory>/<step>/{state,meta,arrays,manifest}``, managed by
 * ``arrays``   a flat ``name -> numpy array`` dict (e.g. the replay buffer, see
   :meth:`haco_jax.buffer.ReplayBuffer.state_arrays`), one ``.npy`` file per array plus an
   ``index.json`` written last (no pickle);
-* ``manifest`` shape, dtype and CRC-32 of every state leaf and every array.
+* ``manifest`` shape, dtype and CRC-32 of every state leaf and every array (the CRCs cost about
+  a second per GB on save and on restore; they catch garbled bytes that load without error).
 
 **Atomicity.** All four items are written into ``<step>.orbax-checkpoint-tmp/`` and orbax renames
 that folder to ``<step>/`` only after every item is on disk (on a local file system

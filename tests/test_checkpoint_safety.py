@@ -137,8 +137,7 @@ def test_other_network_shape_raises_mismatch_naming_the_leaf(tmp_path):
     message = str(info.value)
     assert "\n" not in message and "other network settings" in message
     assert "checkpoint 2 " in message  # the newest: no silent fallback
-    assert "(16,)" in message or "16)" in message or "(16," in message, message
-    assert "8" in message and "state." in message
+    assert "state.actor.params" in message and "has shape (16,) there, (8,) here" in message, message
     with pytest.raises(CheckpointMismatchError):  # another tree: a missing leaf
         ckpt.restore(small_state(0))
     ckpt.close()
