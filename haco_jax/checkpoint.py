@@ -47,6 +47,8 @@ import numpy as np
 import orbax.checkpoint as ocp
 from etils import epath
 
+from haco_jax import run_lock
+
 ITEMS = ("state", "meta", "arrays", "manifest")
 _BACKUP_PREFIX = "replaced-"  # "<dir>/replaced-<step>.bak": a step being re-saved (see save)
 _BACKUP_SUFFIX = ".bak"
@@ -158,15 +160,18 @@ class Checkpointer:
     """Save/restore ``(state, counters, arrays)`` under ``directory``, keeping the last N."""
 
     def __init__(self, directory: str | os.PathLike, max_to_keep: int = 3, *, writer: bool = True):
-        """``writer=True`` (the training run, which should hold :class:`haco_jax.run_lock.RunLock`)
-        first tidies up after a killed save: deletes ``<step>.orbax-checkpoint-tmp*`` folders and
-        puts back a step that a killed re-save had moved aside. ``writer=False`` (e.g. an
-        evaluation reading a live run) touches nothing on disk."""
+        """``writer=True`` (the training run, which should hold :class:`haco_jax.run_lock.RunLock`
+        on the folder above ``directory``) first tidies up after a killed save: deletes
+        ``<step>.orbax-checkpoint-tmp*`` folders and puts back a step that a killed re-save had
+        moved aside. ``writer=False`` touches nothing on disk; so does ``writer=True`` while
+        another live process holds that run lock (e.g. ``haco eval`` on a live run), since these
+        folders may then be a save in progress."""
         if max_to_keep < 1:
             raise ValueError(f"max_to_keep must be >= 1, got {max_to_keep}")
         self.directory = os.path.abspath(os.fspath(directory))
         os.makedirs(self.directory, exist_ok=True)
-        if writer:
+        self._writer = bool(writer) and run_lock.held_by_other(os.path.dirname(self.directory)) is None
+        if self._writer:
             self._remove_tmp_folders()
             self._recover_backups()
         self._manager = ocp.CheckpointManager(
@@ -231,6 +236,9 @@ class Checkpointer:
             "arrays": {name: _describe(x) for name, x in host_arrays.items()},
         }
         _phase("begin")
+        for name in os.listdir(self.directory):  # a killed earlier try at this very step
+            if name.startswith(f"{step}{_TMP_MARK}"):
+                shutil.rmtree(os.path.join(self.directory, name), ignore_errors=True)
         backup = None
         if step in self._manager.all_steps():  # e.g. a periodic and a final save at one step
             backup = self._backup_path(step)
@@ -354,6 +362,18 @@ class Checkpointer:
         )
         return state, dict(counters), arrays
 
+    def _set_aside(self, step: int) -> None:
+        """Rename a corrupt step folder to ``corrupt-<step>[-k]`` (not a step for orbax): later
+        saves, the keep-last-N clean-up and restores no longer see it; it is kept to inspect."""
+        source = os.path.join(self.directory, str(step))
+        target, k = os.path.join(self.directory, f"corrupt-{step}"), 1
+        while os.path.exists(target):
+            target, k = os.path.join(self.directory, f"corrupt-{step}-{k}"), k + 1
+        try:
+            os.rename(source, target)
+        except OSError:
+            pass
+
     def restore_latest(self, template: Any) -> tuple[int, Any, dict, dict]:
         """``(step, state, counters, arrays)`` of the newest *intact* checkpoint.
 
@@ -363,7 +383,9 @@ class Checkpointer:
         ``warning: checkpoint <step> is unreadable (<short reason>); using <older step>``.
         Raises :class:`CheckpointMismatchError` at once when a checkpoint was made with other
         network settings (no fallback), and :class:`CheckpointError` (one line) when there is
-        no checkpoint or none is intact."""
+        no checkpoint or none is intact. A writer (``writer=True``) that found an intact one
+        renames each skipped folder to ``corrupt-<step>`` so it stops shadowing newer saves;
+        when none is intact nothing is renamed."""
         self._manager.reload()
         steps = sorted(self.steps(), reverse=True)
         if not steps:
@@ -388,6 +410,10 @@ class Checkpointer:
                     file=sys.stderr,
                     flush=True,
                 )
+                if self._writer:
+                    self._set_aside(bad)
+            if skipped and self._writer:
+                self._manager.reload()
             return step, state, counters, arrays
         detail = "; ".join(f"{s}: {r}" for s, r in skipped)
         raise CheckpointError(f"no intact checkpoint under {self.directory} ({detail})")

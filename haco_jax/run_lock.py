@@ -36,6 +36,18 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def held_by_other(run_dir: str | os.PathLike) -> dict | None:
+    """The lock info ``{pid, host, started}`` when another live process holds ``run_dir``'s
+    lock (its flock is taken, or it is another host's), else None. Never blocks or writes."""
+    lock = RunLock(run_dir)
+    info = lock._read()
+    if info is None or info.get("pid") == os.getpid():
+        return None
+    if info.get("host") not in (None, socket.gethostname()):
+        return info
+    return None if lock._flock_free() else info
+
+
 class RunLock:
     """Exclusive lock on ``run_dir`` for the lifetime of a training run.
 

@@ -107,6 +107,21 @@ def test_damaged_newest_falls_back_with_one_warning(tmp_path, capsys, damage):
     ckpt.close()
 
 
+def test_fallback_sets_the_corrupt_step_aside_and_saving_goes_on(tmp_path, capsys):
+    ckpt = save_two(tmp_path / "ck")
+    DAMAGE["truncate-array"](os.path.join(ckpt.directory, "2"))
+    reader = Checkpointer(tmp_path / "ck", writer=False)  # a reader renames nothing
+    assert reader.restore_latest(small_state(0))[0] == 1 and reader.steps() == [1, 2]
+    fresh = Checkpointer(tmp_path / "ck", max_to_keep=3)
+    assert fresh.restore_latest(small_state(0))[0] == 1
+    assert fresh.steps() == [1] and os.path.isdir(os.path.join(fresh.directory, "corrupt-2"))
+    fresh.save(2, small_state(2), {"step": 2}, small_arrays(2))
+    capsys.readouterr()
+    assert_is_step(Checkpointer(tmp_path / "ck").restore_latest(small_state(0)), 2)
+    assert "warning" not in capsys.readouterr().err
+    ckpt.close()
+
+
 def test_all_corrupt_raises_one_line(tmp_path, capsys):
     ckpt = save_two(tmp_path / "ck")
     DAMAGE["truncate-array"](os.path.join(ckpt.directory, "2"))
@@ -218,4 +233,29 @@ def test_kill_at_each_phase_of_a_save_leaves_an_intact_checkpoint(tmp_path, phas
     assert not [n for n in os.listdir(directory) if "tmp" in n or n.endswith(".bak")]
     ckpt.save(2, small_state(2), {"step": 2}, small_arrays(2))  # and saving again works
     assert_is_step(ckpt.restore_latest(small_state(0)), 2)
+    ckpt.close()
+
+
+HOLDER = "import sys, time; from haco_jax.run_lock import RunLock; RunLock(sys.argv[1]).acquire(); print('held', flush=True); time.sleep(60)"
+
+
+def test_no_tidying_while_another_process_holds_the_run(tmp_path):
+    """``haco eval`` on a live run must not delete the trainer's in-progress tmp folder."""
+    run_dir = tmp_path / "run"
+    ckpt = save_two(run_dir / "checkpoints")
+    in_progress = run_dir / "checkpoints" / "3.orbax-checkpoint-tmp"
+    in_progress.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(run_dir)],
+        cwd=REPO, env={**os.environ, "PYTHONPATH": REPO}, stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        Checkpointer(run_dir / "checkpoints")
+        assert in_progress.is_dir()
+    finally:
+        holder.kill()
+        holder.wait()
+    Checkpointer(run_dir / "checkpoints")  # the holder is gone: tidy up
+    assert not in_progress.exists()
     ckpt.close()
