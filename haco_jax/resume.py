@@ -74,8 +74,8 @@ def save_checkpoint(trainer) -> None:
     trainer.run_dir.flush()
 
 
-def check_settings(trainer) -> None:
-    """Refuse a resume with another method or network shape; record other changed settings."""
+def refuse_incompatible(trainer) -> None:
+    """Refuse (one line) a resume with another method or another network shape."""
     saved = trainer.run_dir.read_config()
     new = trainer.config.to_dict()
     if saved.get("method", "haco") != new["method"]:
@@ -86,6 +86,13 @@ def check_settings(trainer) -> None:
     if old_hidden is not None and list(old_hidden) != list(new[section]["hidden_sizes"]):
         raise ResumeError(f"{trainer.run_dir.path} has {section}.hidden_sizes {tuple(old_hidden)}; "
                           f"it cannot resume with {tuple(new[section]['hidden_sizes'])}")
+
+
+def record_overrides(trainer) -> None:
+    """Write the config in effect to ``config.json``, listing the settings that differ from the
+    saved ones under ``"overrides"`` with the env step they take effect (printed too)."""
+    saved = trainer.run_dir.read_config()
+    new = trainer.config.to_dict()
     overrides = list(saved.get("overrides", []))
     changes = {}
     for name, values in new.items():
@@ -108,6 +115,7 @@ def _plain(value):
 
 def resume(trainer) -> None:
     """Continue ``trainer``'s run from the newest intact checkpoint (see the module docstring)."""
+    refuse_incompatible(trainer)
     ckpt = checkpointer(trainer)
     try:
         if not ckpt.steps():  # stopped before its first save: nothing to keep
@@ -126,7 +134,7 @@ def resume(trainer) -> None:
         {k[len(BUFFER_PREFIX):]: v for k, v in arrays.items() if k.startswith(BUFFER_PREFIX)})
     trainer.buffer = trainer.schedule.buffer = _grown(buffer, trainer.buffer.capacity)
     trainer.counters = Counters(**loop.counters)
-    check_settings(trainer)
+    record_overrides(trainer)
     if loop.prefetched and PREFETCH in arrays:
         trainer.schedule.prefetched = trainer.schedule.draw(np.asarray(arrays[PREFETCH]))
     trainer.act_key = jax.numpy.asarray(np.asarray(loop.act_key, np.uint32))
@@ -180,4 +188,5 @@ def _replay_episode(trainer, snapshot: EpisodeStart) -> None:
     trainer.counters = dataclasses.replace(saved, **trainer.counters.episode_part())
 
 
-__all__ = ["ResumeError", "save_checkpoint", "resume", "episode_start", "check_settings", "checkpointer"]
+__all__ = ["ResumeError", "save_checkpoint", "resume", "episode_start", "refuse_incompatible", "record_overrides",
+           "checkpointer"]

@@ -83,10 +83,9 @@ def test_a_truncated_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, 
     t.run(max_steps=50)  # checkpoints 20, 40 and the interruption's 50
     t.close()
     newest = tmp_path / "part" / "checkpoints" / "50"
-    victims = sorted(p for p in newest.rglob("*") if p.is_file() and p.stat().st_size > 64)
-    assert victims
-    with open(victims[0], "r+b") as f:
-        f.truncate(victims[0].stat().st_size // 2)
+    victim = max((p for p in newest.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)  # buffer rows
+    with open(victim, "r+b") as f:
+        f.truncate(victim.stat().st_size // 2)
     capsys.readouterr()
     resumed = trainer(config(tmp_path, "part", checkpoint_every=20), resume=True)
     warning = [line for line in capsys.readouterr().err.splitlines() if "checkpoint 50" in line]
