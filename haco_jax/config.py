@@ -205,6 +205,8 @@ class SACConfig(_SoftActorCriticChecks):
         batch_size: rows per gradient update.
         learning_starts: env steps collected before the first update (the paper: 10K).
         updates_per_step: gradient updates per env step once learning has started.
+        update_block: the trainer runs updates in blocks of this many (``update_many``); 1 = one
+            jitted ``update`` per env step.
         target_entropy: ``None`` means ``-dim(A)``.
         initial_alpha: initial entropy temperature.
         hidden_sizes: hidden widths of every MLP (actor and each critic).
@@ -361,7 +363,9 @@ class ExperimentConfig:
 
     ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
     its settings come from (``haco`` or ``sac``); the other learner sections are recorded but
-    unused. Methods without a human (``sac-rs``) need ``gate.kind="none"`` (the agent drives
+    unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
+    non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
+    ``"train"``; the trainer evaluates on the test split). Methods without a human (``sac-rs``) need ``gate.kind="none"`` (the agent drives
     alone); :meth:`for_method` sets it.
     """
 
@@ -380,6 +384,13 @@ class ExperimentConfig:
             object.__setattr__(self, "env", EnvConfig())
         if self.gate is None:
             object.__setattr__(self, "gate", GateConfig(kind="simulated" if self.needs_human else "none"))
+        if self.env.split != "train":
+            raise ValueError(f"env.split={self.env.split!r}: a run trains on the train split and evaluates on the "
+                             f"test split (pick scenes with env.scene_seeds or env.train_seed_start)")
+        if self.gate.seed not in (0, self.run.seed):
+            raise ValueError(f"gate.seed={self.gate.seed}: in a run the simulated human is seeded by run.seed "
+                             f"({self.run.seed}); set --run.seed instead")
+        object.__setattr__(self, "gate", dataclasses.replace(self.gate, seed=self.run.seed))
         if not self.needs_human and self.gate.kind != "none":
             raise ValueError(f"method {self.method!r} learns without a human: gate.kind must be 'none', "
                              f"got {self.gate.kind!r}")

@@ -151,7 +151,7 @@ def test_validation_messages_are_unchanged():
         "GateConfig.min_takeover_steps=0 is invalid: expected an int >= 1 or None"
     assert _message(GateConfig, kb_brake=0.5) == "GateConfig.kb_brake=0.5 is invalid: expected a number in [-1.0, 0.0]"
     assert _message(GateConfig, kind="wheel") == \
-        "GateConfig.kind='wheel' is invalid: expected one of ('simulated', 'keyboard', 'joystick')"
+        "GateConfig.kind='wheel' is invalid: expected one of ('simulated', 'keyboard', 'joystick', 'none')"
     assert GateConfig(deviation_threshold=float("inf")).deviation_threshold == float("inf")  # as before
     assert "grad_clip_norm" in _message(HACOConfig, grad_clip_norm=float("inf"))
 

@@ -175,7 +175,7 @@ def test_evaluation_records_the_intervention_q_diagnostics(tmp_path):
     haco = HACOConfig(hidden_sizes=(16, 16), batch_size=8, learning_starts=4, update_block=1)
     gate = ScriptedGate({0, 1, 3, 4, 5, 6, 12}, human_action=np.array([0.5, -0.5], np.float32))
     trainer = Trainer(ExperimentConfig(haco=haco, run=run), env=TinyDriveEnv(5), eval_env=TinyDriveEnv(5), gate=gate)
-    trainer.tb = RecordingWriter()
+    trainer.run_dir.tb = recorder = RecordingWriter()
     trainer.run()
     trainer.close()
     ev = json.load(open(os.path.join(trainer.run_dir.path, "eval.json")))
@@ -192,6 +192,6 @@ def test_evaluation_records_the_intervention_q_diagnostics(tmp_path):
     np.testing.assert_allclose(final["mc_int_cost_all"], mc[5:15].mean(), rtol=1e-6)
     assert periodic["q_int_aggregation"] == "min"
     assert periodic["q_int_start_min"] <= periodic["q_int_start_agg"] <= periodic["q_int_start_max"]
-    tags = {tag for tag, _, _ in trainer.tb.scalars}
+    tags = {tag for tag, _, _ in recorder.scalars}
     assert {"int_q_diag/q_int_start_agg", "int_q_diag/mc_int_cost_start", "final_int_q_diag/q_int_all_agg"} <= tags
     assert not any(tag.endswith("q_int_aggregation") for tag in tags)

@@ -121,6 +121,8 @@ def test_realtime_mode_trains_in_background(tmp_path):
     trainer.close()
     stats = summary["realtime"]
     assert summary["env_steps"] == 40 and summary["updates"] > 0
+    # the background learner keeps simulated mode's budget: updates_per_step (1) per step after learning_starts
+    assert summary["updates"] <= (40 - TINY_HACO.learning_starts + 1) * TINY_HACO.updates_per_step
     assert stats["updates_per_env_step"] > 0 and stats["frame_ms_max"] >= stats["frame_ms_mean"] > 0
     assert summary["wall_s"] >= 39 / 50  # the loop holds the policy rate: never faster than 50 Hz
     assert trainer.buffer.data["takeover"][:40].sum() == 5
@@ -203,6 +205,11 @@ def test_cli_smoke_run_writes_every_output(tmp_path):
     (["eval", "--policy", "p.msgpack", "--checkpoint", "run"], "not allowed"),
     (["eval", "--policy", "p.msgpack", "--scene-seeds", "1,x"], "scene-seeds"),
     (["train", "--gate.style", "sometimes"], "style"),
+    (["train", "--method", "sac-rs", "--gate.kind", "simulated"], "learns without a human"),
+    (["train", "--gate.kind", "none"], "needs a human gate"),
+    (["train", "--method", "ppo"], "invalid choice"),
+    (["train", "--gate.seed", "3"], "seeded by run.seed"),
+    (["train", "--env.split", "test"], "trains on the train split"),
 ])
 def test_cli_errors_are_one_line(argv, message, capsys):
     from haco_jax.cli import main

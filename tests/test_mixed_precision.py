@@ -112,7 +112,11 @@ def test_whole_update_agrees_with_float32():
         a, b = float(m16[key]), float(m32[key])
         assert abs(a - b) <= 0.03 * abs(b) + 2e-3, (key, a, b)
     # master parameters and optimizer state stay float32
-    chex.assert_trees_all_equal_dtypes(out["bfloat16"][0].proxy_q, out["float32"][0].proxy_q)
+    def arrays(state):  # the static fields (tx, apply_fn) differ between the configs
+        q = state.proxy_q
+        return q.params, q.opt_state, q.target_params
+
+    chex.assert_trees_all_equal_dtypes(arrays(out["bfloat16"][0]), arrays(out["float32"][0]))
 
 
 def test_500_updates_track_the_float32_run():

@@ -141,3 +141,23 @@ def test_resume_of_a_folder_without_checkpoint_starts_it_again(tmp_path, capsys)
     t.run()
     t.close()
     assert rows(tmp_path / "full") == rows(tmp_path / "run")
+
+
+def test_cli_second_writer_and_bad_resume_are_one_line_errors(tmp_path, capsys):
+    from haco_jax.cli import main
+    from haco_jax.run_lock import RunLock
+
+    flags = ["--run.run_root", str(tmp_path), "--run.name", "r", "--run.total_steps", "30", "--run.eval_every", "0",
+             "--run.final_eval_episodes", "0", "--run.progress", "false", "--run.tensorboard", "false",
+             "--haco.hidden_sizes", "8,8", "--haco.batch_size", "4", "--haco.learning_starts", "10"]
+    assert main(["train", *flags]) == 0
+    capsys.readouterr()
+    with RunLock(str(tmp_path / "r")):  # another writer holds the folder
+        assert main(["train", "--resume", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "in use" in err
+    assert main(["train", "--resume", str(tmp_path / "r"), "--haco.hidden_sizes", "4,4"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "hidden_sizes" in err
+    assert main(["train", "--resume", str(tmp_path / "r"), "--method", "sac-rs"]) == 2
+    assert "--method haco" in capsys.readouterr().err
