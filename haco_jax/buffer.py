@@ -131,10 +131,6 @@ class ReplayBuffer:
         self.total_added += count
 
     # -- reading -----------------------------------------------------------------------------
-    def takeover_count(self) -> int:
-        """Rows currently held with ``takeover == 1``."""
-        return int(np.count_nonzero(self.data["takeover"][: self.size] > 0.5))
-
     def sample_indices(
         self, batch_size: int, rng: np.random.Generator, takeover_fraction: float = 0.0
     ) -> np.ndarray:

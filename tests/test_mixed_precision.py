@@ -162,7 +162,7 @@ class TargetGate(HumanGate):
     """Takes over, demonstrating ``TARGET``, whenever the agent's action is 0.3 or more away."""
 
     def _decide(self, obs, agent_action, env):
-        return bool(np.linalg.norm(agent_action - TARGET) >= 0.3), TARGET
+        return bool(np.linalg.norm(agent_action - TARGET) >= 0.3), TARGET, {}
 
 
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])

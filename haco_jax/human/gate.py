@@ -169,12 +169,7 @@ class HumanGate:
             env: the environment (the simulated human reads ground truth from it).
         """
         a_n = as_action(agent_action)
-        out = self._decide(obs, a_n, env)
-        if len(out) == 2:
-            takeover, human_action = out
-            info: dict = {}
-        else:
-            takeover, human_action, info = out
+        takeover, human_action, info = self._decide(obs, a_n, env)
         takeover = bool(takeover)
         a_h = as_action(human_action)
         start = takeover and not self._prev_takeover
@@ -288,7 +283,7 @@ class HumanGate:
         """Subclass hook for episode start."""
 
     def _decide(self, obs, agent_action: np.ndarray, env):
-        """Return ``(takeover, human_action)`` or ``(takeover, human_action, info)``."""
+        """Return ``(takeover, human_action, info)`` (``info``: a dict of diagnostics, may be empty)."""
         raise NotImplementedError
 
     def __enter__(self):
@@ -376,7 +371,7 @@ class NullGate(HumanGate):
         self.config = config
 
     def _decide(self, obs, agent_action, env):
-        return False, np.zeros(2, np.float32)
+        return False, np.zeros(2, np.float32), {}
 
 
 __all__ = ["STATE_VERSION", "STAT_KEYS", "GateDecision", "HumanGate", "NullGate", "ScriptedGate",
