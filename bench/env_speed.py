@@ -21,9 +21,9 @@ import time
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
 import gymnasium as gym
+import highway_env  # noqa: F401
 import numpy as np
 
-import highway_env  # noqa: F401
 from haco_jax.envs import EnvConfig, make_env
 from haco_jax.envs.forecast import forecast_unsafe
 from haco_jax.human.expert import ExpertDriver
@@ -32,6 +32,7 @@ from haco_jax.human.expert import ExpertDriver
 def _random_policy(rng):
     def act(env, obs):
         return rng.uniform(-1, 1, 2).astype(np.float32)
+
     return act
 
 
@@ -39,7 +40,7 @@ def run(env, policy, steps: int, seed: int = 0, timers=None) -> dict:
     obs, _ = env.reset(seed=seed)
     episodes, t_policy = 0, 0.0
     t0 = time.perf_counter()
-    for i in range(steps):
+    for _ in range(steps):
         tp = time.perf_counter()
         a = policy(env, obs)
         t_policy += time.perf_counter() - tp
@@ -51,9 +52,14 @@ def run(env, policy, steps: int, seed: int = 0, timers=None) -> dict:
                 policy.reset(env)
     wall = time.perf_counter() - t0
     env_time = wall - t_policy
-    out = {"steps": steps, "episodes_finished": episodes, "wall_s": wall,
-           "steps_per_s_env_only": steps / env_time, "steps_per_s_incl_policy": steps / wall,
-           "policy_ms_per_step": 1e3 * t_policy / steps}
+    out = {
+        "steps": steps,
+        "episodes_finished": episodes,
+        "wall_s": wall,
+        "steps_per_s_env_only": steps / env_time,
+        "steps_per_s_incl_policy": steps / wall,
+        "policy_ms_per_step": 1e3 * t_policy / steps,
+    }
     return out
 
 
@@ -126,39 +132,53 @@ def main(argv=None):
 
     # raw highway-fast-v0, same rates, similar vehicle count, continuous actions
     nveh = max(int(round(mean_vehicles)), 1)
-    hw_cfg = {"policy_frequency": 10, "simulation_frequency": 10, "vehicles_count": nveh,
-              "action": {"type": "ContinuousAction"}, "duration": 100}
+    hw_cfg = {
+        "policy_frequency": 10,
+        "simulation_frequency": 10,
+        "vehicles_count": nveh,
+        "action": {"type": "ContinuousAction"},
+        "duration": 100,
+    }
     henv = gym.make("highway-fast-v0", config=hw_cfg).unwrapped
-    rows[f"highway-fast-v0 10/10 Hz, {nveh} vehicles, random"] = run(
-        henv, _random_policy(rng), args.steps)
-    hw5 = {"policy_frequency": 5, "simulation_frequency": 5, "vehicles_count": nveh,
-           "action": {"type": "ContinuousAction"}}
+    rows[f"highway-fast-v0 10/10 Hz, {nveh} vehicles, random"] = run(henv, _random_policy(rng), args.steps)
+    hw5 = {
+        "policy_frequency": 5,
+        "simulation_frequency": 5,
+        "vehicles_count": nveh,
+        "action": {"type": "ContinuousAction"},
+    }
     henv5 = gym.make("highway-fast-v0", config=hw5).unwrapped
-    rows[f"highway-fast-v0 5/5 Hz, {nveh} vehicles, random"] = run(
-        henv5, _random_policy(rng), args.steps)
+    rows[f"highway-fast-v0 5/5 Hz, {nveh} vehicles, random"] = run(henv5, _random_policy(rng), args.steps)
 
-    print(f"| env / policy | steps/s (env only) | steps/s (incl. policy) | episodes | notes |")
+    print("| env / policy | steps/s (env only) | steps/s (incl. policy) | episodes | notes |")
     print("|---|---|---|---|---|")
     for k, v in rows.items():
         note = ""
         if "obs_ms_per_call" in v:
-            note = (f"obs {v['obs_ms_per_call']:.3f} ms/step = "
-                    f"{100 * v['obs_fraction_of_step']:.1f}% of a step")
+            note = f"obs {v['obs_ms_per_call']:.3f} ms/step = {100 * v['obs_fraction_of_step']:.1f}% of a step"
         if k == "SafeDriving expert":
             note = f"expert {v['policy_ms_per_step']:.3f} ms/step"
-        print(f"| {k} | {v['steps_per_s_env_only']:.0f} | {v['steps_per_s_incl_policy']:.0f} | "
-              f"{v['episodes_finished']} | {note} |")
+        print(
+            f"| {k} | {v['steps_per_s_env_only']:.0f} | {v['steps_per_s_incl_policy']:.0f} | "
+            f"{v['episodes_finished']} | {note} |"
+        )
     print(f"forecast_unsafe (10 steps): median {forecast_ms:.3f} ms/call")
     print(f"SafeDriving mean traffic vehicles per train scene: {mean_vehicles:.1f}")
-    target = rows["SafeDriving random"]["steps_per_s_env_only"] >= 150 and \
-        rows["SafeDriving random"]["obs_fraction_of_step"] < 0.10
+    target = (
+        rows["SafeDriving random"]["steps_per_s_env_only"] >= 150
+        and rows["SafeDriving random"]["obs_fraction_of_step"] < 0.10
+    )
     print(f"target (>=150 steps/s random, obs < 10% of a step): {'PASS' if target else 'FAIL'}")
-    out = {"rows": rows, "forecast_ms_median": forecast_ms,
-           "safedriving_mean_vehicles": mean_vehicles, "meets_target": bool(target),
-           "env_config": cfg.to_dict(), "highway_fast_config": hw_cfg,
-           "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
-                       "cpu_count": os.cpu_count()},
-           "command": "python bench/env_speed.py " + " ".join(argv or sys.argv[1:])}
+    out = {
+        "rows": rows,
+        "forecast_ms_median": forecast_ms,
+        "safedriving_mean_vehicles": mean_vehicles,
+        "meets_target": bool(target),
+        "env_config": cfg.to_dict(),
+        "highway_fast_config": hw_cfg,
+        "machine": {"platform": platform.platform(), "python": sys.version.split()[0], "cpu_count": os.cpu_count()},
+        "command": "python bench/env_speed.py " + " ".join(argv or sys.argv[1:]),
+    }
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(out, f, indent=1)

@@ -55,10 +55,30 @@ def run_setting(setting: str, steps: int, seed: int, root: str, warmup: int, tre
     dtype, block = parse_setting(setting)
     name = f"{setting.replace(':', '_b')}_{int(time.time() * 1e3) % 10**8}"
     command = [
-        sys.executable, "-m", "haco_jax.cli", "train", "--run.name", name, "--run.run_root", root,
-        "--run.total_steps", str(steps), "--run.seed", str(seed), "--run.eval_every", "0",
-        "--run.final_eval_episodes", "0", "--run.checkpoint_every", "0", "--run.progress", "false",
-        "--run.tensorboard", "false", "--haco.update_block", str(block),
+        sys.executable,
+        "-m",
+        "haco_jax.cli",
+        "train",
+        "--run.name",
+        name,
+        "--run.run_root",
+        root,
+        "--run.total_steps",
+        str(steps),
+        "--run.seed",
+        str(seed),
+        "--run.eval_every",
+        "0",
+        "--run.final_eval_episodes",
+        "0",
+        "--run.checkpoint_every",
+        "0",
+        "--run.progress",
+        "false",
+        "--run.tensorboard",
+        "false",
+        "--haco.update_block",
+        str(block),
     ]
     env = dict(os.environ)
     if tree:
@@ -80,10 +100,20 @@ def run_setting(setting: str, steps: int, seed: int, root: str, warmup: int, tre
     # compile + start-up cost: what the whole run took beyond its steps at the steady rate
     startup_s = summary["wall_s"] - summary["env_steps"] / steady if steady == steady else float("nan")
     label = f"{setting}@ref" if tree else setting
-    return {"setting": label, "tree": tree, "matmul_dtype": dtype, "update_block": block, "command": " ".join(command[2:]),
-            "env_steps": summary["env_steps"], "updates": summary["updates"], "wall_s": summary["wall_s"],
-            "process_s": process_s, "steps_per_s": summary["env_steps"] / summary["wall_s"],
-            "steady_steps_per_s": steady, "startup_s": startup_s}
+    return {
+        "setting": label,
+        "tree": tree,
+        "matmul_dtype": dtype,
+        "update_block": block,
+        "command": " ".join(command[2:]),
+        "env_steps": summary["env_steps"],
+        "updates": summary["updates"],
+        "wall_s": summary["wall_s"],
+        "process_s": process_s,
+        "steps_per_s": summary["env_steps"] / summary["wall_s"],
+        "steady_steps_per_s": steady,
+        "startup_s": startup_s,
+    }
 
 
 def evaluation_seconds(episodes: int = 10) -> float:
@@ -116,14 +146,21 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=2000, help="env steps per run")
     parser.add_argument("--rounds", type=int, default=1, help="interleaved repeats of every setting")
-    parser.add_argument("--settings", nargs="+", default=list(DEFAULT_SETTINGS),
-                        help="<f32|bf16>:<update_block>; the first one is the reference")
+    parser.add_argument(
+        "--settings",
+        nargs="+",
+        default=list(DEFAULT_SETTINGS),
+        help="<f32|bf16>:<update_block>; the first one is the reference",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--warmup", type=int, default=500, help="steps excluded from the steady rate")
     parser.add_argument("--total", type=int, default=30_000, help="run length to project to")
-    parser.add_argument("--reference-tree", default="",
-                        help="a checkout of the code before the speed work (e.g. `git worktree add /tmp/ref "
-                             "c1215de`): its f32:1 run becomes the reference setting, as `f32:1@ref`")
+    parser.add_argument(
+        "--reference-tree",
+        default="",
+        help="a checkout of the code before the speed work (e.g. `git worktree add /tmp/ref "
+        "c1215de`): its f32:1 run becomes the reference setting, as `f32:1@ref`",
+    )
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "train_speed.json"))
     args = parser.parse_args(argv)
     for setting in args.settings:
@@ -138,8 +175,11 @@ def main(argv=None):
                 run = run_setting(setting, args.steps, args.seed, root, args.warmup, tree)
                 run["round"] = r
                 runs.append(run)
-                print(f"  round {r + 1} {run['setting']:10s} {run['steps_per_s']:6.1f} steps/s "
-                      f"(steady {run['steady_steps_per_s']:.1f}, start-up {run['startup_s']:.0f} s)", flush=True)
+                print(
+                    f"  round {r + 1} {run['setting']:10s} {run['steps_per_s']:6.1f} steps/s "
+                    f"(steady {run['steady_steps_per_s']:.1f}, start-up {run['startup_s']:.0f} s)",
+                    flush=True,
+                )
     eval_10 = evaluation_seconds(10)
     eval_s = 15 * eval_10 + 5 * eval_10  # 15 periodic evaluations of 10 episodes + a final one of 50
 
@@ -148,29 +188,48 @@ def main(argv=None):
     rows = []
     for setting in labels:
         mine = [x for x in runs if x["setting"] == setting]
-        ratios = [x["steps_per_s"] / next(y for y in runs if y["setting"] == reference and y["round"] == x["round"])["steps_per_s"]
-                  for x in mine]
+        ratios = [
+            x["steps_per_s"]
+            / next(y for y in runs if y["setting"] == reference and y["round"] == x["round"])["steps_per_s"]
+            for x in mine
+        ]
         steady = statistics.median(x["steady_steps_per_s"] for x in mine)
         startup = statistics.median(x["startup_s"] for x in mine)
-        rows.append({"setting": setting, "matmul_dtype": mine[0]["matmul_dtype"], "update_block": mine[0]["update_block"],
-                     "steps_per_s": statistics.median(x["steps_per_s"] for x in mine),
-                     "steady_steps_per_s": steady, "ratio_to_reference": statistics.median(ratios),
-                     "projected_minutes": (startup + args.total / steady + eval_s) / 60.0,
-                     "projected_minutes_without_eval": (startup + args.total / steady) / 60.0})
+        rows.append(
+            {
+                "setting": setting,
+                "matmul_dtype": mine[0]["matmul_dtype"],
+                "update_block": mine[0]["update_block"],
+                "steps_per_s": statistics.median(x["steps_per_s"] for x in mine),
+                "steady_steps_per_s": steady,
+                "ratio_to_reference": statistics.median(ratios),
+                "projected_minutes": (startup + args.total / steady + eval_s) / 60.0,
+                "projected_minutes_without_eval": (startup + args.total / steady) / 60.0,
+            }
+        )
 
-    header = f"{'setting':10s} {'steps/s':>8s} {'steady':>7s} {'x ref':>6s} {f'{args.total // 1000}K min':>8s} {'(no eval)':>9s}"
-    print(f"\n{args.steps} env steps per run, medians over {args.rounds} round(s); reference {reference}\n"
-          f"{header}\n" + "-" * len(header))
+    minutes = f"{args.total // 1000}K min"
+    header = f"{'setting':10s} {'steps/s':>8s} {'steady':>7s} {'x ref':>6s} {minutes:>8s} {'(no eval)':>9s}"
+    print(
+        f"\n{args.steps} env steps per run, medians over {args.rounds} round(s); reference {reference}\n"
+        f"{header}\n" + "-" * len(header)
+    )
     for r in rows:
-        print(f"{r['setting']:10s} {r['steps_per_s']:8.1f} {r['steady_steps_per_s']:7.1f} {r['ratio_to_reference']:6.2f} "
-              f"{r['projected_minutes']:8.1f} {r['projected_minutes_without_eval']:9.1f}")
+        print(
+            f"{r['setting']:10s} {r['steps_per_s']:8.1f} {r['steady_steps_per_s']:7.1f} {r['ratio_to_reference']:6.2f} "
+            f"{r['projected_minutes']:8.1f} {r['projected_minutes_without_eval']:9.1f}"
+        )
     print(f"evaluation: {eval_10:.1f} s per 10 test episodes -> {eval_s / 60:.1f} min per {args.total // 1000}K run")
 
     result = {
         "command": command_line(__file__, argv),
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count()},
-        "steps": args.steps, "rounds": args.rounds, "reference": reference, "eval_seconds_per_10_episodes": eval_10,
-        "rows": rows, "runs": runs,
+        "steps": args.steps,
+        "rounds": args.rounds,
+        "reference": reference,
+        "eval_seconds_per_10_episodes": eval_10,
+        "rows": rows,
+        "runs": runs,
     }
     write_json(args.out, result)
 

@@ -32,11 +32,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from report import command_line, write_json
 
 from haco_jax import train_state as haco
 from haco_jax.baselines import sac
 from haco_jax.config import HACOConfig, SACConfig, detect_matmul_dtype, to_dict
-from report import command_line, write_json
 
 
 def random_batch(rng, batch_size, obs_dim, act_dim, leading=()):
@@ -76,17 +76,31 @@ def separate_losses_step(state, batch):
     na, nl = losses.sg(na), losses.sg(nl)
 
     def total(p):
-        lq, _ = losses.proxy_q_loss(p["proxy_q"], state.proxy_q.target_params, critic, batch, na, nl, alpha, config.gamma, config.cql_weight)
-        lc, _ = losses.intervention_q_loss(p["int_q"], state.int_q.target_params, critic, batch, na, config.gamma, "min")
-        lp, m = losses.policy_loss(p["actor"], p["proxy_q"], p["int_q"], actor, critic, batch["obs"], noise_now, alpha, "min")
-        la, _ = losses.temperature_loss(p["temperature"], m["policy/log_prob"], config.resolved_target_entropy(state.act_dim))
+        lq, _ = losses.proxy_q_loss(
+            p["proxy_q"], state.proxy_q.target_params, critic, batch, na, nl, alpha, config.gamma, config.cql_weight
+        )
+        lc, _ = losses.intervention_q_loss(
+            p["int_q"], state.int_q.target_params, critic, batch, na, config.gamma, "min"
+        )
+        lp, m = losses.policy_loss(
+            p["actor"], p["proxy_q"], p["int_q"], actor, critic, batch["obs"], noise_now, alpha, "min"
+        )
+        la, _ = losses.temperature_loss(
+            p["temperature"], m["policy/log_prob"], config.resolved_target_entropy(state.act_dim)
+        )
         return lq + lc + lp + la, m
 
-    params = {"actor": state.actor.params, "proxy_q": state.proxy_q.params,
-              "int_q": state.int_q.params, "temperature": state.temperature.params}
+    params = {
+        "actor": state.actor.params,
+        "proxy_q": state.proxy_q.params,
+        "int_q": state.int_q.params,
+        "temperature": state.temperature.params,
+    }
     (_, metrics), g = jax.value_and_grad(total, has_aux=True)(params)
     return state.replace(
-        step=state.step + 1, rng=rng, actor=state.actor.apply_gradients(grads=g["actor"]),
+        step=state.step + 1,
+        rng=rng,
+        actor=state.actor.apply_gradients(grads=g["actor"]),
         proxy_q=state.proxy_q.apply_gradients(grads=g["proxy_q"]).soft_update(config.tau),
         int_q=state.int_q.apply_gradients(grads=g["int_q"]).soft_update(config.tau),
         temperature=state.temperature.apply_gradients(grads=g["temperature"]),
@@ -127,8 +141,9 @@ def haco_runners(batch_size, obs_dim, act_dim, k, one, many):
         yield Runner(f"HACO {dtype}", f"update_many(K={k})", k, state, lambda s, b=many: haco.update_many(s, b))
     cfg = HACOConfig(batch_size=batch_size, matmul_dtype="float32")
     state = haco.create(cfg, obs_dim, act_dim, seed=0)
-    yield Runner("HACO-unfused float32", "update", 1, state,
-                 lambda s, b=one: _separate_jit(s, haco._select_batch(b, 0)))
+    yield Runner(
+        "HACO-unfused float32", "update", 1, state, lambda s, b=one: _separate_jit(s, haco._select_batch(b, 0))
+    )
     cfg = SACConfig(batch_size=batch_size)
     state = sac.create(cfg, obs_dim, act_dim, seed=0)
     yield Runner("SAC float32", "update", 1, state, lambda s, b=one: sac.update(s, b))
@@ -146,16 +161,25 @@ def sbx_runners(batch_size, obs_dim, act_dim, k, rng):
     env = gym.make("Pendulum-v1")
     env.observation_space = gym.spaces.Box(-1.0, 1.0, (obs_dim,), np.float32)
     env.action_space = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
-    model = SAC("MlpPolicy", env, batch_size=batch_size, learning_rate=1e-4,
-                policy_kwargs={"net_arch": [256, 256]}, seed=0, verbose=0)
+    model = SAC(
+        "MlpPolicy",
+        env,
+        batch_size=batch_size,
+        learning_rate=1e-4,
+        policy_kwargs={"net_arch": [256, 256]},
+        seed=0,
+        verbose=0,
+    )
     for steps, mode in ((1, "update"), (k, f"update_many(K={k})")):
         rows = steps * batch_size
         data = ReplayBufferSamplesNp(
             rng.normal(size=(rows, obs_dim)).astype(np.float32),
             rng.uniform(-1, 1, (rows, act_dim)).astype(np.float32),
             rng.normal(size=(rows, obs_dim)).astype(np.float32),
-            (rng.random(rows) < 0.01).astype(np.float32), rng.normal(size=rows).astype(np.float32),
-            np.full(rows, model.gamma, np.float32))
+            (rng.random(rows) < 0.01).astype(np.float32),
+            rng.normal(size=rows).astype(np.float32),
+            np.full(rows, model.gamma, np.float32),
+        )
 
         def step(states, data=data, steps=steps):
             qf, actor, ent, key, info = model._train(model.tau, model.target_entropy, steps, data, 1, 0, *states)
@@ -208,8 +232,13 @@ def act_latency(obs_dim, act_dim, calls=3000):
     out = {}
     for mode in ("inline", "async"):
         env = {k: v for k, v in os.environ.items() if k != "JAX_CPU_ENABLE_ASYNC_DISPATCH"}
-        text = subprocess.run([sys.executable, "-c", ACT_CODE, mode, str(obs_dim), str(act_dim), str(calls)],
-                              check=True, capture_output=True, text=True, env=env).stdout
+        text = subprocess.run(
+            [sys.executable, "-c", ACT_CODE, mode, str(obs_dim), str(act_dim), str(calls)],
+            check=True,
+            capture_output=True,
+            text=True,
+            env=env,
+        ).stdout
         for name, seconds in json.loads(text.strip().splitlines()[-1]).items():
             out[f"{name} ({mode} dispatch)"] = seconds
     return out
@@ -224,8 +253,10 @@ def print_latency(latency: dict) -> None:
 def act_only(args, argv) -> None:
     latency = act_latency(args.obs_dim, args.act_dim)
     print_latency(latency)
-    write_json(os.path.join(os.path.dirname(__file__), "results", "act_latency.json"),
-               {"command": command_line(__file__, argv), "obs_dim": args.obs_dim, "act_latency_s": latency})
+    write_json(
+        os.path.join(os.path.dirname(__file__), "results", "act_latency.json"),
+        {"command": command_line(__file__, argv), "obs_dim": args.obs_dim, "act_latency_s": latency},
+    )
 
 
 def main(argv=None):
@@ -237,8 +268,9 @@ def main(argv=None):
     parser.add_argument("--rounds", type=int, default=5, help="interleaved measurement rounds")
     parser.add_argument("--seconds", type=float, default=3.0, help="timing window per row and round")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "update_throughput.json"))
-    parser.add_argument("--act-only", action="store_true",
-                        help="measure only the act latency, into bench/results/act_latency.json")
+    parser.add_argument(
+        "--act-only", action="store_true", help="measure only the act latency, into bench/results/act_latency.json"
+    )
     args = parser.parse_args(argv)
     if args.act_only:
         return act_only(args, argv)
@@ -257,25 +289,49 @@ def main(argv=None):
     for x in runners:
         ref = next(y for y in runners if y.name == "SAC float32" and y.mode == x.mode)
         ratios = [a / b for a, b in zip(x.samples, ref.samples)]
-        rows.append({"algo": x.name, "mode": x.mode, "batch_size": args.batch_size,
-                     "updates_per_s": statistics.median(x.samples), "rounds": x.samples,
-                     "ratio_to_sac_f32": statistics.median(ratios), "compile_s": x.compile_s})
+        rows.append(
+            {
+                "algo": x.name,
+                "mode": x.mode,
+                "batch_size": args.batch_size,
+                "updates_per_s": statistics.median(x.samples),
+                "rounds": x.samples,
+                "ratio_to_sac_f32": statistics.median(ratios),
+                "compile_s": x.compile_s,
+            }
+        )
     latency = act_latency(args.obs_dim, args.act_dim)
 
     header = f"{'algo':22s} {'mode':18s} {'updates/s':>10s} {'vs SAC f32':>11s} {'compile s':>10s}"
-    print(f"\nbatch {args.batch_size}, obs {args.obs_dim}, medians over {args.rounds} rounds\n{header}\n" + "-" * len(header))
+    print(
+        f"\nbatch {args.batch_size}, obs {args.obs_dim}, medians over {args.rounds} rounds\n{header}\n"
+        + "-" * len(header)
+    )
     for r in rows:
-        print(f"{r['algo']:22s} {r['mode']:18s} {r['updates_per_s']:10.2f} {r['ratio_to_sac_f32']:11.2f} {r['compile_s']:10.2f}")
+        print(
+            f"{r['algo']:22s} {r['mode']:18s} {r['updates_per_s']:10.2f} "
+            f"{r['ratio_to_sac_f32']:11.2f} {r['compile_s']:10.2f}"
+        )
     print_latency(latency)
 
     result = {
         "command": command_line(__file__, argv),
-        "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
-                    "jax": jax.__version__, "backend": jax.default_backend(),
-                    "detected_matmul_dtype": detect_matmul_dtype()},
-        "obs_dim": args.obs_dim, "act_dim": args.act_dim, "k": args.k, "rounds": args.rounds,
-        "seconds_per_round": args.seconds, "haco_config": to_dict(HACOConfig(batch_size=args.batch_size)),
-        "rows": rows, "act_latency_s": latency,
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpus": os.cpu_count(),
+            "jax": jax.__version__,
+            "backend": jax.default_backend(),
+            "detected_matmul_dtype": detect_matmul_dtype(),
+        },
+        "obs_dim": args.obs_dim,
+        "act_dim": args.act_dim,
+        "k": args.k,
+        "rounds": args.rounds,
+        "seconds_per_round": args.seconds,
+        "haco_config": to_dict(HACOConfig(batch_size=args.batch_size)),
+        "rows": rows,
+        "act_latency_s": latency,
     }
     print()
     write_json(args.out, result)

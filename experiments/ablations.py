@@ -108,9 +108,11 @@ def main(argv=None) -> int:
     common.run_and_log(jobs, args.parallel, args.out, "experiments/ablations.py", argv, args.table_only)
     rows = build_rows(args, seeds)
     reused = [s for s in seeds if reusable_main_run(args, s)]
-    footer = ("Test columns: the deterministic policy alone on the test scenes (success = arrival, safe "
-              "success = arrival with zero episode cost). Mean ± population std over seeds. The paper "
-              "reports single numbers for (a)-(c) and no safe success.")
+    footer = (
+        "Test columns: the deterministic policy alone on the test scenes (success = arrival, safe "
+        "success = arrival with zero episode cost). Mean ± population std over seeds. The paper "
+        "reports single numbers for (a)-(c) and no safe success."
+    )
     if reused:
         footer += f"\nHACO row reuses {args.main_out}/runs/haco-s{{{','.join(map(str, reused))}}}."
     md = common.write_table(args.out, rows, common.TABLE2_COLUMNS, "Table 2: ablations, simulated human", footer)

@@ -33,12 +33,21 @@ def run_episode(env, expert, scene_seed: int) -> dict:
         speeds.append(info["speed"])
         done = term or trunc
     success = bool(info["arrived"])
-    return {"scene_seed": scene_seed, "success": success, "safe_success": success and cost == 0.0,
-            "cost": cost, "crashed": info["collisions"] > 0, "collisions": int(info["collisions"]),
-            "out_of_road": bool(info["out_of_road"]),
-            "route_completion": info["route_completion"], "return": ret, "length": n,
-            "mean_speed": float(np.mean(speeds)), "route_length": float(env.unwrapped.route.length),
-            "lanes": int(env.unwrapped.route.num_lanes)}
+    return {
+        "scene_seed": scene_seed,
+        "success": success,
+        "safe_success": success and cost == 0.0,
+        "cost": cost,
+        "crashed": info["collisions"] > 0,
+        "collisions": int(info["collisions"]),
+        "out_of_road": bool(info["out_of_road"]),
+        "route_completion": info["route_completion"],
+        "return": ret,
+        "length": n,
+        "mean_speed": float(np.mean(speeds)),
+        "route_length": float(env.unwrapped.route.length),
+        "lanes": int(env.unwrapped.route.num_lanes),
+    }
 
 
 def main(argv=None) -> dict:
@@ -62,9 +71,12 @@ def main(argv=None) -> dict:
         if not args.quiet:
             flag = "OK " if row["success"] else "OFFRD" if row["out_of_road"] else "TIMEOUT"
             flag += "+COL" if row["crashed"] else ""  # collided on the way (episodes go on)
-            print(f"scene {seed:>7d} lanes {row['lanes']} len {row['route_length']:6.0f}m  "
-                  f"{flag:11s} cost {row['cost']:.0f} compl {row['route_completion']:.2f} "
-                  f"speed {row['mean_speed']:5.1f} steps {row['length']:4d}", flush=True)
+            print(
+                f"scene {seed:>7d} lanes {row['lanes']} len {row['route_length']:6.0f}m  "
+                f"{flag:11s} cost {row['cost']:.0f} compl {row['route_completion']:.2f} "
+                f"speed {row['mean_speed']:5.1f} steps {row['length']:4d}",
+                flush=True,
+            )
     wall = time.time() - t0
     summary = {
         "success_rate": float(np.mean([r["success"] for r in rows])),
@@ -82,18 +94,26 @@ def main(argv=None) -> dict:
         "wall_s": wall,
     }
     print()
-    print("| split | episodes | success | mean cost | route completion | mean speed (m/s) "
-          "| episode length |")
+    print("| split | episodes | success | mean cost | route completion | mean speed (m/s) | episode length |")
     print("|---|---|---|---|---|---|---|")
-    print(f"| {args.split} | {summary['episodes']} | {summary['success_rate']:.2%} | "
-          f"{summary['mean_episode_cost']:.3f} | {summary['route_completion']:.3f} | "
-          f"{summary['mean_speed_mps']:.2f} | {summary['mean_episode_length']:.1f} |")
+    print(
+        f"| {args.split} | {summary['episodes']} | {summary['success_rate']:.2%} | "
+        f"{summary['mean_episode_cost']:.3f} | {summary['route_completion']:.3f} | "
+        f"{summary['mean_speed_mps']:.2f} | {summary['mean_episode_length']:.1f} |"
+    )
     bar = summary["success_rate"] >= 0.95 and summary["mean_episode_cost"] <= 0.2
     print(f"acceptance (>=95% success, <=0.2 cost): {'PASS' if bar else 'FAIL'}")
-    out = {"summary": summary, "meets_bar": bool(bar), "episodes": rows,
-           "env_config": cfg.to_dict(), "expert": {"target_speed": args.target_speed},
-           "command": " ".join([os.path.basename(sys.executable), "experiments/check_expert.py"]
-                               + (argv if argv is not None else sys.argv[1:]))}
+    out = {
+        "summary": summary,
+        "meets_bar": bool(bar),
+        "episodes": rows,
+        "env_config": cfg.to_dict(),
+        "expert": {"target_speed": args.target_speed},
+        "command": " ".join(
+            [os.path.basename(sys.executable), "experiments/check_expert.py"]
+            + (argv if argv is not None else sys.argv[1:])
+        ),
+    }
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(out, f, indent=1)

@@ -52,10 +52,19 @@ def collect(steps: int, seed: int = 0, env_config: EnvConfig | None = None, prog
             action = np.asarray(expert.act(env), np.float32)
             next_obs, reward, terminated, truncated, info = env.step(action)
             c = float(info.get("cost", 0.0))
-            buffer.add(obs=obs, agent_action=action, behavior_action=action, human_action=action,
-                       takeover=1.0, intervention_cost=0.0, next_obs=next_obs,
-                       terminated=float(terminated), truncated=float(truncated),
-                       reward=float(reward), env_cost=c)
+            buffer.add(
+                obs=obs,
+                agent_action=action,
+                behavior_action=action,
+                human_action=action,
+                takeover=1.0,
+                intervention_cost=0.0,
+                next_obs=next_obs,
+                terminated=float(terminated),
+                truncated=float(truncated),
+                reward=float(reward),
+                env_cost=c,
+            )
             ret += float(reward)
             cost += c
             length += 1
@@ -63,19 +72,29 @@ def collect(steps: int, seed: int = 0, env_config: EnvConfig | None = None, prog
             done = terminated or truncated
             if bar is not None:
                 bar.update(1)
-        episodes.append({"complete": bool(done), "success": bool(info.get("arrived", False)),
-                         "cost": cost, "return": ret, "length": length})
+        episodes.append(
+            {
+                "complete": bool(done),
+                "success": bool(info.get("arrived", False)),
+                "cost": cost,
+                "return": ret,
+                "length": length,
+            }
+        )
     if bar is not None:
         bar.close()
     env.close()
     complete = [e for e in episodes if e["complete"]] or episodes
     stats = {
-        "steps": int(buffer.total_added), "episodes": len(episodes), "complete_episodes": len(complete),
+        "steps": int(buffer.total_added),
+        "episodes": len(episodes),
+        "complete_episodes": len(complete),
         "success_rate": float(np.mean([e["success"] for e in complete])),
         "mean_cost": float(np.mean([e["cost"] for e in complete])),
         "mean_return": float(np.mean([e["return"] for e in complete])),
         "total_cost": float(sum(e["cost"] for e in episodes)),
-        "seed": seed, "wall_s": time.perf_counter() - start,
+        "seed": seed,
+        "wall_s": time.perf_counter() - start,
     }
     return buffer, stats
 
@@ -94,9 +113,11 @@ def main(argv=None) -> int:
     buffer.save(args.out)
     with open(args.out + ".json", "w") as f:
         json.dump(stats, f, indent=2)
-    print(f"collected {stats['steps']} transitions in {stats['episodes']} episodes: "
-          f"success {stats['success_rate']:.2f}, mean episode cost {stats['mean_cost']:.3f}, "
-          f"mean return {stats['mean_return']:.1f} -> {args.out}")
+    print(
+        f"collected {stats['steps']} transitions in {stats['episodes']} episodes: "
+        f"success {stats['success_rate']:.2f}, mean episode cost {stats['mean_cost']:.3f}, "
+        f"mean return {stats['mean_return']:.1f} -> {args.out}"
+    )
     return 0
 
 

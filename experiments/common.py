@@ -31,14 +31,38 @@ DEFAULT_DEMOS = os.path.join("runs", "demos", "expert_36k.npz")
 # ------------------------------------------------------------------------------ paper numbers
 # Table 1 (mean, std); None = "-" in the paper. Training data usage in env steps.
 PAPER_TABLE1 = {
-    "Expert": {"train_violations": None, "env_steps": None, "takeover_steps": None,
-               "test_return": (358.19, 86.00), "test_cost": (0.16, 0.61), "test_success": (0.98, None)},
-    "SAC-RS": {"train_violations": (2760.0, 950.0), "env_steps": (1_000_000, None), "takeover_steps": None,
-               "test_return": (386.77, 35.1), "test_cost": (0.73, 1.18), "test_success": (0.82, 0.18)},
-    "BC": {"train_violations": None, "env_steps": (36_000, None), "takeover_steps": None,
-           "test_return": (101.63, 16.06), "test_cost": (1.00, 0.45), "test_success": (0.01, 0.03)},
-    "HACO": {"train_violations": (30.14, 11.36), "env_steps": (30_000, None), "takeover_steps": (8316, 497.90),
-             "test_return": (349.25, 11.45), "test_cost": (0.79, 0.31), "test_success": (0.83, 0.04)},
+    "Expert": {
+        "train_violations": None,
+        "env_steps": None,
+        "takeover_steps": None,
+        "test_return": (358.19, 86.00),
+        "test_cost": (0.16, 0.61),
+        "test_success": (0.98, None),
+    },
+    "SAC-RS": {
+        "train_violations": (2760.0, 950.0),
+        "env_steps": (1_000_000, None),
+        "takeover_steps": None,
+        "test_return": (386.77, 35.1),
+        "test_cost": (0.73, 1.18),
+        "test_success": (0.82, 0.18),
+    },
+    "BC": {
+        "train_violations": None,
+        "env_steps": (36_000, None),
+        "takeover_steps": None,
+        "test_return": (101.63, 16.06),
+        "test_cost": (1.00, 0.45),
+        "test_success": (0.01, 0.03),
+    },
+    "HACO": {
+        "train_violations": (30.14, 11.36),
+        "env_steps": (30_000, None),
+        "takeover_steps": (8316, 497.90),
+        "test_return": (349.25, 11.45),
+        "test_cost": (0.79, 0.31),
+        "test_success": (0.83, 0.04),
+    },
 }
 # Table 2 (single numbers except the HACO row).
 PAPER_TABLE2 = {
@@ -58,8 +82,9 @@ TABLE1_COLUMNS = (
     ("test_success", "Test success rate", "test.success_rate", ".2f"),
     ("test_safe_success", "Test safe success rate", "test.safe_success_rate", ".2f"),
 )
-TABLE2_COLUMNS = tuple(c for c in TABLE1_COLUMNS
-                       if c[0] in ("test_return", "test_cost", "test_success", "test_safe_success"))
+TABLE2_COLUMNS = tuple(
+    c for c in TABLE1_COLUMNS if c[0] in ("test_return", "test_cost", "test_success", "test_safe_success")
+)
 
 
 # ------------------------------------------------------------------------------ summaries
@@ -152,10 +177,23 @@ def write_table(out_dir: str, rows: Sequence[Row], columns, title: str, footer: 
         md += "\n" + footer.rstrip() + "\n"
     with open(os.path.join(out_dir, "table.md"), "w") as f:
         f.write(md)
-    payload = {"title": title, "columns": [{"key": k, "header": h, "summary_path": p} for k, h, p, _ in columns],
-               "rows": [{"method": r.method, "source": r.source, "n": r.n, "note": r.note,
-                         "stats": {k: (v if isinstance(v, dict) or v is None else {"mean": v[0], "std": v[1]})
-                                   for k, v in r.stats.items()}} for r in rows]}
+    payload = {
+        "title": title,
+        "columns": [{"key": k, "header": h, "summary_path": p} for k, h, p, _ in columns],
+        "rows": [
+            {
+                "method": r.method,
+                "source": r.source,
+                "n": r.n,
+                "note": r.note,
+                "stats": {
+                    k: (v if isinstance(v, dict) or v is None else {"mean": v[0], "std": v[1]})
+                    for k, v in r.stats.items()
+                },
+            }
+            for r in rows
+        ],
+    }
     with open(os.path.join(out_dir, "table.json"), "w") as f:
         json.dump(payload, f, indent=2)
     return md
@@ -180,8 +218,7 @@ class Job:
         return os.path.exists(self.done_path)
 
 
-def run_jobs(jobs: Sequence[Job], parallel: int = 1, poll_s: float = 0.5,
-             echo: Callable[[str], None] = print) -> dict:
+def run_jobs(jobs: Sequence[Job], parallel: int = 1, poll_s: float = 0.5, echo: Callable[[str], None] = print) -> dict:
     """Run the not-yet-done jobs, at most ``parallel`` at once, respecting ``after``.
 
     Returns ``{name: "skipped" | "ok" | "failed (rc N)" | "blocked"}``. Each job's stdout and
@@ -190,8 +227,11 @@ def run_jobs(jobs: Sequence[Job], parallel: int = 1, poll_s: float = 0.5,
     status = {j.name: "skipped" for j in jobs if j.done()}
     pending = [j for j in jobs if j.name not in status]
     running: dict[str, tuple] = {}
-    env = {**os.environ, "SDL_VIDEODRIVER": os.environ.get("SDL_VIDEODRIVER", "offscreen"),
-           "SDL_AUDIODRIVER": os.environ.get("SDL_AUDIODRIVER", "dummy")}
+    env = {
+        **os.environ,
+        "SDL_VIDEODRIVER": os.environ.get("SDL_VIDEODRIVER", "offscreen"),
+        "SDL_AUDIODRIVER": os.environ.get("SDL_AUDIODRIVER", "dummy"),
+    }
     while pending or running:
         for name, (proc, job, log, start) in list(running.items()):
             rc = proc.poll()
@@ -229,12 +269,44 @@ def run_jobs(jobs: Sequence[Job], parallel: int = 1, poll_s: float = 0.5,
 
 
 # ------------------------------------------------------------------------------ commands
-TINY_HACO = ["--haco.hidden_sizes", "16,16", "--haco.batch_size", "16", "--haco.learning_starts", "50",
-             "--run.eval_every", "100", "--run.eval_episodes", "1", "--run.final_eval_episodes", "2",
-             "--run.checkpoint_every", "0", "--run.tensorboard", "false", "--run.progress", "false"]
-TINY_SAC = ["--sac.hidden_sizes", "16,16", "--sac.batch_size", "16", "--sac.learning_starts", "50",
-            "--run.eval_every", "100", "--run.eval_episodes", "1", "--run.final_eval_episodes", "2",
-            "--run.checkpoint_every", "0", "--run.progress", "false"]
+TINY_HACO = [
+    "--haco.hidden_sizes",
+    "16,16",
+    "--haco.batch_size",
+    "16",
+    "--haco.learning_starts",
+    "50",
+    "--run.eval_every",
+    "100",
+    "--run.eval_episodes",
+    "1",
+    "--run.final_eval_episodes",
+    "2",
+    "--run.checkpoint_every",
+    "0",
+    "--run.tensorboard",
+    "false",
+    "--run.progress",
+    "false",
+]
+TINY_SAC = [
+    "--sac.hidden_sizes",
+    "16,16",
+    "--sac.batch_size",
+    "16",
+    "--sac.learning_starts",
+    "50",
+    "--run.eval_every",
+    "100",
+    "--run.eval_episodes",
+    "1",
+    "--run.final_eval_episodes",
+    "2",
+    "--run.checkpoint_every",
+    "0",
+    "--run.progress",
+    "false",
+]
 TINY_BC = ["--bc.hidden_sizes", "16,16", "--eval-episodes", "2", "--no-progress"]
 
 
@@ -242,51 +314,104 @@ def haco_run_dir(root: str, variant: str, seed: int) -> str:
     return os.path.join(root, "runs", f"{variant}-s{seed}")
 
 
-def train_job(root: str, name: str, seed: int, steps: int, flags: Sequence[str] = (),
-              final_eval_episodes: Optional[int] = None) -> Job:
+def train_job(
+    root: str, name: str, seed: int, steps: int, flags: Sequence[str] = (), final_eval_episodes: Optional[int] = None
+) -> Job:
     """``haco train`` of run ``<root>/runs/<name>`` (``--resume`` when an interrupted run is there)."""
     run_dir = os.path.join(root, "runs", name)
     eval_flags = [] if final_eval_episodes is None else ["--run.final_eval_episodes", str(final_eval_episodes)]
-    if os.path.exists(os.path.join(run_dir, "metrics.csv")) and not os.path.exists(os.path.join(run_dir, "summary.json")):
+    if os.path.exists(os.path.join(run_dir, "metrics.csv")) and not os.path.exists(
+        os.path.join(run_dir, "summary.json")
+    ):
         cmd = [PY, "-m", "haco_jax.cli", "train", "--resume", os.path.abspath(run_dir)]
     else:
-        cmd = [PY, "-m", "haco_jax.cli", "train", "--run.name", name,
-               "--run.run_root", os.path.abspath(os.path.join(root, "runs")), "--run.seed", str(seed),
-               "--run.total_steps", str(steps), *eval_flags, *flags]
+        cmd = [
+            PY,
+            "-m",
+            "haco_jax.cli",
+            "train",
+            "--run.name",
+            name,
+            "--run.run_root",
+            os.path.abspath(os.path.join(root, "runs")),
+            "--run.seed",
+            str(seed),
+            "--run.total_steps",
+            str(steps),
+            *eval_flags,
+            *flags,
+        ]
     return Job(name, cmd, os.path.join(run_dir, "summary.json"), os.path.join(run_dir + ".log"))
 
 
-def haco_run_dir(root: str, variant: str, seed: int) -> str:
-    return os.path.join(root, "runs", f"{variant}-s{seed}")
-
-
-def haco_job(root: str, variant: str, seed: int, steps: int, flags: Sequence[str] = (),
-             final_eval_episodes: Optional[int] = None) -> Job:
+def haco_job(
+    root: str, variant: str, seed: int, steps: int, flags: Sequence[str] = (), final_eval_episodes: Optional[int] = None
+) -> Job:
     """``haco train`` of one HACO variant and seed (run ``<variant>-s<seed>``)."""
     return train_job(root, f"{variant}-s{seed}", seed, steps, flags, final_eval_episodes)
 
 
-def sac_job(root: str, seed: int, steps: int, report_at: Sequence[int], flags: Sequence[str] = (),
-            final_eval_episodes: Optional[int] = None) -> Job:
+def sac_job(
+    root: str,
+    seed: int,
+    steps: int,
+    report_at: Sequence[int],
+    flags: Sequence[str] = (),
+    final_eval_episodes: Optional[int] = None,
+) -> Job:
     """``haco train --method sac-rs`` of one seed (run ``sac-s<seed>``): evaluated every 5K steps
     and on all test scenes at each ``report_at`` step."""
-    sac_flags = ["--method", "sac-rs", "--run.eval_every", "5000",
-                 "--run.report_at", ",".join(str(s) for s in report_at), *flags]
+    sac_flags = [
+        "--method",
+        "sac-rs",
+        "--run.eval_every",
+        "5000",
+        "--run.report_at",
+        ",".join(str(s) for s in report_at),
+        *flags,
+    ]
     return train_job(root, f"sac-s{seed}", seed, steps, sac_flags, final_eval_episodes)
 
 
 def demos_job(path: str, steps: int, log_dir: str) -> Job:
-    cmd = [PY, os.path.join(REPO, "experiments", "collect_demos.py"), "--steps", str(steps),
-           "--out", os.path.abspath(path), "--no-progress"]
+    cmd = [
+        PY,
+        os.path.join(REPO, "experiments", "collect_demos.py"),
+        "--steps",
+        str(steps),
+        "--out",
+        os.path.abspath(path),
+        "--no-progress",
+    ]
     return Job("demos", cmd, path, os.path.join(log_dir, "demos.log"))
 
 
-def bc_job(root: str, seed: int, demos: str, steps: int, flags: Sequence[str] = (),
-           eval_episodes: Optional[int] = None, after: tuple = ()) -> Job:
+def bc_job(
+    root: str,
+    seed: int,
+    demos: str,
+    steps: int,
+    flags: Sequence[str] = (),
+    eval_episodes: Optional[int] = None,
+    after: tuple = (),
+) -> Job:
     run_dir = os.path.join(root, "runs", f"bc-s{seed}")
     eval_flags = [] if eval_episodes is None else ["--eval-episodes", str(eval_episodes)]
-    cmd = [PY, "-m", "haco_jax.baselines.bc", "--demos", os.path.abspath(demos), "--out",
-           os.path.abspath(run_dir), "--seed", str(seed), "--bc.steps", str(steps), *eval_flags, *flags]
+    cmd = [
+        PY,
+        "-m",
+        "haco_jax.baselines.bc",
+        "--demos",
+        os.path.abspath(demos),
+        "--out",
+        os.path.abspath(run_dir),
+        "--seed",
+        str(seed),
+        "--bc.steps",
+        str(steps),
+        *eval_flags,
+        *flags,
+    ]
     return Job(f"bc-s{seed}", cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log", after)
 
 
@@ -304,12 +429,19 @@ New invocations are appended, so the file is the history of the folder.
 
 
 def _display_cmd(cmd: Sequence[str]) -> str:
-    return shlex.join([os.path.relpath(c, REPO) if isinstance(c, str) and c.startswith(REPO + os.sep)
-                       else c for c in cmd])
+    return shlex.join(
+        [os.path.relpath(c, REPO) if isinstance(c, str) and c.startswith(REPO + os.sep) else c for c in cmd]
+    )
 
 
-def log_invocation(path: str, script: str, argv: Optional[Sequence[str]], jobs: Sequence[Job],
-                   status: Optional[dict] = None, notes: Sequence[str] = ()) -> None:
+def log_invocation(
+    path: str,
+    script: str,
+    argv: Optional[Sequence[str]],
+    jobs: Sequence[Job],
+    status: Optional[dict] = None,
+    notes: Sequence[str] = (),
+) -> None:
     """Append one invocation of ``script`` (its arguments, and each job's command with its
     ``run_jobs`` status; ``status=None`` for ``--table-only``) to the ``commands.md`` at ``path``,
     creating it with :data:`COMMANDS_HEADER`."""
@@ -318,8 +450,10 @@ def log_invocation(path: str, script: str, argv: Optional[Sequence[str]], jobs: 
     with open(path, "a") as f:
         if new:
             f.write(COMMANDS_HEADER)
-        f.write(f"\n## {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC\n\n```bash\n"
-                f"{shlex.join(['python', script, *args])}\n```\n\n")
+        f.write(
+            f"\n## {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC\n\n```bash\n"
+            f"{shlex.join(['python', script, *args])}\n```\n\n"
+        )
         for note in notes:
             f.write(f"- {note}\n")
         if status is None:
@@ -330,8 +464,15 @@ def log_invocation(path: str, script: str, argv: Optional[Sequence[str]], jobs: 
             f.write(f"- {'ran' if state == 'ok' else state}: `{_display_cmd(job.cmd)}`\n")
 
 
-def run_and_log(jobs: Sequence[Job], parallel: int, out: str, script: str,
-                argv: Optional[Sequence[str]], table_only: bool, notes: Sequence[str] = ()) -> Optional[dict]:
+def run_and_log(
+    jobs: Sequence[Job],
+    parallel: int,
+    out: str,
+    script: str,
+    argv: Optional[Sequence[str]],
+    table_only: bool,
+    notes: Sequence[str] = (),
+) -> Optional[dict]:
     """Run ``jobs`` (unless ``table_only``), report the ones that did not finish on stderr, and
     append the invocation to ``<out>/commands.md``. Returns the ``run_jobs`` status, or None."""
     status = None
@@ -363,10 +504,16 @@ def run_expert(out_dir: str, episodes: int = 50) -> dict:
     start = time.perf_counter()
     result = evaluate(lambda obs: expert.act(env), env, episodes, on_reset=expert.reset)
     env.close()
-    summary = {"method": "expert", "interrupted": False, "env_steps": None, "takeover_steps": None,
-               "total_safety_violations": None,
-               "test": {k: result[k] for k in TEST_KEYS},
-               "episodes": episodes, "wall_s": time.perf_counter() - start}
+    summary = {
+        "method": "expert",
+        "interrupted": False,
+        "env_steps": None,
+        "takeover_steps": None,
+        "total_safety_violations": None,
+        "test": {k: result[k] for k in TEST_KEYS},
+        "episodes": episodes,
+        "wall_s": time.perf_counter() - start,
+    }
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)
@@ -405,6 +552,10 @@ def seed_dirs(root: str, prefix: str) -> list:
         return []
     out = []
     for name in os.listdir(runs):
-        if name.startswith(prefix + "-s") and name[len(prefix) + 2:].isdigit() and os.path.isdir(os.path.join(runs, name)):
-            out.append((int(name[len(prefix) + 2:]), os.path.join(runs, name)))
+        if (
+            name.startswith(prefix + "-s")
+            and name[len(prefix) + 2 :].isdigit()
+            and os.path.isdir(os.path.join(runs, name))
+        ):
+            out.append((int(name[len(prefix) + 2 :]), os.path.join(runs, name)))
     return [d for _, d in sorted(out)]

@@ -25,10 +25,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
+import common  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-import common  # noqa: E402
 from haco_jax.plotting import read_eval, read_metrics, smooth  # noqa: E402
 
 COLORS = {"HACO": "tab:blue", "SAC-RS": "tab:orange"}
@@ -40,8 +40,11 @@ def eval_curve(run_dir: str):
     replacing a periodic one at the same step."""
     ev = read_eval(run_dir)
     final = ev.get("final")
-    points = [(h["env_steps"], h["success_rate"]) for h in ev.get("history") or []
-              if not final or h["env_steps"] != final["env_steps"]]
+    points = [
+        (h["env_steps"], h["success_rate"])
+        for h in ev.get("history") or []
+        if not final or h["env_steps"] != final["env_steps"]
+    ]
     if final:
         points.append((final["env_steps"], final["success_rate"]))
     points.sort()
@@ -103,31 +106,37 @@ def finish_panels(fig, axes, budget: int, ylabel: str, path: str) -> str:
 
 
 def fig_test_success(main_dir: str, ablation_dir, out: str, budget: int) -> str:
-    bands = [([eval_curve(d) for d in dirs], method, COLORS[method], "-")
-             for method, dirs in runs_by_method(main_dir).items()]
+    bands = [
+        ([eval_curve(d) for d in dirs], method, COLORS[method], "-")
+        for method, dirs in runs_by_method(main_dir).items()
+    ]
     if ablation_dir:
-        bands += [([eval_curve(d) for d in common.seed_dirs(ablation_dir, variant)],
-                   f"HACO ablation: {variant}", color, "--") for variant, color in ABLATION_COLORS.items()]
+        bands += [
+            ([eval_curve(d) for d in common.seed_dirs(ablation_dir, variant)], f"HACO ablation: {variant}", color, "--")
+            for variant, color in ABLATION_COLORS.items()
+        ]
     fig, axes = two_panels("Test success rate vs training steps (mean ± std over seeds)")
     for ax in axes:
         for curves, label, color, linestyle in bands:
             plot_band(ax, curves, label, color, linestyle)
         ax.set_ylim(-0.03, 1.03)
-    return finish_panels(fig, axes, budget, "test success rate (no guardian)",
-                         os.path.join(out, "test_success.png"))
+    return finish_panels(fig, axes, budget, "test success rate (no guardian)", os.path.join(out, "test_success.png"))
 
 
 def fig_violations(main_dir: str, out: str, budget: int) -> str:
-    bands = {method: [metric_curve(d, "total_safety_violations", hold_to_end=True) for d in dirs]
-             for method, dirs in runs_by_method(main_dir).items()}
+    bands = {
+        method: [metric_curve(d, "total_safety_violations", hold_to_end=True) for d in dirs]
+        for method, dirs in runs_by_method(main_dir).items()
+    }
     fig, axes = two_panels("Cumulative training safety violations (mean ± std over seeds)")
     for ax in axes:
         for method, curves in bands.items():
             plot_band(ax, curves, method, COLORS[method], nonnegative=True)
         ax.set_yscale("symlog", linthresh=1.0)
         ax.set_ylim(bottom=0)
-    return finish_panels(fig, axes, budget, "total training safety violations (symlog)",
-                         os.path.join(out, "train_safety_violations.png"))
+    return finish_panels(
+        fig, axes, budget, "total training safety violations (symlog)", os.path.join(out, "train_safety_violations.png")
+    )
 
 
 def fig_takeover(main_dir: str, out: str, window: int = 10) -> str:
@@ -161,9 +170,11 @@ def main(argv=None) -> int:
     p.add_argument("--budget", type=int, default=30_000, help="HACO's env-step budget (zoom panel)")
     args = p.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
-    for path in (fig_test_success(args.main, args.ablations, args.out, args.budget),
-                 fig_violations(args.main, args.out, args.budget),
-                 fig_takeover(args.main, args.out, args.window)):
+    for path in (
+        fig_test_success(args.main, args.ablations, args.out, args.budget),
+        fig_violations(args.main, args.out, args.budget),
+        fig_takeover(args.main, args.out, args.window),
+    ):
         print(path)
     return 0
 

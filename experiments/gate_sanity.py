@@ -37,7 +37,7 @@ import numpy as np
 AGENTS = ("expert", "expert-noise", "stop", "crawl", "random")
 #: HACO's exploration noise (pre-tanh std of [accel, steer]) measured in the training runs.
 EXPLORATION_STD = np.array([0.10, 0.22])
-SLOW_FRACTION = 0.3   # P2: "below 30% of the expert's speed"
+SLOW_FRACTION = 0.3  # P2: "below 30% of the expert's speed"
 P2_LIMIT_STEPS = 30
 P1_MAX_TAKEOVER = 0.10
 P3_MIN_TAKEOVER = 0.70
@@ -113,25 +113,39 @@ def run_case(judge: str, style: str, split: str, agent: str, args) -> dict:
             cost += float(info.get("cost", 0.0))
             if term or trunc:
                 break
-        eps.append(dict(steps=gate.episode_steps, takeover_rate=gate.episode_takeover_rate,
-                        takeover_starts=gate.episode_takeover_starts, cost=cost,
-                        arrived=bool(info.get("arrived", False)),
-                        slow_at=slow_since, p2_latency=p2_latency))
+        eps.append(
+            dict(
+                steps=gate.episode_steps,
+                takeover_rate=gate.episode_takeover_rate,
+                takeover_starts=gate.episode_takeover_starts,
+                cost=cost,
+                arrived=bool(info.get("arrived", False)),
+                slow_at=slow_since,
+                p2_latency=p2_latency,
+            )
+        )
     env.close()
     steps = sum(e["steps"] for e in eps)
     starts = gate.total_takeover_starts
     return dict(
-        judge=judge, style=style, split=split, agent=agent, episodes=len(eps), steps=steps,
-        takeover_rate=gate.takeover_rate, starts_per_100=100.0 * starts / max(steps, 1),
+        judge=judge,
+        style=style,
+        split=split,
+        agent=agent,
+        episodes=len(eps),
+        steps=steps,
+        takeover_rate=gate.takeover_rate,
+        starts_per_100=100.0 * starts / max(steps, 1),
         mean_takeover_length=float(np.mean(lengths)) if lengths else 0.0,
         violations_per_1000=1000.0 * sum(e["cost"] for e in eps) / max(steps, 1),
         arrival_rate=float(np.mean([e["arrived"] for e in eps])),
         mean_reaction_delay_steps=float(np.mean(delays)) if delays else float("nan"),
-        delayed_start_range=[int(min((x for x in delays if x), default=0)),
-                             int(max(delays, default=0))],
+        delayed_start_range=[int(min((x for x in delays if x), default=0)), int(max(delays, default=0))],
         reflex_share=reflexes / max(starts, 1),
-        triggers=dict(gate.trigger_counts), steps_per_s=steps / max(time.time() - t0, 1e-9),
-        per_episode=eps)
+        triggers=dict(gate.trigger_counts),
+        steps_per_s=steps / max(time.time() - t0, 1e-9),
+        per_episode=eps,
+    )
 
 
 def checks(rows: list[dict]) -> list[dict]:
@@ -153,24 +167,41 @@ def checks(rows: list[dict]) -> list[dict]:
             r = by["random"]
             c["P3_random_takeover"] = r["takeover_rate"]
             c["P3_violations_per_1000"] = r["violations_per_1000"]
-            c["P3_ok"] = (r["takeover_rate"] >= P3_MIN_TAKEOVER
-                          and r["violations_per_1000"] <= P3_MAX_VIOLATIONS_PER_1000)
+            c["P3_ok"] = (
+                r["takeover_rate"] >= P3_MIN_TAKEOVER and r["violations_per_1000"] <= P3_MAX_VIOLATIONS_PER_1000
+            )
         out.append(c)
     for judge in sorted({r["judge"] for r in rows}):
         for split in sorted({r["split"] for r in rows}):
             for agent in ("expert-noise", "random"):
-                fs = [r for r in rows if (r["judge"], r["split"], r["agent"], r["style"])
-                      == (judge, split, agent, "frequent-short")]
-                rl = [r for r in rows if (r["judge"], r["split"], r["agent"], r["style"])
-                      == (judge, split, agent, "rare-long")]
+                fs = [
+                    r
+                    for r in rows
+                    if (r["judge"], r["split"], r["agent"], r["style"]) == (judge, split, agent, "frequent-short")
+                ]
+                rl = [
+                    r
+                    for r in rows
+                    if (r["judge"], r["split"], r["agent"], r["style"]) == (judge, split, agent, "rare-long")
+                ]
                 if fs and rl:
-                    out.append(dict(judge=judge, split=split, agent=agent, P5_starts_per_100=[
-                        fs[0]["starts_per_100"], rl[0]["starts_per_100"]], P5_mean_length=[
-                        fs[0]["mean_takeover_length"], rl[0]["mean_takeover_length"]],
-                        # fewer starts, and longer takeovers where rare-long took over at all
-                        P5_ok=(rl[0]["starts_per_100"] < fs[0]["starts_per_100"]
-                               and (rl[0]["starts_per_100"] == 0
-                                    or rl[0]["mean_takeover_length"] > fs[0]["mean_takeover_length"]))))
+                    out.append(
+                        dict(
+                            judge=judge,
+                            split=split,
+                            agent=agent,
+                            P5_starts_per_100=[fs[0]["starts_per_100"], rl[0]["starts_per_100"]],
+                            P5_mean_length=[fs[0]["mean_takeover_length"], rl[0]["mean_takeover_length"]],
+                            # fewer starts, and longer takeovers where rare-long took over at all
+                            P5_ok=(
+                                rl[0]["starts_per_100"] < fs[0]["starts_per_100"]
+                                and (
+                                    rl[0]["starts_per_100"] == 0
+                                    or rl[0]["mean_takeover_length"] > fs[0]["mean_takeover_length"]
+                                )
+                            ),
+                        )
+                    )
     return out
 
 
@@ -189,8 +220,10 @@ def main(argv=None) -> None:
 
     split_list = lambda s: [x.strip() for x in s.split(",") if x.strip()]  # noqa: E731
     rows = []
-    hdr = (f"{'judge':<10}{'style':<15}{'split':<6}{'agent':<13}{'steps':>6}{'takeover':>9}"
-           f"{'starts/100':>11}{'len':>6}{'viol/1k':>8}{'arrive':>7}{'delay':>6}{'reflex':>7}")
+    hdr = (
+        f"{'judge':<10}{'style':<15}{'split':<6}{'agent':<13}{'steps':>6}{'takeover':>9}"
+        f"{'starts/100':>11}{'len':>6}{'viol/1k':>8}{'arrive':>7}{'delay':>6}{'reflex':>7}"
+    )
     print(hdr, flush=True)
     for judge in split_list(args.judges):
         for style in split_list(args.styles):
@@ -198,11 +231,14 @@ def main(argv=None) -> None:
                 for agent in split_list(args.agents):
                     r = run_case(judge, style, split, agent, args)
                     rows.append(r)
-                    print(f"{judge:<10}{style:<15}{split:<6}{agent:<13}{r['steps']:>6}"
-                          f"{100 * r['takeover_rate']:>8.1f}%{r['starts_per_100']:>11.2f}"
-                          f"{r['mean_takeover_length']:>6.1f}{r['violations_per_1000']:>8.2f}"
-                          f"{r['arrival_rate']:>7.2f}{r['mean_reaction_delay_steps']:>6.2f}"
-                          f"{r['reflex_share']:>7.2f}", flush=True)
+                    print(
+                        f"{judge:<10}{style:<15}{split:<6}{agent:<13}{r['steps']:>6}"
+                        f"{100 * r['takeover_rate']:>8.1f}%{r['starts_per_100']:>11.2f}"
+                        f"{r['mean_takeover_length']:>6.1f}{r['violations_per_1000']:>8.2f}"
+                        f"{r['arrival_rate']:>7.2f}{r['mean_reaction_delay_steps']:>6.2f}"
+                        f"{r['reflex_share']:>7.2f}",
+                        flush=True,
+                    )
     write_report(rows, args)
 
 
@@ -214,8 +250,12 @@ def write_report(rows: list[dict], args) -> None:
     if args.json:
         os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
         with open(args.json, "w") as f:
-            json.dump(dict(command="python " + " ".join(sys.argv), args=vars(args),
-                           checks=verdicts, rows=rows), f, indent=2, default=float)
+            json.dump(
+                dict(command="python " + " ".join(sys.argv), args=vars(args), checks=verdicts, rows=rows),
+                f,
+                indent=2,
+                default=float,
+            )
 
 
 if __name__ == "__main__":

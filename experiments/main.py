@@ -73,8 +73,10 @@ def build_jobs(args, seeds) -> list:
     if "bc" in args.only:
         demos = common.demos_job(args.demos, args.demo_steps, os.path.join(args.out, "runs"))
         jobs.append(demos)
-        jobs += [common.bc_job(args.out, s, args.demos, args.bc_steps, bc_flags, eval_episodes, after=("demos",))
-                 for s in seeds]
+        jobs += [
+            common.bc_job(args.out, s, args.demos, args.bc_steps, bc_flags, eval_episodes, after=("demos",))
+            for s in seeds
+        ]
     return jobs
 
 
@@ -86,8 +88,15 @@ def summaries(out: str, prefix: str, seeds) -> list:
 def build_rows(args, seeds) -> list:
     rows = []
     expert = common.load_summary(os.path.join(args.out, "runs", "expert"))
-    rows.append(common.Row("Expert", "ours", common.aggregate([expert] if expert else []), int(bool(expert)),
-                           "rule-based, simulated human"))
+    rows.append(
+        common.Row(
+            "Expert",
+            "ours",
+            common.aggregate([expert] if expert else []),
+            int(bool(expert)),
+            "rule-based, simulated human",
+        )
+    )
     rows.append(common.paper_row("Expert", common.PAPER_TABLE1, "Human expert"))
     sac = summaries(args.out, "sac", seeds)
     at = [v for v in (common.sac_report_view(s, args.steps) for s in sac) if v is not None]
@@ -119,14 +128,18 @@ def main(argv=None) -> int:
     os.makedirs(os.path.join(args.out, "runs"), exist_ok=True)
     jobs = build_jobs(args, seeds)
     notes = []
-    if not args.table_only and "expert" in args.only and \
-            common.load_summary(os.path.join(args.out, "runs", "expert")) is None:
+    if (
+        not args.table_only
+        and "expert" in args.only
+        and common.load_summary(os.path.join(args.out, "runs", "expert")) is None
+    ):
         s = common.run_expert(os.path.join(args.out, "runs", "expert"), 2 if args.tiny else args.eval_episodes)
         print(f"expert: success {s['test']['success_rate']:.2f}, cost {s['test']['mean_cost']:.2f}")
         notes.append(f"ran: the expert row in-process (`{args.out}/runs/expert`)")
     common.run_and_log(jobs, args.parallel, args.out, "experiments/main.py", argv, args.table_only, notes)
-    md = common.write_table(args.out, build_rows(args, seeds), common.TABLE1_COLUMNS,
-                            "Table 1: SafeDriving, simulated human", FOOTER)
+    md = common.write_table(
+        args.out, build_rows(args, seeds), common.TABLE1_COLUMNS, "Table 1: SafeDriving, simulated human", FOOTER
+    )
     print(md)
     return 0
 

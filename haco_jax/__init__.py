@@ -16,8 +16,12 @@ def register_envs() -> None:
     except ImportError:  # pragma: no cover - gymnasium is a dependency
         return
     if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="haco_jax.envs.safe_driving:SafeDrivingEnv",
-                     max_episode_steps=None, disable_env_checker=False)
+        gym.register(
+            id=ENV_ID,
+            entry_point="haco_jax.envs.safe_driving:SafeDrivingEnv",
+            max_episode_steps=None,
+            disable_env_checker=False,
+        )
 
 
 register_envs()

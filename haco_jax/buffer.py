@@ -62,9 +62,7 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int):
         if capacity < 1 or obs_dim < 1 or act_dim < 1:
-            raise ValueError(
-                f"capacity, obs_dim and act_dim must be positive, got {capacity}, {obs_dim}, {act_dim}"
-            )
+            raise ValueError(f"capacity, obs_dim and act_dim must be positive, got {capacity}, {obs_dim}, {act_dim}")
         self.capacity = int(capacity)
         self.obs_dim = int(obs_dim)
         self.act_dim = int(act_dim)
@@ -92,15 +90,11 @@ class ReplayBuffer:
             expected = self.shapes[name]
             if batched:
                 if value.ndim != len(expected) + 1 or value.shape[1:] != expected:
-                    raise ValueError(
-                        f"field {name!r} has shape {value.shape}, expected (N, *{expected})"
-                    )
+                    raise ValueError(f"field {name!r} has shape {value.shape}, expected (N, *{expected})")
                 if count is None:
                     count = value.shape[0]
                 elif value.shape[0] != count:
-                    raise ValueError(
-                        f"field {name!r} has {value.shape[0]} rows, other fields have {count}"
-                    )
+                    raise ValueError(f"field {name!r} has {value.shape[0]} rows, other fields have {count}")
             elif value.shape != expected:
                 raise ValueError(f"field {name!r} has shape {value.shape}, expected {expected}")
             if not np.all(np.isfinite(value)):
@@ -131,9 +125,7 @@ class ReplayBuffer:
         self.total_added += count
 
     # -- reading -----------------------------------------------------------------------------
-    def sample_indices(
-        self, batch_size: int, rng: np.random.Generator, takeover_fraction: float = 0.0
-    ) -> np.ndarray:
+    def sample_indices(self, batch_size: int, rng: np.random.Generator, takeover_fraction: float = 0.0) -> np.ndarray:
         """Row indices of one batch, drawn with replacement.
 
         With ``takeover_fraction = f > 0``: ``round(f * batch_size)`` rows come uniformly from
@@ -213,11 +205,15 @@ class ReplayBuffer:
         buffer = cls(counters["capacity"], counters["obs_dim"], counters["act_dim"])
         size = counters["size"]
         if not 0 <= size <= buffer.capacity or not 0 <= counters["pointer"] < buffer.capacity:
-            raise ValueError(f"saved buffer has size {size}, pointer {counters['pointer']} for capacity {buffer.capacity}")
+            raise ValueError(
+                f"saved buffer has size {size}, pointer {counters['pointer']} for capacity {buffer.capacity}"
+            )
         for name in FIELDS:
             values = np.asarray(arrays[prefix + name])
             if values.shape != (size, *buffer.shapes[name]):
-                raise ValueError(f"saved field {name!r} has shape {values.shape}, expected {(size, *buffer.shapes[name])}")
+                raise ValueError(
+                    f"saved field {name!r} has shape {values.shape}, expected {(size, *buffer.shapes[name])}"
+                )
             buffer.data[name][:size] = values
         buffer.size = size
         buffer.pointer = counters["pointer"]

@@ -346,20 +346,14 @@ class Checkpointer:
         for path, leaf in _leaf_paths(host_state):
             saved = manifest["state"][path]
             if str(leaf.dtype) == saved["dtype"] and _describe(leaf) != saved:
-                raise CheckpointError(
-                    f"checkpoint {step} is unreadable (state{path} differs from its manifest)"
-                )
+                raise CheckpointError(f"checkpoint {step} is unreadable (state{path} differs from its manifest)")
         saved_arrays = manifest.get("arrays") or {}
         if set(arrays) != set(saved_arrays):
             raise CheckpointError(f"checkpoint {step} is unreadable (the arrays differ from the manifest)")
         for name, value in arrays.items():
             if _describe(value) != saved_arrays[name]:
-                raise CheckpointError(
-                    f"checkpoint {step} is unreadable (array {name!r} differs from its manifest)"
-                )
-        state = jax.tree_util.tree_map(
-            lambda t, x: jax.numpy.asarray(x, dtype=t.dtype), template, restored["state"]
-        )
+                raise CheckpointError(f"checkpoint {step} is unreadable (array {name!r} differs from its manifest)")
+        state = jax.tree_util.tree_map(lambda t, x: jax.numpy.asarray(x, dtype=t.dtype), template, restored["state"])
         return state, dict(counters), arrays
 
     def _set_aside(self, step: int) -> None:

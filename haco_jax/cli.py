@@ -60,8 +60,12 @@ def missing_display() -> Optional[str]:
     driver = os.environ.get("SDL_VIDEODRIVER", "")
     if driver.lower() in ("offscreen", "dummy"):
         return f"SDL_VIDEODRIVER={driver} shows no window"
-    if not driver and sys.platform.startswith("linux") \
-            and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+    if (
+        not driver
+        and sys.platform.startswith("linux")
+        and not os.environ.get("DISPLAY")
+        and not os.environ.get("WAYLAND_DISPLAY")
+    ):
         return "neither DISPLAY nor WAYLAND_DISPLAY is set"
     return None
 
@@ -116,8 +120,15 @@ def _checkpoint_location(path: str) -> tuple[str, Optional[int]]:
     raise CLIError(f"{path} is neither a run folder nor a checkpoint under <run>/checkpoints/")
 
 
-EVAL_PRINT_KEYS = ("success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode",
-                   "mean_return", "route_completion", "episodes")
+EVAL_PRINT_KEYS = (
+    "success_rate",
+    "safe_success_rate",
+    "mean_cost",
+    "collisions_per_episode",
+    "mean_return",
+    "route_completion",
+    "episodes",
+)
 
 
 def _eval_env_config(args, env_config):
@@ -141,17 +152,26 @@ def _run_eval(args, state, env, extra: dict, default_out: str) -> int:
     """Evaluate the deterministic policy of ``state`` on ``env``; write and print the metrics."""
     from haco_jax.evaluate import evaluate, haco_policy
 
-    episodes = args.episodes if args.episodes is not None else (
-        len(args.scene_seeds) if args.scene_seeds is not None else 50)
+    episodes = (
+        args.episodes if args.episodes is not None else (len(args.scene_seeds) if args.scene_seeds is not None else 50)
+    )
     obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
     if (state.obs_dim, state.act_dim) != (obs_dim, act_dim):
-        raise CLIError(f"the policy takes {state.obs_dim} observations and gives {state.act_dim} actions "
-                       f"but this env has {obs_dim} and {act_dim} (set the env flags it was trained with, "
-                       f"e.g. --env.lidar_beams)")
+        raise CLIError(
+            f"the policy takes {state.obs_dim} observations and gives {state.act_dim} actions "
+            f"but this env has {obs_dim} and {act_dim} (set the env flags it was trained with, "
+            f"e.g. --env.lidar_beams)"
+        )
     env_config = env.unwrapped.env_config
     result = evaluate(haco_policy(state), env, episodes)
-    result.update({"split": args.split, "scene_seeds": list(env_config.seeds),
-                   "crash_terminates": env_config.crash_terminates, **extra})
+    result.update(
+        {
+            "split": args.split,
+            "scene_seeds": list(env_config.seeds),
+            "crash_terminates": env_config.crash_terminates,
+            **extra,
+        }
+    )
     out = args.out or default_out
     with open(out, "w") as f:
         json.dump(result, f, indent=2)
@@ -167,7 +187,7 @@ def _eval_tag(args) -> str:
 def cmd_eval(args) -> int:
     if args.policy is not None:
         return cmd_eval_policy(args)
-    from haco_jax.checkpoint import CheckpointError, Checkpointer
+    from haco_jax.checkpoint import Checkpointer, CheckpointError
     from haco_jax.envs import make_env
     from haco_jax.learners import make_learner
 
@@ -184,8 +204,13 @@ def cmd_eval(args) -> int:
                 state, _, _ = ckpt.restore(template, step)
         except (FileNotFoundError, CheckpointError) as err:
             raise CLIError(str(err)) from None
-        return _run_eval(args, state, env, {"checkpoint_step": step, "run_dir": run_dir},
-                         os.path.join(run_dir, f"eval_step{step}_{_eval_tag(args)}.json"))
+        return _run_eval(
+            args,
+            state,
+            env,
+            {"checkpoint_step": step, "run_dir": run_dir},
+            os.path.join(run_dir, f"eval_step{step}_{_eval_tag(args)}.json"),
+        )
     finally:
         ckpt.close()
         env.close()
@@ -213,8 +238,13 @@ def cmd_eval_policy(args) -> int:
     path = os.path.abspath(args.policy)
     stem = os.path.splitext(os.path.basename(path))[0]
     try:
-        return _run_eval(args, policy, env, {"policy": path, "method": policy.meta.get("method")},
-                         os.path.join(os.path.dirname(path), f"eval_{stem}_{_eval_tag(args)}.json"))
+        return _run_eval(
+            args,
+            policy,
+            env,
+            {"policy": path, "method": policy.meta.get("method")},
+            os.path.join(os.path.dirname(path), f"eval_{stem}_{_eval_tag(args)}.json"),
+        )
     finally:
         env.close()
 
@@ -244,38 +274,66 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", parser_class=Parser)
 
     def command(name: str, summary: str, usage: Optional[str] = None) -> argparse.ArgumentParser:
-        return sub.add_parser(name, help=summary, description=summary[0].upper() + summary[1:] + ".",
-                              usage=usage)
+        return sub.add_parser(name, help=summary, description=summary[0].upper() + summary[1:] + ".", usage=usage)
 
-    train = command("train", "train HACO with the simulated human (paper's main experiment by default)",
-                    "haco train [-h] [--resume RUN_DIR] [--method {haco,sac-rs}] [--<section>.<field> VALUE ...]")
+    train = command(
+        "train",
+        "train HACO with the simulated human (paper's main experiment by default)",
+        "haco train [-h] [--resume RUN_DIR] [--method {haco,sac-rs}] [--<section>.<field> VALUE ...]",
+    )
     train.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run")
-    train.add_argument("--method", choices=tuple(METHODS), default=None,
-                       help="the learner: haco (default) or sac-rs (SAC with reward shaping, no human; its "
-                            "settings are the --sac.* flags and it needs --gate.kind none, the default for it)")
+    train.add_argument(
+        "--method",
+        choices=tuple(METHODS),
+        default=None,
+        help="the learner: haco (default) or sac-rs (SAC with reward shaping, no human; its "
+        "settings are the --sac.* flags and it needs --gate.kind none, the default for it)",
+    )
     add_config_flags(train)
-    drive = command("drive", "a person copilots in real time (keyboard or joystick)",
-                    "haco drive [-h] [--device {keyboard,joystick}] [--resume RUN_DIR] [--<section>.<field> VALUE ...]")
-    drive.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard",
-                       help="what the person drives with (default: keyboard; needs a display)")
+    drive = command(
+        "drive",
+        "a person copilots in real time (keyboard or joystick)",
+        "haco drive [-h] [--device {keyboard,joystick}] [--resume RUN_DIR] [--<section>.<field> VALUE ...]",
+    )
+    drive.add_argument(
+        "--device",
+        choices=("keyboard", "joystick"),
+        default="keyboard",
+        help="what the person drives with (default: keyboard; needs a display)",
+    )
     drive.add_argument("--resume", metavar="RUN_DIR", help="continue an earlier session")
     add_config_flags(drive)
-    ev = command("eval", "evaluate a checkpoint or a policy file on test scenes without the guardian",
-                 "haco eval [-h] (--checkpoint RUN_OR_STEP | --policy FILE) [--episodes N] [--split {train,test}]\n"
-                 "                 [--scene-seeds S1,S2,...] [--out OUT] [--env.<field> VALUE ...]")
+    ev = command(
+        "eval",
+        "evaluate a checkpoint or a policy file on test scenes without the guardian",
+        "haco eval [-h] (--checkpoint RUN_OR_STEP | --policy FILE) [--episodes N] [--split {train,test}]\n"
+        "                 [--scene-seeds S1,S2,...] [--out OUT] [--env.<field> VALUE ...]",
+    )
     what = ev.add_mutually_exclusive_group(required=True)
-    what.add_argument("--checkpoint", metavar="RUN_OR_STEP",
-                      help="run folder or <run>/checkpoints/<step> (any haco train run)")
+    what.add_argument(
+        "--checkpoint", metavar="RUN_OR_STEP", help="run folder or <run>/checkpoints/<step> (any haco train run)"
+    )
     what.add_argument("--policy", metavar="FILE", help="a policy file (<run>/policy.msgpack of any training run)")
-    ev.add_argument("--episodes", type=int, default=None, metavar="N",
-                    help="episodes (default: 50, or one per --scene-seeds seed); episode k drives scene k mod n")
-    ev.add_argument("--split", choices=("train", "test"), default="test",
-                    help="the 50 scenes to evaluate on (default: test)")
-    ev.add_argument("--scene-seeds", type=_scene_seeds, metavar="S1,S2,...",
-                    help="explicit scene seeds instead of the split's 50")
+    ev.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        metavar="N",
+        help="episodes (default: 50, or one per --scene-seeds seed); episode k drives scene k mod n",
+    )
+    ev.add_argument(
+        "--split", choices=("train", "test"), default="test", help="the 50 scenes to evaluate on (default: test)"
+    )
+    ev.add_argument(
+        "--scene-seeds", type=_scene_seeds, metavar="S1,S2,...", help="explicit scene seeds instead of the split's 50"
+    )
     ev.add_argument("--out", help="metrics JSON path (default: beside the checkpoint's run / the policy file)")
-    add_config_flags(ev, {"env": _section_classes()["env"]}, show_defaults=False,
-                     titles={"env": "env config (EnvConfig; default: the run's settings)"})
+    add_config_flags(
+        ev,
+        {"env": _section_classes()["env"]},
+        show_defaults=False,
+        titles={"env": "env config (EnvConfig; default: the run's settings)"},
+    )
     plot = command("plot", "write curves.png of a run")
     plot.add_argument("run_dir", help="a run folder (with metrics.csv)")
     return parser
@@ -307,8 +365,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.command == "drive":
             reason = missing_display()
             if reason is not None:
-                raise CLIError(f"haco drive needs a display for its window, and {reason} "
-                               "(run it in a desktop session; haco train drives with the simulated human)")
+                raise CLIError(
+                    f"haco drive needs a display for its window, and {reason} "
+                    "(run it in a desktop session; haco train drives with the simulated human)"
+                )
         configure_dispatch()
         if args.command == "train":
             return cmd_train(args)

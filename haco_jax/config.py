@@ -23,8 +23,12 @@ BC_LOSSES = ("mle", "mse")
 #: The allowed values of every choice field, by class and field (checked in ``__post_init__``;
 #: ``haco --help`` prints them).
 CHOICES: dict[str, dict[str, tuple]] = {
-    "HACOConfig": {"cost_fn": COST_FNS, "q_int_aggregation": AGGREGATIONS, "td_loss": TD_LOSSES,
-                   "matmul_dtype": MATMUL_DTYPES},
+    "HACOConfig": {
+        "cost_fn": COST_FNS,
+        "q_int_aggregation": AGGREGATIONS,
+        "td_loss": TD_LOSSES,
+        "matmul_dtype": MATMUL_DTYPES,
+    },
     "SACConfig": {"matmul_dtype": MATMUL_DTYPES},
     "BCConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
 }
@@ -173,9 +177,7 @@ class HACOConfig(_SoftActorCriticChecks):
         _check_range(self, "takeover_fraction", 0.0, 1.0)
         _check_choice(self, "cost_fn", COST_FNS)
         if not isinstance(self.use_intervention_q, bool):
-            raise ValueError(
-                f"HACOConfig.use_intervention_q={self.use_intervention_q!r} is invalid: expected a bool"
-            )
+            raise ValueError(f"HACOConfig.use_intervention_q={self.use_intervention_q!r} is invalid: expected a bool")
         _check_choice(self, "q_int_aggregation", AGGREGATIONS)
         if self.grad_clip_norm is not None:
             _check_range(self, "grad_clip_norm", 0.0, 1e12, lo_open=True)
@@ -239,7 +241,6 @@ class SACConfig(_SoftActorCriticChecks):
         self._check_common()
         _check_range(self, "cost_penalty", 0.0, 1e6)
         _check_range(self, "update_block", 1, 10_000)
-
 
 
 @dataclasses.dataclass(frozen=True)
@@ -365,8 +366,8 @@ class ExperimentConfig:
     its settings come from (``haco`` or ``sac``); the other learner sections are recorded but
     unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
     non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
-    ``"train"``; the trainer evaluates on the test split). Methods without a human (``sac-rs``) need ``gate.kind="none"`` (the agent drives
-    alone); :meth:`for_method` sets it.
+    ``"train"``; the trainer evaluates on the test split). Methods without a human
+    (``sac-rs``) need ``gate.kind="none"`` (the agent drives alone); :meth:`for_method` sets it.
     """
 
     haco: HACOConfig = dataclasses.field(default_factory=HACOConfig)
@@ -385,15 +386,20 @@ class ExperimentConfig:
         if self.gate is None:
             object.__setattr__(self, "gate", GateConfig(kind="simulated" if self.needs_human else "none"))
         if self.env.split != "train":
-            raise ValueError(f"env.split={self.env.split!r}: a run trains on the train split and evaluates on the "
-                             f"test split (pick scenes with env.scene_seeds or env.train_seed_start)")
+            raise ValueError(
+                f"env.split={self.env.split!r}: a run trains on the train split and evaluates on the "
+                f"test split (pick scenes with env.scene_seeds or env.train_seed_start)"
+            )
         if self.gate.seed not in (0, self.run.seed):
-            raise ValueError(f"gate.seed={self.gate.seed}: in a run the simulated human is seeded by run.seed "
-                             f"({self.run.seed}); set --run.seed instead")
+            raise ValueError(
+                f"gate.seed={self.gate.seed}: in a run the simulated human is seeded by run.seed "
+                f"({self.run.seed}); set --run.seed instead"
+            )
         object.__setattr__(self, "gate", dataclasses.replace(self.gate, seed=self.run.seed))
         if not self.needs_human and self.gate.kind != "none":
-            raise ValueError(f"method {self.method!r} learns without a human: gate.kind must be 'none', "
-                             f"got {self.gate.kind!r}")
+            raise ValueError(
+                f"method {self.method!r} learns without a human: gate.kind must be 'none', got {self.gate.kind!r}"
+            )
         if self.needs_human and self.gate.kind == "none":
             raise ValueError(f"method {self.method!r} needs a human gate: gate.kind 'none' leaves it no demonstrations")
 

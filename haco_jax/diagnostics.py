@@ -81,7 +81,8 @@ def recent_episode_indices(buffer, since_row: int, max_rows: int = DEFAULT_MAX_R
     terminated or truncated; a break in the row chain (``next_obs`` of a row differing from the
     ``obs`` of the next row, e.g. after a resumed real-time session started a fresh episode)
     also ends a segment, which then counts as incomplete. Only the newest ``max_rows`` rows are
-    examined (plus one before them, which tells whether the first of them starts an episode). Selected: every complete episode whose last row has global index ``>= since_row``
+    examined (plus one before them, which tells whether the first of them starts an episode).
+    Selected: every complete episode whose last row has global index ``>= since_row``
     (global index = position in the order rows were added, ``buffer.total_added - 1`` for the
     newest); if there is none, the newest complete episode. Empty when no episode is complete.
     """
@@ -168,6 +169,10 @@ def intervention_q_diagnostics(state: Any, rows: Mapping[str, Any]) -> dict:
 
 
 __all__ = [
-    "DEFAULT_MAX_ROWS", "DIAGNOSTIC_FIELDS", "discounted_future_cost", "takeover_starts",
-    "recent_episode_indices", "intervention_q_diagnostics",
+    "DEFAULT_MAX_ROWS",
+    "DIAGNOSTIC_FIELDS",
+    "discounted_future_cost",
+    "takeover_starts",
+    "recent_episode_indices",
+    "intervention_q_diagnostics",
 ]

@@ -14,8 +14,11 @@ from typing import Optional
 
 from haco_jax.evaluate import TEST_KEYS, evaluate
 
-TB_PREFIX = {"periodic": ("test", "int_q_diag"), "report": ("report", "int_q_diag"),
-             "final": ("final", "final_int_q_diag")}
+TB_PREFIX = {
+    "periodic": ("test", "int_q_diag"),
+    "report": ("report", "int_q_diag"),
+    "final": ("final", "final_int_q_diag"),
+}
 
 
 class EvalLog:
@@ -48,9 +51,13 @@ class EvalLog:
             self.history.append(result)
         else:
             self.reports[str(c.env_steps)] = {
-                "env_steps": c.env_steps, "total_safety_violations": c.safety_violations,
-                "takeover_steps": c.takeover_steps, "episodes": c.episodes, "updates": c.updates,
-                "test": {k: result[k] for k in TEST_KEYS}}
+                "env_steps": c.env_steps,
+                "total_safety_violations": c.safety_violations,
+                "takeover_steps": c.takeover_steps,
+                "episodes": c.episodes,
+                "updates": c.updates,
+                "test": {k: result[k] for k in TEST_KEYS},
+            }
         self.write()
         return result
 
@@ -59,9 +66,13 @@ class EvalLog:
         for step in steps:
             if step >= env_steps and str(step) not in self.reports and self.final is not None:
                 self.reports[str(step)] = {
-                    "env_steps": counters.env_steps, "total_safety_violations": counters.safety_violations,
-                    "takeover_steps": counters.takeover_steps, "episodes": counters.episodes,
-                    "updates": counters.updates, "test": {k: self.final[k] for k in TEST_KEYS}}
+                    "env_steps": counters.env_steps,
+                    "total_safety_violations": counters.safety_violations,
+                    "takeover_steps": counters.takeover_steps,
+                    "episodes": counters.episodes,
+                    "updates": counters.updates,
+                    "test": {k: self.final[k] for k in TEST_KEYS},
+                }
         self.write()
 
     def last_success(self) -> float:

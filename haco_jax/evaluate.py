@@ -23,8 +23,14 @@ import numpy as np
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 #: The test metrics that runs copy into ``summary.json["test"]`` (and TensorBoard).
-TEST_KEYS = ("success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode",
-             "mean_return", "route_completion")
+TEST_KEYS = (
+    "success_rate",
+    "safe_success_rate",
+    "mean_cost",
+    "collisions_per_episode",
+    "mean_return",
+    "route_completion",
+)
 
 
 def run_episode(policy_fn: PolicyFn, env, seed: int, on_reset: Optional[Callable] = None) -> dict:
@@ -69,6 +75,7 @@ def episode_collisions(last_info: dict, crashed_steps: int = 0) -> int:
 
 def summarize(records: list[dict]) -> dict:
     """Aggregate episode records into the test metrics of DESIGN §6."""
+
     def mean(key):
         return float(np.mean([r[key] for r in records])) if records else float("nan")
 
@@ -87,8 +94,9 @@ def summarize(records: list[dict]) -> dict:
     }
 
 
-def evaluate(policy_fn: PolicyFn, env, episodes: int, seed_offset: int = 0,
-             on_reset: Optional[Callable] = None) -> dict:
+def evaluate(
+    policy_fn: PolicyFn, env, episodes: int, seed_offset: int = 0, on_reset: Optional[Callable] = None
+) -> dict:
     """Summary metrics over ``episodes`` episodes plus ``"episodes_detail"`` and wall time."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")

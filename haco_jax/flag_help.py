@@ -43,9 +43,14 @@ def first_sentence(text: str) -> str:
             depth += 1
         elif ch in ")]}":
             depth = max(depth - 1, 0)
-        elif ch in ".!?" and depth == 0 and text[i + 1:i + 2] == " " and i + 2 < len(text) \
-                and (text[i + 2].isupper() or text[i + 2].isdigit() or text[i + 2] in "(`'\"*"):
-            return text[:i + 1]
+        elif (
+            ch in ".!?"
+            and depth == 0
+            and text[i + 1 : i + 2] == " "
+            and i + 2 < len(text)
+            and (text[i + 2].isupper() or text[i + 2].isdigit() or text[i + 2] in "(`'\"*")
+        ):
+            return text[: i + 1]
     return text
 
 
@@ -87,9 +92,13 @@ def _attribute_docstrings(cls: type) -> dict[str, str]:
     body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
     out = {}
     for node, after in zip(body, body[1:]):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
-                and isinstance(after.value.value, str)):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
             out[node.target.id] = after.value.value
     return out
 
@@ -146,9 +155,9 @@ def _type_metavar(t: str) -> str:
     """``Optional[float]`` -> ``FLOAT|none``, ``tuple[int,...]`` -> ``INT,...``, ``bool`` ->
     ``{true,false}``."""
     if t.startswith("Optional[") and t.endswith("]"):
-        return _type_metavar(t[len("Optional["):-1]) + "|none"
+        return _type_metavar(t[len("Optional[") : -1]) + "|none"
     if t.endswith("|None"):
-        return _type_metavar(t[:-len("|None")]) + "|none"
+        return _type_metavar(t[: -len("|None")]) + "|none"
     if t.startswith("tuple[") and t.endswith("]"):
-        return ",".join("..." if p == "..." else _type_metavar(p) for p in t[len("tuple["):-1].split(","))
+        return ",".join("..." if p == "..." else _type_metavar(p) for p in t[len("tuple[") : -1].split(","))
     return {"bool": "{true,false}", "str": "TEXT"}.get(t, t.upper())

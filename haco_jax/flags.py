@@ -48,7 +48,7 @@ def parse_flag_value(text: str, type_name: str, default: Any, flag: str):
     optional = t.startswith("Optional[") or t.endswith("|None") or t.startswith("None|")
     if optional and text.lower() in ("none", "null", ""):
         return None
-    base = t[len("Optional["):-1] if t.startswith("Optional[") else t.replace("|None", "").replace("None|", "")
+    base = t[len("Optional[") : -1] if t.startswith("Optional[") else t.replace("|None", "").replace("None|", "")
     if isinstance(default, bool) or base == "bool":
         low = text.lower()
         if low in ("1", "true", "yes", "on"):
@@ -57,8 +57,11 @@ def parse_flag_value(text: str, type_name: str, default: Any, flag: str):
             return False
         raise CLIError(f"{flag}: expected true/false, got {text!r}")
     if base.startswith("tuple") or isinstance(default, tuple):
-        inner = base[len("tuple["):].split(",")[0].rstrip("]") if base.startswith("tuple[") else (
-            type(default[0]).__name__ if default else "float")
+        inner = (
+            base[len("tuple[") :].split(",")[0].rstrip("]")
+            if base.startswith("tuple[")
+            else (type(default[0]).__name__ if default else "float")
+        )
         parts = [p for p in text.split(",") if p.strip() != ""]
         return tuple(parse_flag_value(p.strip(), inner, None, flag) for p in parts)
     try:
@@ -71,10 +74,12 @@ def parse_flag_value(text: str, type_name: str, default: Any, flag: str):
     return text
 
 
-
-
-def add_config_flags(parser: argparse.ArgumentParser, sections: Optional[Mapping[str, type]] = None,
-                     show_defaults: bool = True, titles: Optional[Mapping[str, str]] = None) -> None:
+def add_config_flags(
+    parser: argparse.ArgumentParser,
+    sections: Optional[Mapping[str, type]] = None,
+    show_defaults: bool = True,
+    titles: Optional[Mapping[str, str]] = None,
+) -> None:
     """One ``--<section>.<field>`` flag per field of each config class in ``sections``
     (``{section: dataclass}``; default: ``haco``, ``env``, ``gate``, ``run``), in one argument
     group per section (title ``titles[section]`` if given). Each flag's help is the field's
@@ -85,8 +90,13 @@ def add_config_flags(parser: argparse.ArgumentParser, sections: Optional[Mapping
         title = (titles or {}).get(section, f"{section} config ({cls.__name__})")
         group = parser.add_argument_group(title)
         for f in dataclasses.fields(cls):
-            group.add_argument(f"--{section}.{f.name}", dest=f"{section}.{f.name}", default=None,
-                               metavar=flag_metavar(cls, f), help=field_help(cls, f, show_defaults))
+            group.add_argument(
+                f"--{section}.{f.name}",
+                dest=f"{section}.{f.name}",
+                default=None,
+                metavar=flag_metavar(cls, f),
+                help=field_help(cls, f, show_defaults),
+            )
 
 
 def section_changes(args: argparse.Namespace, section: str, cls: type, base: Any = None) -> dict:
@@ -97,8 +107,9 @@ def section_changes(args: argparse.Namespace, section: str, cls: type, base: Any
         text = getattr(args, f"{section}.{f.name}", None)
         if text is None:
             continue
-        current = getattr(base, f.name) if base is not None else (
-            f.default if f.default is not dataclasses.MISSING else None)
+        current = (
+            getattr(base, f.name) if base is not None else (f.default if f.default is not dataclasses.MISSING else None)
+        )
         changes[f.name] = parse_flag_value(text, str(f.type), current, f"--{section}.{f.name}")
     return changes
 

@@ -42,7 +42,9 @@ def product(lhs: jax.Array, rhs: jax.Array, rhs_contract: int, dtype: Any) -> ja
     if one_row:
         lhs = jnp.concatenate([lhs, jnp.zeros_like(lhs)], axis=0)
     out = jax.lax.dot_general(
-        lhs.astype(dtype), rhs.astype(dtype), (((1,), (rhs_contract,)), ((), ())),
+        lhs.astype(dtype),
+        rhs.astype(dtype),
+        (((1,), (rhs_contract,)), ((), ())),
         preferred_element_type=jnp.float32,
     )
     return out[:1] if one_row else out
@@ -79,8 +81,9 @@ def materialized(x: jax.Array) -> jax.Array:
 
 def _contract_first(grad: jax.Array, weight: jax.Array) -> jax.Array:
     """``grad (H, N)``, ``weight (H, I)`` -> ``grad.T @ weight (N, I)`` in float32."""
-    return jax.lax.dot_general(grad.astype(jnp.float32), weight, (((0,), (0,)), ((), ())),
-                               preferred_element_type=jnp.float32)
+    return jax.lax.dot_general(
+        grad.astype(jnp.float32), weight, (((0,), (0,)), ((), ())), preferred_element_type=jnp.float32
+    )
 
 
 def _leading_samples(x: jax.Array, stop: int, rows: bool) -> jax.Array:
@@ -104,8 +107,9 @@ def _relu_grad(grad: jax.Array, out: jax.Array, relu: bool) -> jax.Array:
 
 # ------------------------------------------------------------------------------ dense
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
-def dense(x: jax.Array, weight: jax.Array, bias: jax.Array, trainable: int, dtype: Any,
-          rows: bool = False, relu: bool = False) -> jax.Array:
+def dense(
+    x: jax.Array, weight: jax.Array, bias: jax.Array, trainable: int, dtype: Any, rows: bool = False, relu: bool = False
+) -> jax.Array:
     """``act(weight (out, in) @ x + bias[:, None]) -> (out, N)``, feature-major output.
 
     ``x`` is feature-major ``(in, N)``, or row-major ``(N, in)`` when ``rows`` (a network's
@@ -145,8 +149,9 @@ def _dense_bwd(trainable, dtype, rows, relu, residuals, grad):
 dense.defvjp(_dense_fwd, _dense_bwd)
 
 
-def small_dense(x: jax.Array, weight: jax.Array, bias: jax.Array, trainable: int, dtype: Any,
-                rows: bool = False, relu: bool = False) -> jax.Array:
+def small_dense(
+    x: jax.Array, weight: jax.Array, bias: jax.Array, trainable: int, dtype: Any, rows: bool = False, relu: bool = False
+) -> jax.Array:
     """:func:`dense` for fewer than ``SMALL_INNER`` input features: float32 multiply-adds with
     plain autodiff (samples from ``trainable`` on see ``stop_gradient`` parameters)."""
     x_t = x.T if rows else x
@@ -154,16 +159,28 @@ def small_dense(x: jax.Array, weight: jax.Array, bias: jax.Array, trainable: int
         y = small_product(weight, x_t) + bias[:, None]
     else:
         frozen_w, frozen_b = jax.lax.stop_gradient(weight), jax.lax.stop_gradient(bias)
-        y = jnp.concatenate([small_product(weight, x_t[:, :trainable]) + bias[:, None],
-                             small_product(frozen_w, x_t[:, trainable:]) + frozen_b[:, None]], axis=1)
+        y = jnp.concatenate(
+            [
+                small_product(weight, x_t[:, :trainable]) + bias[:, None],
+                small_product(frozen_w, x_t[:, trainable:]) + frozen_b[:, None],
+            ],
+            axis=1,
+        )
     return _relu_out(y, relu, dtype)
 
 
 # ------------------------------------------------------------------------------ critic input
 @functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6, 7))
-def split_input_layer(obs: jax.Array, actions: jax.Array, state_weight: jax.Array,
-                      state_bias: jax.Array, action_weight: jax.Array, trainable: int,
-                      action_grad_from: int, dtype: Any) -> jax.Array:
+def split_input_layer(
+    obs: jax.Array,
+    actions: jax.Array,
+    state_weight: jax.Array,
+    state_bias: jax.Array,
+    action_weight: jax.Array,
+    trainable: int,
+    action_grad_from: int,
+    dtype: Any,
+) -> jax.Array:
     """A critic's first layer ``relu(W_s s + b_s + W_a a)`` on ``K`` actions per state, sharing
     one state projection.
 
@@ -185,8 +202,7 @@ def split_input_layer(obs: jax.Array, actions: jax.Array, state_weight: jax.Arra
 
 
 def _split_fwd(obs, actions, state_weight, state_bias, action_weight, trainable, action_grad_from, dtype):
-    out = split_input_layer(obs, actions, state_weight, state_bias, action_weight, trainable,
-                            action_grad_from, dtype)
+    out = split_input_layer(obs, actions, state_weight, state_bias, action_weight, trainable, action_grad_from, dtype)
     token = jnp.zeros((0,), obs.dtype)  # remembers obs's dtype for its cotangent
     return out, (obs.astype(dtype), actions, state_weight, action_weight, out, token)
 

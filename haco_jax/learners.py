@@ -96,9 +96,18 @@ class HACOLearner(Learner):
     needs_human = True
     batch_keys = ts.BATCH_KEYS
     metric_keys = (
-        "proxy_q/td_loss", "proxy_q/cql_loss", "proxy_q/human_minus_agent", "int_q/loss",
-        "int_q/q_agent", "policy/loss", "policy/log_prob", "alpha/value", "proxy_q/q_behavior",
-        "grad_norm/actor", "grad_norm/proxy_q", "grad_norm/int_q",  # pre-clip; with grad_clip_norm only
+        "proxy_q/td_loss",
+        "proxy_q/cql_loss",
+        "proxy_q/human_minus_agent",
+        "int_q/loss",
+        "int_q/q_agent",
+        "policy/loss",
+        "policy/log_prob",
+        "alpha/value",
+        "proxy_q/q_behavior",
+        "grad_norm/actor",
+        "grad_norm/proxy_q",
+        "grad_norm/int_q",  # pre-clip; with grad_clip_norm only
     )
 
     def create(self, obs_dim, act_dim, seed):

@@ -52,9 +52,17 @@ class Trainer:
         window: a :class:`~haco_jax.human.display.DrivingWindow` (created on demand).
     """
 
-    def __init__(self, config: ExperimentConfig, env=None, eval_env=None, gate=None,
-                 run_dir: Optional[str] = None, resume: bool = False, window=None,
-                 learner: Optional[Learner] = None):
+    def __init__(
+        self,
+        config: ExperimentConfig,
+        env=None,
+        eval_env=None,
+        gate=None,
+        run_dir: Optional[str] = None,
+        resume: bool = False,
+        window=None,
+        learner: Optional[Learner] = None,
+    ):
         self.config = config
         run = config.run
         self.learner = learner or make_learner(config)
@@ -134,11 +142,17 @@ class Trainer:
         next_obs, reward, terminated, truncated, info = self.env.step(executed)
         env_cost = float(info.get("cost", 0.0))
         row = {
-            "obs": self.obs, "agent_action": agent_action, "behavior_action": executed,
+            "obs": self.obs,
+            "agent_action": agent_action,
+            "behavior_action": executed,
             "human_action": decision.human_action if decision.takeover else np.zeros_like(agent_action),
-            "takeover": float(decision.takeover), "intervention_cost": decision.cost,
-            "next_obs": next_obs, "terminated": float(terminated), "truncated": float(truncated),
-            "reward": float(reward), "env_cost": env_cost,
+            "takeover": float(decision.takeover),
+            "intervention_cost": decision.cost,
+            "next_obs": next_obs,
+            "terminated": float(terminated),
+            "truncated": float(truncated),
+            "reward": float(reward),
+            "env_cost": env_cost,
         }
         self.counters.record_step(decision, reward, env_cost)
         self.obs = next_obs
@@ -166,8 +180,9 @@ class Trainer:
             from haco_jax.realtime import run_realtime
 
             return run_realtime(self, stop_at)
-        bar = safe_progress(run.total_steps, run.name, run.progress, initial=self.counters.env_steps,
-                            unit="step", dynamic_ncols=True)
+        bar = safe_progress(
+            run.total_steps, run.name, run.progress, initial=self.counters.env_steps, unit="step", dynamic_ncols=True
+        )
         interrupted = False
         with graceful_shutdown():
             try:
@@ -207,9 +222,13 @@ class Trainer:
 
     def postfix(self) -> dict:
         c = self.counters
-        return {"takeover": f"{c.takeover_rate:.2f}", "viol": f"{c.safety_violations:.0f}",
-                "test_success": f"{self.evals.last_success():.2f}", "ep": c.episodes,
-                "upd/s": f"{c.updates / max(self.wall_seconds(), 1e-9):.1f}"}
+        return {
+            "takeover": f"{c.takeover_rate:.2f}",
+            "viol": f"{c.safety_violations:.0f}",
+            "test_success": f"{self.evals.last_success():.2f}",
+            "ep": c.episodes,
+            "upd/s": f"{c.updates / max(self.wall_seconds(), 1e-9):.1f}",
+        }
 
     # ------------------------------------------------------------------------------ finishing
     def finish(self, interrupted: bool) -> dict:
@@ -220,9 +239,13 @@ class Trainer:
             self.evals.evaluate(self, run.final_eval_episodes, kind="final")
             self.evals.report_final_at(run.report_at, self.counters.env_steps, self.counters)
         resume_lib.save_checkpoint(self)
-        save_policy(self.run_dir.file(POLICY_FILE), self.state, self.learner.method, env_config_of(self.env),
-                    {"env_steps": self.counters.env_steps, "updates": self.counters.updates,
-                     "interrupted": bool(interrupted)})
+        save_policy(
+            self.run_dir.file(POLICY_FILE),
+            self.state,
+            self.learner.method,
+            env_config_of(self.env),
+            {"env_steps": self.counters.env_steps, "updates": self.counters.updates, "interrupted": bool(interrupted)},
+        )
         summary = self.summary(interrupted)
         self.run_dir.write_summary(summary)
         self.run_dir.flush()
@@ -230,8 +253,15 @@ class Trainer:
         return summary
 
     def summary(self, interrupted: bool = False) -> dict:
-        return run_summary(self.counters, self.learner.method, self.evals.final, self.evals.reports, self.wall_seconds(),
-                           interrupted, self.frame_stats)
+        return run_summary(
+            self.counters,
+            self.learner.method,
+            self.evals.final,
+            self.evals.reports,
+            self.wall_seconds(),
+            interrupted,
+            self.frame_stats,
+        )
 
     def close(self) -> None:
         self.gate.close()

@@ -17,11 +17,28 @@ import numpy as np
 from haco_jax.evaluate import episode_collisions
 
 METRIC_COLUMNS = (
-    "episode", "env_steps", "length", "return", "env_cost", "arrived", "crashed", "collisions",
+    "episode",
+    "env_steps",
+    "length",
+    "return",
+    "env_cost",
+    "arrived",
+    "crashed",
+    "collisions",
     "out_of_road",
-    "route_completion", "takeover_steps", "takeover_starts", "takeover_rate", "intervention_cost",
-    "total_takeover_rate", "total_takeover_steps", "total_intervention_cost",
-    "total_safety_violations", "successes", "updates", "wall_s", "updates_per_s",
+    "route_completion",
+    "takeover_steps",
+    "takeover_starts",
+    "takeover_rate",
+    "intervention_cost",
+    "total_takeover_rate",
+    "total_takeover_steps",
+    "total_intervention_cost",
+    "total_safety_violations",
+    "successes",
+    "updates",
+    "wall_s",
+    "updates_per_s",
 )
 
 
@@ -76,19 +93,27 @@ class Counters:
         self.successes += int(arrived)
         self.episodes += 1
         return {
-            "episode": self.episodes, "env_steps": self.env_steps, "length": self.ep_steps,
-            "return": self.ep_return, "env_cost": self.ep_env_cost, "arrived": int(arrived),
-            "crashed": int(collisions > 0), "collisions": collisions,
+            "episode": self.episodes,
+            "env_steps": self.env_steps,
+            "length": self.ep_steps,
+            "return": self.ep_return,
+            "env_cost": self.ep_env_cost,
+            "arrived": int(arrived),
+            "crashed": int(collisions > 0),
+            "collisions": collisions,
             "out_of_road": int(bool(info.get("out_of_road", False))),
             "route_completion": float(info.get("route_completion", 0.0)),
-            "takeover_steps": self.ep_takeover_steps, "takeover_starts": self.ep_takeover_starts,
+            "takeover_steps": self.ep_takeover_steps,
+            "takeover_starts": self.ep_takeover_starts,
             "takeover_rate": self.ep_takeover_steps / max(self.ep_steps, 1),
             "intervention_cost": self.ep_intervention_cost,
             "total_takeover_rate": self.takeover_rate,
             "total_takeover_steps": self.takeover_steps,
             "total_intervention_cost": self.intervention_cost,
             "total_safety_violations": self.safety_violations,
-            "successes": self.successes, "updates": self.updates, "wall_s": wall_s,
+            "successes": self.successes,
+            "updates": self.updates,
+            "wall_s": wall_s,
             "updates_per_s": self.updates / max(wall_s, 1e-9),
         }
 
@@ -100,20 +125,36 @@ class Counters:
         return {k: v for k, v in dataclasses.asdict(self).items() if k.startswith("ep_")}
 
 
-def run_summary(c: Counters, method: str, final_eval: Optional[dict], reports: dict, wall_s: float,
-                interrupted: bool, frame_stats: Optional[dict] = None) -> dict:
+def run_summary(
+    c: Counters,
+    method: str,
+    final_eval: Optional[dict],
+    reports: dict,
+    wall_s: float,
+    interrupted: bool,
+    frame_stats: Optional[dict] = None,
+) -> dict:
     """The ``summary.json`` of a run (one schema for every learner): totals, the final test
     metrics (:data:`~haco_jax.evaluate.TEST_KEYS`), the ``report_at`` reports, wall-clock."""
     from haco_jax.evaluate import TEST_KEYS
 
     final = final_eval or {}
     return {
-        "run_dir": ".", "method": method, "interrupted": interrupted,
-        "env_steps": c.env_steps, "episodes": c.episodes, "updates": c.updates,
-        "takeover_steps": c.takeover_steps, "takeover_rate": c.takeover_rate,
-        "total_intervention_cost": c.intervention_cost, "total_safety_violations": c.safety_violations,
-        "train_successes": c.successes, "test": {k: final[k] for k in TEST_KEYS if k in final},
-        "reports": reports, "wall_s": wall_s, "updates_per_s": c.updates / max(wall_s, 1e-9),
+        "run_dir": ".",
+        "method": method,
+        "interrupted": interrupted,
+        "env_steps": c.env_steps,
+        "episodes": c.episodes,
+        "updates": c.updates,
+        "takeover_steps": c.takeover_steps,
+        "takeover_rate": c.takeover_rate,
+        "total_intervention_cost": c.intervention_cost,
+        "total_safety_violations": c.safety_violations,
+        "train_successes": c.successes,
+        "test": {k: final[k] for k in TEST_KEYS if k in final},
+        "reports": reports,
+        "wall_s": wall_s,
+        "updates_per_s": c.updates / max(wall_s, 1e-9),
         **({"realtime": frame_stats} if frame_stats else {}),
     }
 

@@ -42,8 +42,7 @@ def aggregate_members(q: jax.Array, how: str) -> jax.Array:
     raise ValueError(f"unknown aggregation {how!r}; expected 'min' or 'max'")
 
 
-def td_regression(pred: jax.Array, target: jax.Array, td_loss: str = "mse",
-                  huber_delta: float = 1.0) -> jax.Array:
+def td_regression(pred: jax.Array, target: jax.Array, td_loss: str = "mse", huber_delta: float = 1.0) -> jax.Array:
     """TD regression loss of a critic ensemble, summed over members and averaged over rows.
 
     ``pred`` (M, B) member predictions, ``target`` (B,) (already stop-gradient) ->
@@ -69,8 +68,9 @@ def policy_action(
     return sample_tanh_gaussian(mean, log_std, noise)
 
 
-def _proxy_terms(q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma, cql_weight,
-                 td_loss="mse", huber_delta=1.0):
+def _proxy_terms(
+    q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma, cql_weight, td_loss="mse", huber_delta=1.0
+):
     """Proxy-Q loss from critic outputs: ``q_behavior``/``q_agent`` (M, B) = Q_i(s, a_b)/Q_i(s, a_n),
     ``q_next`` (B,) = min_j Qtarg_j(s', a'). Returns ``(loss, metrics)``."""
     not_done = 1.0 - batch["terminated"].astype(jnp.float32)
@@ -84,9 +84,7 @@ def _proxy_terms(q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma
         "proxy_q/cql_loss": cql_loss,
         "proxy_q/q_behavior": jnp.mean(q_behavior),
         "proxy_q/target": jnp.mean(target),
-        "proxy_q/human_minus_agent": jnp.mean(
-            jnp.sum(takeover * (q_behavior - q_agent), axis=-1) / n_takeover
-        ),
+        "proxy_q/human_minus_agent": jnp.mean(jnp.sum(takeover * (q_behavior - q_agent), axis=-1) / n_takeover),
     }
     if td_loss != "mse":
         metrics["proxy_q/td_mse"] = td_regression(q_behavior, target)
@@ -132,8 +130,7 @@ def proxy_q_loss(
     actions = jnp.stack([batch["behavior_action"], batch["agent_action"]])  # (2, B, A)
     q = critic.apply(q_params, batch["obs"], actions)  # (M, 2, B)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
-    return _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight,
-                        td_loss, huber_delta)
+    return _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight, td_loss, huber_delta)
 
 
 def intervention_q_loss(
@@ -188,9 +185,7 @@ def policy_loss(
     return loss, metrics
 
 
-def temperature_loss(
-    temperature_params: Params, log_prob: jax.Array, target_entropy: float
-) -> tuple[jax.Array, dict]:
+def temperature_loss(temperature_params: Params, log_prob: jax.Array, target_entropy: float) -> tuple[jax.Array, dict]:
     """``L_alpha = -mean(log_alpha * sg(log pi(a|s) + target_entropy))``.
 
     ``log_prob`` may be per-row (B,) or its mean (a scalar): the loss is linear in it.
@@ -224,9 +219,15 @@ class ObjectiveSettings:
     @classmethod
     def from_config(cls, config: Any, act_dim: int) -> "ObjectiveSettings":
         """The settings of a :class:`~haco_jax.config.HACOConfig` for ``act_dim`` actions."""
-        return cls(config.gamma, config.cql_weight, config.q_int_aggregation,
-                   config.resolved_target_entropy(act_dim), config.use_intervention_q,
-                   config.td_loss, config.huber_delta)
+        return cls(
+            config.gamma,
+            config.cql_weight,
+            config.q_int_aggregation,
+            config.resolved_target_entropy(act_dim),
+            config.use_intervention_q,
+            config.td_loss,
+            config.huber_delta,
+        )
 
 
 @struct.dataclass
@@ -269,18 +270,23 @@ def haco_objective(
     action, log_prob = policy_action(actor, params["actor"], obs, noise)
 
     q = critic.apply(
-        params["proxy_q"], obs, jnp.stack([batch["behavior_action"], batch["agent_action"], action]),
-        trainable=2, action_grad_from=2,
+        params["proxy_q"],
+        obs,
+        jnp.stack([batch["behavior_action"], batch["agent_action"], action]),
+        trainable=2,
+        action_grad_from=2,
     )  # (M, 3, B)
     q_next = jnp.min(critic.apply(targets["proxy_q"], batch["next_obs"], next_action), axis=0)
-    total, metrics = _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, st.gamma,
-                                  st.cql_weight, st.td_loss, st.huber_delta)
+    total, metrics = _proxy_terms(
+        q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, st.gamma, st.cql_weight, st.td_loss, st.huber_delta
+    )
     q_policy = jnp.min(q[:, 2], axis=0)
     objective = alpha * log_prob - q_policy
     metrics.update({"policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q_policy)})
     if st.use_intervention_q:
-        qc = critic.apply(params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1,
-                          action_grad_from=1)
+        qc = critic.apply(
+            params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1, action_grad_from=1
+        )
         qc_next = aggregate_members(critic.apply(targets["int_q"], batch["next_obs"], next_action), st.aggregation)
         qc_loss, qc_metrics = _intervention_terms(qc[:, 0], qc_next, batch, st.gamma, st.td_loss, st.huber_delta)
         qc_policy = aggregate_members(qc[:, 1], st.aggregation)

@@ -41,9 +41,7 @@ def gaussian_log_prob(x: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.
     return jnp.sum(-0.5 * z * z - log_std - 0.5 * jnp.log(2.0 * jnp.pi), axis=-1)
 
 
-def sample_tanh_gaussian(
-    mean: jax.Array, log_std: jax.Array, noise: jax.Array
-) -> tuple[jax.Array, jax.Array]:
+def sample_tanh_gaussian(mean: jax.Array, log_std: jax.Array, noise: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Reparameterised ``a = tanh(mean + exp(log_std) * noise)`` and ``log pi(a)``.
 
     ``mean``, ``log_std``, ``noise`` (..., A) -> action (..., A) in (-1, 1), log_prob (...),
@@ -145,8 +143,7 @@ class SplitCritic(nn.Module):
         state_weight = self.param("state_proj_weight", init, (first, obs.shape[1]))
         state_bias = self.param("state_proj_bias", nn.initializers.zeros_init(), (first,))
         action_weight = self.param("action_proj_weight", init, (first, actions.shape[1]))
-        x = split_input_layer(obs, actions, state_weight, state_bias, action_weight, trainable,
-                              action_grad_from, dtype)
+        x = split_input_layer(obs, actions, state_weight, state_bias, action_weight, trainable, action_grad_from, dtype)
         for i, width in enumerate(rest):
             x = Dense(width, relu=True, compute_dtype=dtype, name=f"hidden_{i + 1}")(x, trainable_cols)
         return Dense(1, compute_dtype=dtype, name="out")(x, trainable_cols)[0]
@@ -165,8 +162,9 @@ class CriticEnsemble(nn.Module):
     compute_dtype: Any = jnp.float32
 
     @nn.compact
-    def __call__(self, obs: jax.Array, actions: jax.Array, trainable: int | None = None,
-                 action_grad_from: int = 0) -> jax.Array:
+    def __call__(
+        self, obs: jax.Array, actions: jax.Array, trainable: int | None = None, action_grad_from: int = 0
+    ) -> jax.Array:
         single = actions.ndim == obs.ndim
         if single:
             actions = actions[None]
@@ -192,7 +190,5 @@ class Temperature(nn.Module):
 
     @nn.compact
     def __call__(self) -> jax.Array:
-        log_alpha = self.param(
-            "log_alpha", lambda _: jnp.asarray(jnp.log(self.initial_alpha), jnp.float32)
-        )
+        log_alpha = self.param("log_alpha", lambda _: jnp.asarray(jnp.log(self.initial_alpha), jnp.float32))
         return jnp.exp(log_alpha)

@@ -66,9 +66,19 @@ def plot_run(run_dir: str, out: str | None = None) -> str:
     if hist:
         ax.plot([h["env_steps"] for h in hist], [h["success_rate"] for h in hist], "o-", label="test success")
         if all("safe_success_rate" in h for h in hist):  # (older runs have no safe success)
-            ax.plot([h["env_steps"] for h in hist], [h["safe_success_rate"] for h in hist], "^:",
-                    label="safe success (no cost)")
-        ax.plot([h["env_steps"] for h in hist], [h["route_completion"] for h in hist], "s--", alpha=0.7, label="route completion")
+            ax.plot(
+                [h["env_steps"] for h in hist],
+                [h["safe_success_rate"] for h in hist],
+                "^:",
+                label="safe success (no cost)",
+            )
+        ax.plot(
+            [h["env_steps"] for h in hist],
+            [h["route_completion"] for h in hist],
+            "s--",
+            alpha=0.7,
+            label="route completion",
+        )
     if ev.get("final"):
         f = ev["final"]
         ax.plot([f["env_steps"]], [f["success_rate"]], "r*", ms=14, label=f"final ({f['episodes']} scenes)")

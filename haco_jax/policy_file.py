@@ -34,8 +34,7 @@ from flax import serialization
 
 from haco_jax.train_state import inference_actor
 
-__all__ = ["POLICY_FILE", "PolicyFileError", "ActorSpec", "PolicyState", "save_policy",
-           "load_policy", "env_config_of"]
+__all__ = ["POLICY_FILE", "PolicyFileError", "ActorSpec", "PolicyState", "save_policy", "load_policy", "env_config_of"]
 
 POLICY_FILE = "policy.msgpack"
 FORMAT = "haco-policy"
@@ -76,8 +75,7 @@ def env_config_of(env) -> Optional[Any]:
     return config if isinstance(config, EnvConfig) else None
 
 
-def save_policy(path: str, state: Any, method: str, env_config: Any = None,
-                extra: Optional[dict] = None) -> str:
+def save_policy(path: str, state: Any, method: str, env_config: Any = None, extra: Optional[dict] = None) -> str:
     """Write the actor of ``state`` (anything with ``actor.params``, a ``config`` with
     ``hidden_sizes`` / ``log_std_min`` / ``log_std_max``, ``obs_dim``, ``act_dim``) to ``path``
     (atomically); returns ``path``."""
@@ -123,23 +121,29 @@ def load_policy(path: str) -> PolicyState:
         raise _bad(path, f"unsupported version {payload.get('version')!r} (this code reads <= {VERSION})")
     meta, params = payload.get("meta"), payload.get("params")
     try:
-        spec = ActorSpec(tuple(int(h) for h in meta["hidden_sizes"]), float(meta["log_std_min"]),
-                         float(meta["log_std_max"]))
+        spec = ActorSpec(
+            tuple(int(h) for h in meta["hidden_sizes"]), float(meta["log_std_min"]), float(meta["log_std_max"])
+        )
         obs_dim, act_dim = int(meta["obs_dim"]), int(meta["act_dim"])
     except (KeyError, TypeError, ValueError) as err:
         raise _bad(path, f"incomplete metadata ({type(err).__name__}: {err})") from None
     if not spec.hidden_sizes or min(spec.hidden_sizes) < 1 or obs_dim < 1 or act_dim < 1:
         raise _bad(path, f"invalid sizes in its metadata: {meta}")
-    expected = jax.eval_shape(inference_actor(spec, act_dim).init, jax.random.PRNGKey(0),
-                              jnp.zeros((1, obs_dim), jnp.float32))
+    expected = jax.eval_shape(
+        inference_actor(spec, act_dim).init, jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32)
+    )
     try:
         ok = jax.tree_util.tree_structure(expected) == jax.tree_util.tree_structure(params) and all(
             isinstance(p, np.ndarray) and p.shape == e.shape and p.dtype == np.float32
-            for e, p in zip(jax.tree_util.tree_leaves(expected), jax.tree_util.tree_leaves(params)))
+            for e, p in zip(jax.tree_util.tree_leaves(expected), jax.tree_util.tree_leaves(params))
+        )
     except Exception:
         ok = False
     if not ok:
-        raise _bad(path, f"its parameters do not fit a {list(spec.hidden_sizes)} actor for "
-                         f"{obs_dim} observations and {act_dim} actions")
+        raise _bad(
+            path,
+            f"its parameters do not fit a {list(spec.hidden_sizes)} actor for "
+            f"{obs_dim} observations and {act_dim} actions",
+        )
     params = jax.tree_util.tree_map(jnp.asarray, params)
     return PolicyState(SimpleNamespace(params=params), spec, obs_dim, act_dim, dict(meta))

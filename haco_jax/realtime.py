@@ -40,10 +40,17 @@ class BackgroundLearner:
         try:
             while not self.stop.is_set():
                 with self.lock:
-                    ready = (not t.gate.paused and len(t.buffer) > 0
-                             and t.counters.env_steps >= learner.learning_starts
-                             and t.counters.updates < self.budget())
-                    batch = t.buffer.sample(learner.batch_size, t.schedule.sample_rng, learner.takeover_fraction) if ready else None
+                    ready = (
+                        not t.gate.paused
+                        and len(t.buffer) > 0
+                        and t.counters.env_steps >= learner.learning_starts
+                        and t.counters.updates < self.budget()
+                    )
+                    batch = (
+                        t.buffer.sample(learner.batch_size, t.schedule.sample_rng, learner.takeover_fraction)
+                        if ready
+                        else None
+                    )
                 if batch is None:
                     time.sleep(0.005)
                     continue
@@ -124,8 +131,10 @@ def run_realtime(trainer, stop_at: int) -> dict:
             "late_frames": int(late_frames),
             "updates_per_env_step": trainer.counters.updates / max(trainer.counters.env_steps, 1),
         }
-        print("real-time: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
-                                        for k, v in trainer.frame_stats.items()))
+        print(
+            "real-time: "
+            + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in trainer.frame_stats.items())
+        )
         return trainer.finish(interrupted or trainer.counters.env_steps < run.total_steps)
 
 
@@ -136,9 +145,20 @@ def render(trainer, row=None) -> None:
     if trainer.window is None:
         trainer.window = DrivingWindow()
     c = trainer.counters
-    trainer.window.render(trainer.env.render(), HudState(
-        step=c.env_steps, episode=c.episodes + 1, takeover=bool(row["takeover"]) if row else False,
-        takeover_rate=c.takeover_rate, episode_takeover_rate=c.ep_takeover_steps / max(c.ep_steps, 1),
-        episode_cost=c.ep_intervention_cost, total_cost=c.intervention_cost,
-        safety_violations=c.safety_violations, successes=c.successes, paused=trainer.gate.paused,
-        status_message=trainer.gate.status_message, extra={"updates": c.updates}))
+    trainer.window.render(
+        trainer.env.render(),
+        HudState(
+            step=c.env_steps,
+            episode=c.episodes + 1,
+            takeover=bool(row["takeover"]) if row else False,
+            takeover_rate=c.takeover_rate,
+            episode_takeover_rate=c.ep_takeover_steps / max(c.ep_steps, 1),
+            episode_cost=c.ep_intervention_cost,
+            total_cost=c.intervention_cost,
+            safety_violations=c.safety_violations,
+            successes=c.successes,
+            paused=trainer.gate.paused,
+            status_message=trainer.gate.status_message,
+            extra={"updates": c.updates},
+        ),
+    )

@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from haco_jax.buffer import ReplayBuffer
-from haco_jax.checkpoint import CheckpointError, Checkpointer
+from haco_jax.checkpoint import Checkpointer, CheckpointError
 from haco_jax.loop_state import Counters, EpisodeStart, LoopState
 
 PREFETCH = "prefetch"  # the arrays entry of the prefetched update block's buffer rows
@@ -43,9 +43,12 @@ def episode_start(trainer, seed: int) -> EpisodeStart:
     """The snapshot of the episode that has just begun (after ``env.reset`` and ``gate.reset``)."""
     gate = trainer.gate
     replayable = bool(getattr(gate, "replayable", False)) and not trainer.config.run.realtime
-    return EpisodeStart(seed=seed, start_row=trainer.buffer.total_added,
-                        counters=dataclasses.asdict(trainer.counters),
-                        gate=gate.state_dict() if replayable else None)
+    return EpisodeStart(
+        seed=seed,
+        start_row=trainer.buffer.total_added,
+        counters=dataclasses.asdict(trainer.counters),
+        gate=gate.state_dict() if replayable else None,
+    )
 
 
 def save_checkpoint(trainer) -> None:
@@ -79,13 +82,17 @@ def refuse_incompatible(trainer) -> None:
     saved = trainer.run_dir.read_config()
     new = trainer.config.to_dict()
     if saved.get("method", "haco") != new["method"]:
-        raise ResumeError(f"{trainer.run_dir.path} was trained with method {saved.get('method', 'haco')!r}; "
-                          f"it cannot resume as {new['method']!r}")
+        raise ResumeError(
+            f"{trainer.run_dir.path} was trained with method {saved.get('method', 'haco')!r}; "
+            f"it cannot resume as {new['method']!r}"
+        )
     section = {"haco": "haco", "sac-rs": "sac"}[new["method"]]
     old_hidden = saved.get(section, {}).get("hidden_sizes")
     if old_hidden is not None and list(old_hidden) != list(new[section]["hidden_sizes"]):
-        raise ResumeError(f"{trainer.run_dir.path} has {section}.hidden_sizes {tuple(old_hidden)}; "
-                          f"it cannot resume with {tuple(new[section]['hidden_sizes'])}")
+        raise ResumeError(
+            f"{trainer.run_dir.path} has {section}.hidden_sizes {tuple(old_hidden)}; "
+            f"it cannot resume with {tuple(new[section]['hidden_sizes'])}"
+        )
 
 
 def record_overrides(trainer) -> None:
@@ -104,8 +111,10 @@ def record_overrides(trainer) -> None:
                 changes[f"{name}.{key}"] = [before, value]
     if changes:
         overrides.append({"env_step": trainer.counters.env_steps, "changes": changes})
-        print("resume: settings changed from the run's config.json (recorded there under 'overrides'): "
-              + ", ".join(f"{k} {v[0]!r} -> {v[1]!r}" for k, v in changes.items()))
+        print(
+            "resume: settings changed from the run's config.json (recorded there under 'overrides'): "
+            + ", ".join(f"{k} {v[0]!r} -> {v[1]!r}" for k, v in changes.items())
+        )
     trainer.run_dir.write_config({**new, **({"overrides": overrides} if overrides else {})})
 
 
@@ -131,7 +140,8 @@ def resume(trainer) -> None:
         ckpt.close()
     loop = LoopState.from_dict(meta)
     buffer = ReplayBuffer.from_state_arrays(
-        {k[len(BUFFER_PREFIX):]: v for k, v in arrays.items() if k.startswith(BUFFER_PREFIX)})
+        {k[len(BUFFER_PREFIX) :]: v for k, v in arrays.items() if k.startswith(BUFFER_PREFIX)}
+    )
     trainer.buffer = trainer.schedule.buffer = _grown(buffer, trainer.buffer.capacity)
     trainer.counters = Counters(**loop.counters)
     record_overrides(trainer)
@@ -188,5 +198,12 @@ def _replay_episode(trainer, snapshot: EpisodeStart) -> None:
     trainer.counters = dataclasses.replace(saved, **trainer.counters.episode_part())
 
 
-__all__ = ["ResumeError", "save_checkpoint", "resume", "episode_start", "refuse_incompatible", "record_overrides",
-           "checkpointer"]
+__all__ = [
+    "ResumeError",
+    "save_checkpoint",
+    "resume",
+    "episode_start",
+    "refuse_incompatible",
+    "record_overrides",
+    "checkpointer",
+]

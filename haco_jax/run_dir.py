@@ -63,8 +63,10 @@ class RunDir:
         self.metric_columns = list(metric_columns)
         self.metrics_rows = 0
         if not resume and os.path.exists(self.file(METRICS_FILE)):
-            raise FileExistsError(f"{self.path} already holds a run; pick another --run.name, or continue it with "
-                                  f"--resume {self.path} (make run ARGS=\"--resume {self.path}\")")
+            raise FileExistsError(
+                f"{self.path} already holds a run; pick another --run.name, or continue it with "
+                f'--resume {self.path} (make run ARGS="--resume {self.path}")'
+            )
         if resume and not os.path.exists(self.file(CONFIG_FILE)):
             raise FileNotFoundError(f"{self.path} has no {CONFIG_FILE}: not a run folder")
         os.makedirs(self.path, exist_ok=True)
@@ -139,12 +141,15 @@ class RunDir:
         def strip(r):
             return {k: v for k, v in r.items() if k != "wall_s"}
 
-        write_json_atomic(self.file(EVAL_FILE), {
-            "history": [strip(r) for r in history],
-            "final": strip(final) if final else None,
-            "reports": reports,
-            "wall_s": [r.get("wall_s") for r in history],
-        })
+        write_json_atomic(
+            self.file(EVAL_FILE),
+            {
+                "history": [strip(r) for r in history],
+                "final": strip(final) if final else None,
+                "reports": reports,
+                "wall_s": [r.get("wall_s") for r in history],
+            },
+        )
 
     def write_summary(self, summary: dict) -> None:
         write_json_atomic(self.file(SUMMARY_FILE), summary)

@@ -55,5 +55,6 @@ class UpdateScheduler:
         floats (the last of a block)."""
         if self.metrics is None:
             return {}
-        return {k: float(np.asarray(self.metrics[k]).reshape(-1)[-1])
-                for k in self.learner.metric_keys if k in self.metrics}
+        return {
+            k: float(np.asarray(self.metrics[k]).reshape(-1)[-1]) for k in self.learner.metric_keys if k in self.metrics
+        }

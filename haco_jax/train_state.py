@@ -138,14 +138,21 @@ def create(config: HACOConfig, obs_dim: int, act_dim: int, seed: int) -> HACOSta
 def train_state(module, params: Params, tx: optax.GradientTransformation) -> TrainState:
     """A fresh :class:`TrainState` of ``module`` (its ``step`` an int32 array, so that the
     state's leaf types do not change across updates, e.g. in ``lax.scan``)."""
-    return TrainState(step=jnp.zeros((), jnp.int32), apply_fn=module.apply, params=params, tx=tx,
-                      opt_state=tx.init(params))
+    return TrainState(
+        step=jnp.zeros((), jnp.int32), apply_fn=module.apply, params=params, tx=tx, opt_state=tx.init(params)
+    )
 
 
 def critic_state(critic, params: Params, tx: optax.GradientTransformation) -> TargetTrainState:
     """A critic's train state, its target a copy of its parameters."""
-    return TargetTrainState(step=jnp.zeros((), jnp.int32), apply_fn=critic.apply, params=params, tx=tx,
-                            opt_state=tx.init(params), target_params=jax.tree_util.tree_map(jnp.copy, params))
+    return TargetTrainState(
+        step=jnp.zeros((), jnp.int32),
+        apply_fn=critic.apply,
+        params=params,
+        tx=tx,
+        opt_state=tx.init(params),
+        target_params=jax.tree_util.tree_map(jnp.copy, params),
+    )
 
 
 def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACOState, dict]:
@@ -171,7 +178,13 @@ def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACO
         trainable["int_q"] = state.int_q.params
     targets = {"proxy_q": state.proxy_q.target_params, "int_q": state.int_q.target_params}
     (_, metrics), grads = jax.value_and_grad(losses.haco_objective, has_aux=True)(
-        trainable, targets, actor, critic, batch, samples, alpha,
+        trainable,
+        targets,
+        actor,
+        critic,
+        batch,
+        samples,
+        alpha,
         losses.ObjectiveSettings.from_config(config, state.act_dim),
     )
     if config.grad_clip_norm is not None:  # pre-clip norms (the clip computes them anyway)
@@ -209,7 +222,7 @@ def _select_batch(batch: Mapping[str, Any], leading: int) -> dict:
     rows = selected["obs"].shape[: leading + 1]
     for k, v in selected.items():
         if v.shape[: leading + 1] != rows:
-            raise ValueError(f"batch[{k!r}] has leading shape {v.shape[:leading + 1]}, expected {rows}")
+            raise ValueError(f"batch[{k!r}] has leading shape {v.shape[: leading + 1]}, expected {rows}")
     return selected
 
 

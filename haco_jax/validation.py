@@ -19,8 +19,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-__all__ = ["check_range", "check_choice", "check_int", "invalid", "require", "check_min_max",
-           "field_choices"]
+__all__ = ["check_range", "check_choice", "check_int", "invalid", "require", "check_min_max", "field_choices"]
 
 
 def _owner(obj: Any) -> str:
@@ -33,8 +32,9 @@ def invalid(obj: Any, name: str, value: Any, expected: str) -> ValueError:
     return ValueError(f"{_owner(obj)}.{name}={value!r} is invalid: expected {expected}")
 
 
-def check_range(obj: Any, name: str, lo: float, hi: float, lo_open: bool = False,
-                hi_open: bool = False, optional: bool = False) -> None:
+def check_range(
+    obj: Any, name: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False, optional: bool = False
+) -> None:
     """Raise ``ValueError`` naming ``name`` unless ``getattr(obj, name)`` is a number (not a bool,
     not NaN) in ``[lo, hi]`` (``(`` / ``)`` with ``lo_open`` / ``hi_open``); ``None`` passes when
     ``optional``. An infinite value passes only where a bound is infinite."""
@@ -76,9 +76,12 @@ def require(cond: bool, obj: Any, name: str, allowed: str, value: Any) -> None:
 def check_min_max(obj: Any, name: str, value: Any, lo: float, hi: float) -> None:
     """:func:`require` that ``value`` is a ``(min, max)`` tuple of numbers with
     ``lo <= min <= max <= hi``."""
-    ok = (isinstance(value, tuple) and len(value) == 2
-          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-          and lo <= value[0] <= value[1] <= hi)
+    ok = (
+        isinstance(value, tuple)
+        and len(value) == 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        and lo <= value[0] <= value[1] <= hi
+    )
     require(ok, obj, name, f"a (min, max) tuple with {lo} <= min <= max <= {hi}", value)
 
 

@@ -1,7 +1,6 @@
 """BC on a synthetic dataset; the SAC-RS driver on SafeDriving at tiny scale."""
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -38,9 +37,21 @@ def test_bc_deterministic_and_buffer_input(tmp_path):
     obs, action, _ = _synthetic(n=64)
     buf = ReplayBuffer(64, obs.shape[1], 2)
     zeros = np.zeros(64, np.float32)
-    buf.add_batch({"obs": obs, "agent_action": action, "behavior_action": action, "human_action": action,
-                   "takeover": zeros + 1, "intervention_cost": zeros, "next_obs": obs, "terminated": zeros,
-                   "truncated": zeros, "reward": zeros, "env_cost": zeros})
+    buf.add_batch(
+        {
+            "obs": obs,
+            "agent_action": action,
+            "behavior_action": action,
+            "human_action": action,
+            "takeover": zeros + 1,
+            "intervention_cost": zeros,
+            "next_obs": obs,
+            "terminated": zeros,
+            "truncated": zeros,
+            "reward": zeros,
+            "env_cost": zeros,
+        }
+    )
     path = str(tmp_path / "demos.npz")
     buf.save(path)
     config = BCConfig(hidden_sizes=(8,), scan_block=50)
@@ -82,8 +93,10 @@ def _check_policy_file(path, state, method):
     import jax
 
     key = jax.random.PRNGKey(3)
-    np.testing.assert_array_equal(np.asarray(act(policy, obs[0], key, deterministic=True)[0]),
-                                  np.asarray(act(state, obs[0], key, deterministic=True)[0]))
+    np.testing.assert_array_equal(
+        np.asarray(act(policy, obs[0], key, deterministic=True)[0]),
+        np.asarray(act(state, obs[0], key, deterministic=True)[0]),
+    )
 
 
 def test_sac_rs_runs_through_the_one_trainer_and_resumes(tmp_path):
@@ -93,11 +106,22 @@ def test_sac_rs_runs_through_the_one_trainer_and_resumes(tmp_path):
     from haco_jax.plotting import read_metrics
 
     def config(total_steps):
-        run = RunConfig(name="sac-tiny", run_root=str(tmp_path), seed=0, total_steps=total_steps, eval_every=125,
-                        eval_episodes=1, final_eval_episodes=2, checkpoint_every=0, progress=False,
-                        tensorboard=False, report_at=(150,))
-        return ExperimentConfig.for_method("sac-rs", sac=SACConfig(hidden_sizes=(16, 16), batch_size=16,
-                                                                    learning_starts=50), run=run)
+        run = RunConfig(
+            name="sac-tiny",
+            run_root=str(tmp_path),
+            seed=0,
+            total_steps=total_steps,
+            eval_every=125,
+            eval_episodes=1,
+            final_eval_episodes=2,
+            checkpoint_every=0,
+            progress=False,
+            tensorboard=False,
+            report_at=(150,),
+        )
+        return ExperimentConfig.for_method(
+            "sac-rs", sac=SACConfig(hidden_sizes=(16, 16), batch_size=16, learning_starts=50), run=run
+        )
 
     trainer = Trainer(config(250))
     try:
@@ -116,8 +140,14 @@ def test_sac_rs_runs_through_the_one_trainer_and_resumes(tmp_path):
         assert (run_dir / name).exists(), name
     assert summary["method"] == "sac-rs" and summary["run_dir"] == "."
     assert summary["env_steps"] == 250 and summary["updates"] == 201 and summary["takeover_steps"] == 0
-    assert set(summary["test"]) == {"success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode",
-                                    "mean_return", "route_completion"}
+    assert set(summary["test"]) == {
+        "success_rate",
+        "safe_success_rate",
+        "mean_cost",
+        "collisions_per_episode",
+        "mean_return",
+        "route_completion",
+    }
     assert summary["test"]["safe_success_rate"] <= summary["test"]["success_rate"]
     _check_policy_file(run_dir / "policy.msgpack", trainer.state, "sac-rs")
     rep = summary["reports"]["150"]
@@ -137,10 +167,36 @@ def test_haco_eval_works_on_a_sac_rs_run_folder(tmp_path):
     from haco_jax.cli import main
 
     root = str(tmp_path)
-    assert main(["train", "--method", "sac-rs", "--run.run_root", root, "--run.name", "s", "--run.total_steps", "60",
-                 "--sac.hidden_sizes", "16,16", "--sac.batch_size", "8", "--sac.learning_starts", "20",
-                 "--run.eval_every", "0", "--run.final_eval_episodes", "1", "--run.progress", "false",
-                 "--run.tensorboard", "false"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--method",
+                "sac-rs",
+                "--run.run_root",
+                root,
+                "--run.name",
+                "s",
+                "--run.total_steps",
+                "60",
+                "--sac.hidden_sizes",
+                "16,16",
+                "--sac.batch_size",
+                "8",
+                "--sac.learning_starts",
+                "20",
+                "--run.eval_every",
+                "0",
+                "--run.final_eval_episodes",
+                "1",
+                "--run.progress",
+                "false",
+                "--run.tensorboard",
+                "false",
+            ]
+        )
+        == 0
+    )
     out = tmp_path / "ev.json"
     assert main(["eval", "--checkpoint", str(tmp_path / "s"), "--episodes", "1", "--out", str(out)]) == 0
     assert json.loads(out.read_text())["episodes"] == 1
@@ -156,13 +212,43 @@ def test_bc_cli_writes_its_policy(tmp_path):
     action = np.tile(np.array([[0.5, 0.0]], np.float32), (n, 1))
     zeros = np.zeros(n, np.float32)
     buf = ReplayBuffer(n, obs_dim, 2)
-    buf.add_batch({"obs": obs, "agent_action": action, "behavior_action": action, "human_action": action,
-                   "takeover": zeros + 1, "intervention_cost": zeros, "next_obs": obs, "terminated": zeros,
-                   "truncated": zeros, "reward": zeros, "env_cost": zeros})
+    buf.add_batch(
+        {
+            "obs": obs,
+            "agent_action": action,
+            "behavior_action": action,
+            "human_action": action,
+            "takeover": zeros + 1,
+            "intervention_cost": zeros,
+            "next_obs": obs,
+            "terminated": zeros,
+            "truncated": zeros,
+            "reward": zeros,
+            "env_cost": zeros,
+        }
+    )
     buf.save(str(tmp_path / "demos.npz"))
     out = tmp_path / "bc"
-    assert bc.main(["--demos", str(tmp_path / "demos.npz"), "--out", str(out), "--bc.steps", "20", "--bc.batch_size",
-                    "8", "--bc.hidden_sizes", "8", "--eval-episodes", "1", "--no-progress"]) == 0
+    assert (
+        bc.main(
+            [
+                "--demos",
+                str(tmp_path / "demos.npz"),
+                "--out",
+                str(out),
+                "--bc.steps",
+                "20",
+                "--bc.batch_size",
+                "8",
+                "--bc.hidden_sizes",
+                "8",
+                "--eval-episodes",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert {"success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode"} <= set(summary["test"])
     state = bc.train_bc({"obs": obs, "action": action}, bc.BCConfig(batch_size=8, hidden_sizes=(8,)), steps=20, seed=0)

@@ -63,9 +63,17 @@ def make(judge="behaviour", **kw):
     seed = kw.pop("seed", 0)
     cls = BehaviourHuman if judge == "behaviour" else SimulatedHuman
     extra = dict(drift_fn=drift) if judge == "behaviour" else {}
-    fc = no_collision if judge == "behaviour" else (
-        lambda env, a, h=10: ((True, "off_road") if np.any(np.abs(
-            env.y + GAIN * float(np.clip(a[1], -1, 1)) * np.arange(1, h + 1)) > EDGE) else (False, "")))
+    fc = (
+        no_collision
+        if judge == "behaviour"
+        else (
+            lambda env, a, h=10: (
+                (True, "off_road")
+                if np.any(np.abs(env.y + GAIN * float(np.clip(a[1], -1, 1)) * np.arange(1, h + 1)) > EDGE)
+                else (False, "")
+            )
+        )
+    )
     return cls(GateConfig(judge=judge, **kw), expert=Expert(), forecast_fn=fc, seed=seed, **extra)
 
 
@@ -134,8 +142,9 @@ def test_every_trigger_but_a_reflex_waits_a_reaction_delay_of_2_to_3_steps():
         e = Expert().act(world)
         return np.array([e[0], e[1] + (0.7 if t % 40 < 15 else 0.0)])
 
-    decisions, _ = rollout(make(reaction_delay_steps=2, reaction_delay_jitter_steps=1,
-                                min_takeover_steps=3), steady_off, n=600)
+    decisions, _ = rollout(
+        make(reaction_delay_steps=2, reaction_delay_jitter_steps=1, min_takeover_steps=3), steady_off, n=600
+    )
     delays, trig = [], None
     for t, d in enumerate(decisions):
         if d.takeover_start:
@@ -150,8 +159,9 @@ def test_imminent_drift_is_a_reflex():
     def to_edge(world, t, rng):
         return np.array([0.0, 1.0])
 
-    decisions, world = rollout(make(reaction_delay_steps=3, urgent_horizon_steps=5),
-                               to_edge, n=60, world=FakeWorld(y=2.0))
+    decisions, world = rollout(
+        make(reaction_delay_steps=3, urgent_horizon_steps=5), to_edge, n=60, world=FakeWorld(y=2.0)
+    )
     starts = [d for d in decisions if d.takeover_start]
     assert starts and "urgent" in starts[0].info["reason"]
     assert world.departures == 0
@@ -180,9 +190,12 @@ def test_deterministic_per_seed_and_picklable():
 
 
 def test_behaviour_config_fields_are_validated():
-    for kw, field in [(dict(judge="mind-reader"), "judge"), (dict(judge_window_steps=0), "judge_window_steps"),
-                      (dict(slow_speed_fraction=1.5), "slow_speed_fraction"),
-                      (dict(reaction_delay_jitter_steps=-1), "reaction_delay_jitter_steps")]:
+    for kw, field in [
+        (dict(judge="mind-reader"), "judge"),
+        (dict(judge_window_steps=0), "judge_window_steps"),
+        (dict(slow_speed_fraction=1.5), "slow_speed_fraction"),
+        (dict(reaction_delay_jitter_steps=-1), "reaction_delay_jitter_steps"),
+    ]:
         with pytest.raises(ValueError, match=field):
             GateConfig(**kw)
 

@@ -77,7 +77,12 @@ def test_save_load_round_trip(tmp_path, rng):
     buf.save(path)
     assert path.exists() and not list(path.parent.glob("*.tmp*"))
     loaded = ReplayBuffer.load(path)
-    assert (loaded.size, loaded.pointer, loaded.total_added, loaded.capacity) == (buf.size, buf.pointer, buf.total_added, 16)
+    assert (loaded.size, loaded.pointer, loaded.total_added, loaded.capacity) == (
+        buf.size,
+        buf.pointer,
+        buf.total_added,
+        16,
+    )
     for name in FIELDS:
         np.testing.assert_array_equal(loaded.data[name], buf.data[name])
     a = buf.sample(8, np.random.default_rng(0), 0.5)

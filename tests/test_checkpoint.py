@@ -11,7 +11,10 @@ CONFIG = HACOConfig(hidden_sizes=(16, 16), batch_size=B)
 
 
 def leaves_equal(a, b):
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y))
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b))
+    )
 
 
 def test_round_trip_keeps_last_n_and_continues_bit_identically(tmp_path, rng):

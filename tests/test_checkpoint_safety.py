@@ -38,7 +38,10 @@ def save_two(directory) -> Checkpointer:
 def assert_is_step(result, k):
     step, state, meta, arrays = result
     assert step == k and meta == {"step": k}
-    assert all(np.array_equal(np.asarray(a), b) for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(small_state(k))))
+    assert all(
+        np.array_equal(np.asarray(a), b)
+        for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(small_state(k)))
+    )
     assert set(arrays) == set(small_arrays(k))
     assert all(np.array_equal(arrays[n], v) for n, v in small_arrays(k).items())
 
@@ -225,7 +228,13 @@ def test_kill_at_each_phase_of_a_save_leaves_an_intact_checkpoint(tmp_path, phas
     directory = str(tmp_path / "ck")
     env = {**os.environ, "PYTHONPATH": REPO + os.pathsep + os.environ.get("PYTHONPATH", ""), "JAX_PLATFORMS": "cpu"}
     proc = subprocess.run(
-        [sys.executable, "-c", KILLER, directory, phase], cwd=REPO, env=env, check=False, capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", KILLER, directory, phase],
+        cwd=REPO,
+        env=env,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == -signal.SIGKILL, (proc.returncode, proc.stdout, proc.stderr[-2000:])
     ckpt = Checkpointer(directory, max_to_keep=3)
@@ -236,7 +245,10 @@ def test_kill_at_each_phase_of_a_save_leaves_an_intact_checkpoint(tmp_path, phas
     ckpt.close()
 
 
-HOLDER = "import sys, time; from haco_jax.run_lock import RunLock; RunLock(sys.argv[1]).acquire(); print('held', flush=True); time.sleep(60)"
+HOLDER = (
+    "import sys, time; from haco_jax.run_lock import RunLock; RunLock(sys.argv[1]).acquire(); "
+    "print('held', flush=True); time.sleep(60)"
+)
 
 
 def test_no_tidying_while_another_process_holds_the_run(tmp_path):
@@ -247,7 +259,10 @@ def test_no_tidying_while_another_process_holds_the_run(tmp_path):
     in_progress.mkdir()
     holder = subprocess.Popen(
         [sys.executable, "-c", HOLDER, str(run_dir)],
-        cwd=REPO, env={**os.environ, "PYTHONPATH": REPO}, stdout=subprocess.PIPE, text=True,
+        cwd=REPO,
+        env={**os.environ, "PYTHONPATH": REPO},
+        stdout=subprocess.PIPE,
+        text=True,
     )
     try:
         assert holder.stdout.readline().strip() == "held"

@@ -44,8 +44,7 @@ def test_docstring_entries_with_several_names_continuations_and_markup():
 
     entries = flag_help._docstring_entries(Doc.__doc__, {"a", "b", "c", "d", "e"})
     assert entries["a"] == entries["b"] == "shared text continued here. Second sentence."
-    assert cli.first_sentence(cli.plain_text(entries["c"])) == \
-        "with literal and Thing, e.g. a bold 2.0 value."
+    assert cli.first_sentence(cli.plain_text(entries["c"])) == "with literal and Thing, e.g. a bold 2.0 value."
     assert cli.first_sentence(cli.plain_text(entries["e"])) == '"x" | "y" (the first; see CHOICES).'
     assert set(entries) == {"a", "b", "c", "d", "e"}
     # The shapes used by the real configs.
@@ -109,12 +108,15 @@ def test_add_config_flags_takes_any_sections():
         cli.config_from_flags(parser.parse_args(["--bc.loss", "l1"]), "bc", BCConfig)
 
 
-@pytest.mark.parametrize("argv,message", [
-    (["--bc.batch_size", "0"], "batch_size"),
-    (["--bc.loss", "l1"], "loss"),
-    (["--batch-size", "8"], "unrecognized"),
-    ([], "required"),
-])
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--bc.batch_size", "0"], "batch_size"),
+        (["--bc.loss", "l1"], "loss"),
+        (["--batch-size", "8"], "unrecognized"),
+        ([], "required"),
+    ],
+)
 def test_bc_cli_errors_are_one_line(argv, message, capsys):
     from haco_jax.baselines import bc
 
@@ -141,26 +143,36 @@ def _message(cls, **kwargs) -> str:
 
 def test_validation_messages_are_unchanged():
     assert _message(HACOConfig, gamma=1.5) == "HACOConfig.gamma=1.5 is invalid: expected a number in [0.0, 1.0)"
-    assert _message(HACOConfig, cost_fn="x") == \
-        "HACOConfig.cost_fn='x' is invalid: expected one of ('cosine', 'constant')"
+    assert (
+        _message(HACOConfig, cost_fn="x") == "HACOConfig.cost_fn='x' is invalid: expected one of ('cosine', 'constant')"
+    )
     assert _message(BCConfig, loss="l1") == "BCConfig.loss='l1' is invalid: expected one of ('mle', 'mse')"
     assert _message(EnvConfig, split="val") == "EnvConfig.split must be 'train' or 'test'; got 'val'"
-    assert _message(EnvConfig, lanes_range=(3, 2)) == \
-        "EnvConfig.lanes_range must be a (min, max) tuple with 1 <= min <= max <= 6; got (3, 2)"
-    assert _message(GateConfig, min_takeover_steps=0) == \
-        "GateConfig.min_takeover_steps=0 is invalid: expected an int >= 1 or None"
+    assert (
+        _message(EnvConfig, lanes_range=(3, 2))
+        == "EnvConfig.lanes_range must be a (min, max) tuple with 1 <= min <= max <= 6; got (3, 2)"
+    )
+    assert (
+        _message(GateConfig, min_takeover_steps=0)
+        == "GateConfig.min_takeover_steps=0 is invalid: expected an int >= 1 or None"
+    )
     assert _message(GateConfig, kb_brake=0.5) == "GateConfig.kb_brake=0.5 is invalid: expected a number in [-1.0, 0.0]"
-    assert _message(GateConfig, kind="wheel") == \
-        "GateConfig.kind='wheel' is invalid: expected one of ('simulated', 'keyboard', 'joystick', 'none')"
+    assert (
+        _message(GateConfig, kind="wheel")
+        == "GateConfig.kind='wheel' is invalid: expected one of ('simulated', 'keyboard', 'joystick', 'none')"
+    )
     assert GateConfig(deviation_threshold=float("inf")).deviation_threshold == float("inf")  # as before
     assert "grad_clip_norm" in _message(HACOConfig, grad_clip_norm=float("inf"))
 
 
-@pytest.mark.parametrize("env", [
-    {"SDL_VIDEODRIVER": "offscreen"},
-    {"SDL_VIDEODRIVER": "dummy", "DISPLAY": ":0"},
-    {"SDL_VIDEODRIVER": None, "DISPLAY": None, "WAYLAND_DISPLAY": None},
-])
+@pytest.mark.parametrize(
+    "env",
+    [
+        {"SDL_VIDEODRIVER": "offscreen"},
+        {"SDL_VIDEODRIVER": "dummy", "DISPLAY": ":0"},
+        {"SDL_VIDEODRIVER": None, "DISPLAY": None, "WAYLAND_DISPLAY": None},
+    ],
+)
 def test_drive_without_a_display_stops_with_one_line(env, monkeypatch, capsys):
     monkeypatch.setattr(sys, "platform", "linux")
     for key, value in env.items():
@@ -207,12 +219,15 @@ def test_the_driving_window_keeps_its_caption_after_the_env_renders(monkeypatch)
 
 
 def test_import_haco_jax_registers_the_env():
-    code = ("import sys, haco_jax, gymnasium as gym\n"
-            "assert 'highway_env' not in sys.modules and 'jax' not in sys.modules\n"
-            "env = gym.make('haco/SafeDriving-v0', split='test')\n"
-            "assert env.unwrapped.env_config.split == 'test'\n"
-            "env.close()\n")
+    code = (
+        "import sys, haco_jax, gymnasium as gym\n"
+        "assert 'highway_env' not in sys.modules and 'jax' not in sys.modules\n"
+        "env = gym.make('haco/SafeDriving-v0', split='test')\n"
+        "assert env.unwrapped.env_config.split == 'test'\n"
+        "env.close()\n"
+    )
     env = {**os.environ, "SDL_VIDEODRIVER": "offscreen", "SDL_AUDIODRIVER": "dummy", "JAX_PLATFORMS": "cpu"}
-    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True,
-                            timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr

@@ -17,13 +17,31 @@ def test_defaults_are_the_papers_values():
 
 @pytest.mark.parametrize(
     "field,value",
-    [("gamma", 1.0), ("gamma", -0.1), ("tau", 0.0), ("actor_lr", -1e-4), ("batch_size", 0),
-     ("takeover_fraction", 1.5), ("cost_fn", "cos"), ("q_int_aggregation", "mean"),
-     ("hidden_sizes", ()), ("initial_alpha", 0.0), ("use_intervention_q", "yes"),
-     ("gamma", float("nan")), ("log_std_max", -30.0), ("matmul_dtype", "float16"),
-     ("update_block", 0), ("grad_clip_norm", 0.0), ("grad_clip_norm", -1.0),
-     ("grad_clip_norm", float("inf")), ("grad_clip_norm", "10"), ("td_loss", "l2"), ("td_loss", None),
-     ("huber_delta", 0.0), ("huber_delta", float("nan"))],
+    [
+        ("gamma", 1.0),
+        ("gamma", -0.1),
+        ("tau", 0.0),
+        ("actor_lr", -1e-4),
+        ("batch_size", 0),
+        ("takeover_fraction", 1.5),
+        ("cost_fn", "cos"),
+        ("q_int_aggregation", "mean"),
+        ("hidden_sizes", ()),
+        ("initial_alpha", 0.0),
+        ("use_intervention_q", "yes"),
+        ("gamma", float("nan")),
+        ("log_std_max", -30.0),
+        ("matmul_dtype", "float16"),
+        ("update_block", 0),
+        ("grad_clip_norm", 0.0),
+        ("grad_clip_norm", -1.0),
+        ("grad_clip_norm", float("inf")),
+        ("grad_clip_norm", "10"),
+        ("td_loss", "l2"),
+        ("td_loss", None),
+        ("huber_delta", 0.0),
+        ("huber_delta", float("nan")),
+    ],
 )
 def test_invalid_values_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
@@ -44,8 +62,9 @@ def test_matmul_dtype_auto_resolves_once_and_is_recorded():
 def test_stability_switches_parse_from_the_cli_and_round_trip_through_json():
     from haco_jax.cli import build_parser, config_from_args
 
-    args = build_parser().parse_args(["train", "--haco.grad_clip_norm", "10", "--haco.td_loss", "huber",
-                                      "--haco.huber_delta", "2.5"])
+    args = build_parser().parse_args(
+        ["train", "--haco.grad_clip_norm", "10", "--haco.td_loss", "huber", "--haco.huber_delta", "2.5"]
+    )
     config = config_from_args(args)
     assert config.haco.grad_clip_norm == 10.0 and isinstance(config.haco.grad_clip_norm, float)
     assert config.haco.td_loss == "huber" and config.haco.huber_delta == 2.5

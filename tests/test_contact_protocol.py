@@ -70,7 +70,7 @@ def test_stopped_car_ahead_costs_once_per_contact_event():
     assert contact[first + 1] and cost[first + 1] == 0.0  # still in contact: no new cost
     # separation (the push) then a new contact: a second event
     later = [t for t in range(first + 1, len(infos)) if cost[t] == 1.0]
-    assert later and not all(contact[first:later[0]])
+    assert later and not all(contact[first : later[0]])
     events = sum(cost)
     assert events >= 3 and infos[-1]["collisions"] == events and infos[-1]["episode_cost"] == events
     # the contact flag is geometric: the ego touches the car's rear (centres 4.8 m apart)
@@ -141,6 +141,7 @@ def _lane_keeper(env):
         st = u.road_state()
         steer = np.clip(-0.5 * st["lane_offset"] - 1.5 * st["heading_error"], -1, 1)
         return np.array([np.clip(0.5 * (10.0 - u.vehicle.speed), -1, 1), steer])
+
     return policy
 
 
@@ -167,9 +168,11 @@ def test_arrival_after_a_collision_is_a_success_but_not_a_safe_success(strict):
 
 
 def test_summarize_safe_success_needs_zero_cost():
-    recs = [dict(success=True, safe_success=True, cost=0.0, collisions=0, crashed=False),
-            dict(success=True, safe_success=False, cost=2.0, collisions=2, crashed=True),
-            dict(success=False, safe_success=False, cost=1.0, collisions=0, crashed=False)]
+    recs = [
+        dict(success=True, safe_success=True, cost=0.0, collisions=0, crashed=False),
+        dict(success=True, safe_success=False, cost=2.0, collisions=2, crashed=True),
+        dict(success=False, safe_success=False, cost=1.0, collisions=0, crashed=False),
+    ]
     for r in recs:
         r.update({"return": 0.0, "route_completion": 1.0, "out_of_road": False, "mean_speed": 1.0, "length": 5})
     s = summarize(recs)
@@ -204,8 +207,14 @@ def test_ego_that_hit_a_car_can_steer_past_it():
 @pytest.mark.parametrize("strict", [False, True])
 def test_arrival_on_a_contact_step(strict):
     """A cone just past the arrival line: the contact starts on the step the ego arrives."""
-    env = make_env(**EMPTY, num_blocks_range=(1, 1), curve_radius_range=(1000.0, 1000.0),
-                   curve_angle_range=(5.0, 5.0), spawn_lane_index=0, crash_terminates=strict)
+    env = make_env(
+        **EMPTY,
+        num_blocks_range=(1, 1),
+        curve_radius_range=(1000.0, 1000.0),
+        curve_angle_range=(5.0, 5.0),
+        spawn_lane_index=0,
+        crash_terminates=strict,
+    )
     env.reset(seed=1)
     length = env.unwrapped.route.length
     _add(env, Cone(env.unwrapped.road, *_place(env, length - 5.0 + 3.5, 1.0)))

@@ -128,8 +128,13 @@ def test_intervention_q_diagnostics_on_a_tiny_state(rng, agg):
     start = diag.takeover_starts(rows["takeover"], ends)
     rows["intervention_cost"] = np.where(start, rng.uniform(0.1, 2, len(start)), 0.0).astype(np.float32)
     out = diag.intervention_q_diagnostics(state, rows)
-    expected_keys = {"int_diag_rows", "int_diag_episodes", "int_diag_truncated_episodes", "int_diag_start_rows",
-                     "q_int_aggregation"}
+    expected_keys = {
+        "int_diag_rows",
+        "int_diag_episodes",
+        "int_diag_truncated_episodes",
+        "int_diag_start_rows",
+        "q_int_aggregation",
+    }
     expected_keys |= {f"q_int_{p}_{k}" for p in ("start", "all") for k in PART_KEYS}
     expected_keys |= {"mc_int_cost_start", "mc_int_cost_all"}
     assert set(out) == expected_keys
@@ -170,8 +175,17 @@ class RecordingWriter:
 
 
 def test_evaluation_records_the_intervention_q_diagnostics(tmp_path):
-    run = RunConfig(name="diag", run_root=str(tmp_path), total_steps=15, eval_every=10, eval_episodes=1,
-                    final_eval_episodes=1, checkpoint_every=0, progress=False, tensorboard=False)
+    run = RunConfig(
+        name="diag",
+        run_root=str(tmp_path),
+        total_steps=15,
+        eval_every=10,
+        eval_episodes=1,
+        final_eval_episodes=1,
+        checkpoint_every=0,
+        progress=False,
+        tensorboard=False,
+    )
     haco = HACOConfig(hidden_sizes=(16, 16), batch_size=8, learning_starts=4, update_block=1)
     gate = ScriptedGate({0, 1, 3, 4, 5, 6, 12}, human_action=np.array([0.5, -0.5], np.float32))
     trainer = Trainer(ExperimentConfig(haco=haco, run=run), env=TinyDriveEnv(5), eval_env=TinyDriveEnv(5), gate=gate)

@@ -33,6 +33,7 @@ def test_registered_and_make_kwargs():
     env.close()
     # importing again does not re-register / fail
     import importlib
+
     importlib.reload(haco_jax.envs)
 
 
@@ -82,8 +83,7 @@ def test_splits_disjoint_and_geometries_differ():
     for s in list(tr[:4]) + list(te[:4]):
         env.reset(options={"scene_seed": s})
         r = env.unwrapped.route
-        shapes.append((round(r.length, 3), r.num_lanes, tuple(r.describe()),
-                       tuple(np.round(r.poly_xy[-1], 2))))
+        shapes.append((round(r.length, 3), r.num_lanes, tuple(r.describe()), tuple(np.round(r.poly_xy[-1], 2))))
     assert len(set(shapes)) == len(shapes)
     # override
     env2 = make_env(scene_seeds=(11, 12))

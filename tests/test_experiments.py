@@ -14,15 +14,21 @@ import common  # noqa: E402
 
 
 def _fake_summary(violations, steps, takeover, ret, cost, success):
-    return {"interrupted": False, "env_steps": steps, "takeover_steps": takeover,
-            "total_safety_violations": violations,
-            "test": {"mean_return": ret, "mean_cost": cost, "success_rate": success, "route_completion": 1.0}}
+    return {
+        "interrupted": False,
+        "env_steps": steps,
+        "takeover_steps": takeover,
+        "total_safety_violations": violations,
+        "test": {"mean_return": ret, "mean_cost": cost, "success_rate": success, "route_completion": 1.0},
+    }
 
 
 def test_aggregate_mean_std():
-    summaries = [_fake_summary(10, 30000, 8000, 300.0, 1.0, 0.8),
-                 _fake_summary(20, 30000, 9000, 340.0, 0.5, 0.9),
-                 _fake_summary(30, 30000, 7000, 380.0, 0.0, 1.0)]
+    summaries = [
+        _fake_summary(10, 30000, 8000, 300.0, 1.0, 0.8),
+        _fake_summary(20, 30000, 9000, 340.0, 0.5, 0.9),
+        _fake_summary(30, 30000, 7000, 380.0, 0.0, 1.0),
+    ]
     agg = common.aggregate(summaries)
     assert agg["train_violations"]["mean"] == pytest.approx(20.0)
     assert agg["train_violations"]["std"] == pytest.approx(np.std([10, 20, 30]))
@@ -37,14 +43,23 @@ def test_aggregate_mean_std():
 
 
 def test_sac_report_view_and_table(tmp_path):
-    s = {**_fake_summary(2000, 200000, 0, 380.0, 0.5, 0.8),
-         "reports": {"30000": {"env_steps": 30000, "total_safety_violations": 900.0,
-                               "test": {"mean_return": 100.0, "mean_cost": 2.0, "success_rate": 0.1}}}}
+    s = {
+        **_fake_summary(2000, 200000, 0, 380.0, 0.5, 0.8),
+        "reports": {
+            "30000": {
+                "env_steps": 30000,
+                "total_safety_violations": 900.0,
+                "test": {"mean_return": 100.0, "mean_cost": 2.0, "success_rate": 0.1},
+            }
+        },
+    }
     view = common.sac_report_view(s, 30000)
     assert view["env_steps"] == 30000 and view["total_safety_violations"] == 900.0
     assert common.sac_report_view(s, 12345) is None and common.sac_report_view(s, None) is s
-    rows = [common.Row("SAC-RS", "ours", common.aggregate([view]), 1, "at 30,000 steps"),
-            common.paper_row("HACO", common.PAPER_TABLE1)]
+    rows = [
+        common.Row("SAC-RS", "ours", common.aggregate([view]), 1, "at 30,000 steps"),
+        common.paper_row("HACO", common.PAPER_TABLE1),
+    ]
     md = common.write_table(str(tmp_path), rows, common.TABLE1_COLUMNS, "T")
     assert "| SAC-RS (at 30,000 steps) | ours | 1 | 900.00 | 30,000 | 0 | 100.00 | 2.00 | 0.10 | - |" in md
     assert "Test success rate | Test safe success rate |" in md  # the safe-success column, after success
@@ -66,8 +81,13 @@ def test_run_jobs_skip_dependencies_and_failures(tmp_path):
     skip = tmp_path / "skip.done"
     skip.write_text("")
     jobs = [
-        common.Job("b", [py, "-c", f"import os; assert os.path.exists({str(done_a)!r}); open({str(done_b)!r}, 'w')"],
-                   str(done_b), str(tmp_path / "b.log"), after=("a",)),
+        common.Job(
+            "b",
+            [py, "-c", f"import os; assert os.path.exists({str(done_a)!r}); open({str(done_b)!r}, 'w')"],
+            str(done_b),
+            str(tmp_path / "b.log"),
+            after=("a",),
+        ),
         common.Job("a", [py, "-c", f"open({str(done_a)!r}, 'w')"], str(done_a), str(tmp_path / "a.log")),
         common.Job("skip", [py, "-c", "raise SystemExit(1)"], str(skip), str(tmp_path / "s.log")),
         common.Job("bad", [py, "-c", "raise SystemExit(3)"], str(tmp_path / "never"), str(tmp_path / "bad.log")),
@@ -156,14 +176,37 @@ def test_main_expert_only_and_ablation_table(tmp_path):
     fake["test"]["safe_success_rate"] = 0.125
     (run_dir / "summary.json").write_text(json.dumps(fake))
     abl = tmp_path / "abl"
-    assert ablations.main(["--steps", "200", "--seeds", "1", "--only", "haco", "--main-out", str(out),
-                           "--out", str(abl), "--table-only"]) == 0
+    assert (
+        ablations.main(
+            [
+                "--steps",
+                "200",
+                "--seeds",
+                "1",
+                "--only",
+                "haco",
+                "--main-out",
+                str(out),
+                "--out",
+                str(abl),
+                "--table-only",
+            ]
+        )
+        == 0
+    )
     md = (abl / "table.md").read_text()
     assert "| HACO | ours | 1 | 123.00 | 0.50 | 0.25 | 0.12 |" in md
     assert "| (a) Human intervenes less frequently | paper | - | 220.03 | 0.87 | 0.40 | - |" in md
     assert "table only" in (abl / "commands.md").read_text()
-    assert ablations.build_jobs(ablations.parse_args(["--steps", "200", "--seeds", "1", "--only", "haco",
-                                                      "--main-out", str(out), "--out", str(abl)]), [0]) == []
+    assert (
+        ablations.build_jobs(
+            ablations.parse_args(
+                ["--steps", "200", "--seeds", "1", "--only", "haco", "--main-out", str(out), "--out", str(abl)]
+            ),
+            [0],
+        )
+        == []
+    )
 
 
 @pytest.mark.slow

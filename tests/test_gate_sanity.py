@@ -10,9 +10,17 @@ import gate_sanity  # noqa: E402
 
 def row(agent, style="frequent-short", takeover=0.0, starts=0.0, length=0.0, viol=0.0, latencies=()):
     eps = [dict(slow_at=0, p2_latency=x) for x in latencies]
-    return dict(judge="behaviour", style=style, split="train", agent=agent, takeover_rate=takeover,
-                starts_per_100=starts, mean_takeover_length=length, violations_per_1000=viol,
-                per_episode=eps)
+    return dict(
+        judge="behaviour",
+        style=style,
+        split="train",
+        agent=agent,
+        takeover_rate=takeover,
+        starts_per_100=starts,
+        mean_takeover_length=length,
+        violations_per_1000=viol,
+        per_episode=eps,
+    )
 
 
 def verdict(rows, **match):
@@ -20,12 +28,10 @@ def verdict(rows, **match):
 
 
 def test_verdicts_pass_and_fail_on_the_bars():
-    good = [row("expert-noise", takeover=0.05), row("stop", latencies=(6, 30)),
-            row("random", takeover=0.8, viol=0.5)]
+    good = [row("expert-noise", takeover=0.05), row("stop", latencies=(6, 30)), row("random", takeover=0.8, viol=0.5)]
     c = verdict(good, style="frequent-short")
     assert c["P1_ok"] and c["P2_stop_ok"] and c["P3_ok"]
-    bad = [row("expert-noise", takeover=0.11), row("stop", latencies=(6, 31)),
-           row("random", takeover=0.8, viol=1.5)]
+    bad = [row("expert-noise", takeover=0.11), row("stop", latencies=(6, 31)), row("random", takeover=0.8, viol=1.5)]
     c = verdict(bad, style="frequent-short")
     assert not c["P1_ok"] and not c["P2_stop_ok"] and not c["P3_ok"]
     never = [row("stop", latencies=(None,))]  # slowed down and was never taken over
@@ -33,8 +39,10 @@ def test_verdicts_pass_and_fail_on_the_bars():
 
 
 def test_p5_compares_the_styles():
-    rows = [row("random", takeover=0.8, starts=4.0, length=17.0),
-            row("random", style="rare-long", takeover=0.9, starts=1.0, length=90.0)]
+    rows = [
+        row("random", takeover=0.8, starts=4.0, length=17.0),
+        row("random", style="rare-long", takeover=0.9, starts=1.0, length=90.0),
+    ]
     assert verdict(rows, agent="random")["P5_ok"]
     rows[1]["mean_takeover_length"] = 10.0
     assert not verdict(rows, agent="random")["P5_ok"]

@@ -23,8 +23,12 @@ from haco_jax.human import (
 )
 from haco_jax.human.gate import STAT_KEYS, rng_state_from_json, rng_state_to_json
 
-CASES = [("behaviour", "frequent-short"), ("behaviour", "rare-long"),
-         ("proposal", "frequent-short"), ("proposal", "rare-long")]
+CASES = [
+    ("behaviour", "frequent-short"),
+    ("behaviour", "rare-long"),
+    ("proposal", "frequent-short"),
+    ("proposal", "rare-long"),
+]
 EPISODE_STEPS = 120
 SEEDS = (11, 12, 13)  # episode seeds: two episodes before the snapshot, the third compared
 
@@ -98,9 +102,15 @@ def drive(gate, env, obs, actions):
 
 
 def stats(gate):
-    return ({k: getattr(gate, k) for k in STAT_KEYS}, gate.takeover_rate, gate.episode_takeover_rate,
-            gate.episode_steps, gate.episode_takeover_steps, gate.episode_takeover_starts,
-            gate.episode_cost)
+    return (
+        {k: getattr(gate, k) for k in STAT_KEYS},
+        gate.takeover_rate,
+        gate.episode_takeover_rate,
+        gate.episode_steps,
+        gate.episode_takeover_steps,
+        gate.episode_takeover_starts,
+        gate.episode_cost,
+    )
 
 
 def assert_same_decisions(da, db):
@@ -188,15 +198,15 @@ def test_load_without_reset_and_pickling_still_work(env_factory):
 def test_state_dict_layout_and_errors():
     gate = SimulatedHuman(GateConfig(), expert=object(), forecast_fn=lambda e, a, h: (False, ""))
     state = gate.state_dict()
-    assert set(state) == {"gate", "version", "stats", "seed", "rng", "forecast_calls",
-                          "trigger_counts"}
+    assert set(state) == {"gate", "version", "stats", "seed", "rng", "forecast_calls", "trigger_counts"}
     assert set(state["stats"]) == set(STAT_KEYS)
     assert_plain(json_round_trip(state))
 
     with pytest.raises(ValueError, match="cannot be loaded"):
         ScriptedGate([]).load_state_dict(state)
-    b = BehaviourHuman(GateConfig(), expert=object(), forecast_fn=lambda e, a, h: (False, ""),
-                       drift_fn=lambda e, h: False)
+    b = BehaviourHuman(
+        GateConfig(), expert=object(), forecast_fn=lambda e, a, h: (False, ""), drift_fn=lambda e, h: False
+    )
     with pytest.raises(ValueError, match="cannot be loaded"):
         b.load_state_dict(state)
     bad = dict(state)
@@ -220,7 +230,7 @@ def test_rng_state_json_round_trip():
     other = np.random.default_rng(0)
     rng_state_from_json(other, state)
     np.testing.assert_array_equal(rng.normal(size=5), other.normal(size=5))
-    assert rng.integers(0, 10 ** 9) == other.integers(0, 10 ** 9)
+    assert rng.integers(0, 10**9) == other.integers(0, 10**9)
 
 
 def test_scripted_gate_state_resumes_the_global_schedule():

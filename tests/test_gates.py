@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from haco_jax.human import GateConfig, GateDecision, ScriptedGate, STYLE_PRESETS
-from haco_jax.human.gate_config import PRESETS_BY_JUDGE
+from haco_jax.human import STYLE_PRESETS, GateConfig, GateDecision, ScriptedGate
 from haco_jax.human.costs import cosine_cost
+from haco_jax.human.gate_config import PRESETS_BY_JUDGE
 
 A_N = np.array([0.5, 0.5], np.float32)
 A_H = np.array([1.0, 0.0], np.float32)
@@ -105,12 +105,15 @@ def test_bad_action_shape_raises():
 
 
 def test_gate_config_validation_names_field():
-    for kw, field in [(dict(kind="wheel"), "kind"),
-                      (dict(style="sometimes"), "style"), (dict(miss_probability=1.5), "miss_probability"),
-                      (dict(reaction_delay_steps=-1), "reaction_delay_steps"),
-                      (dict(joy_dead_zone=1.0), "joy_dead_zone"),
-                      (dict(min_takeover_steps=0), "min_takeover_steps"),
-                      (dict(kb_brake=0.5), "kb_brake")]:
+    for kw, field in [
+        (dict(kind="wheel"), "kind"),
+        (dict(style="sometimes"), "style"),
+        (dict(miss_probability=1.5), "miss_probability"),
+        (dict(reaction_delay_steps=-1), "reaction_delay_steps"),
+        (dict(joy_dead_zone=1.0), "joy_dead_zone"),
+        (dict(min_takeover_steps=0), "min_takeover_steps"),
+        (dict(kb_brake=0.5), "kb_brake"),
+    ]:
         with pytest.raises(ValueError, match=field):
             GateConfig(**kw)
 
@@ -152,7 +155,8 @@ def test_make_gate_dispatches_on_kind():
         def act(self, env):
             return np.zeros(2, np.float32)
 
-    gate = make_gate(GateConfig(kind="simulated", style="rare-long"), expert=Expert(),
-                     forecast_fn=lambda env, a, h: (False, ""))
+    gate = make_gate(
+        GateConfig(kind="simulated", style="rare-long"), expert=Expert(), forecast_fn=lambda env, a, h: (False, "")
+    )
     assert isinstance(gate, SimulatedHuman)
     assert gate.config.min_takeover_steps == STYLE_PRESETS["rare-long"]["min_takeover_steps"]

@@ -77,8 +77,14 @@ def test_button_takes_over_while_held():
 
 
 def test_pedals_and_inversion():
-    gate = connected_gate(joy_throttle_axis=2, joy_brake_axis=3, joy_invert_throttle=False,
-                          joy_pedals_rest_at_minus_one=True, joy_invert_steer=True, joy_dead_zone=0.0)
+    gate = connected_gate(
+        joy_throttle_axis=2,
+        joy_brake_axis=3,
+        joy_invert_throttle=False,
+        joy_pedals_rest_at_minus_one=True,
+        joy_invert_steer=True,
+        joy_dead_zone=0.0,
+    )
     axis(2, -1.0)
     axis(3, -1.0)  # both pedals at rest
     assert not gate.step(None, A_N).takeover

@@ -17,8 +17,9 @@ TINY_HACO = HACOConfig(hidden_sizes=(16, 16), batch_size=8, learning_starts=4, u
 
 
 def tiny_config(tmp_path, name="run", total_steps=15, **run):
-    settings = dict(eval_every=0, eval_episodes=1, final_eval_episodes=1, checkpoint_every=0,
-                    progress=False, tensorboard=False)
+    settings = dict(
+        eval_every=0, eval_episodes=1, final_eval_episodes=1, checkpoint_every=0, progress=False, tensorboard=False
+    )
     settings.update(run)
     run_cfg = RunConfig(name=name, run_root=str(tmp_path), total_steps=total_steps, **settings)
     return ExperimentConfig(haco=TINY_HACO, run=run_cfg)
@@ -132,9 +133,19 @@ def test_realtime_mode_trains_in_background(tmp_path):
 def test_interrupt_and_resume_reproduces_metrics(tmp_path, stop_after, update_block):
     """SafeDriving + simulated human: stop mid-episode (and, with blocks of 7, mid-block with a
     prefetched block pending), resume, compare with an uninterrupted run."""
+
     def config(name):
-        run = RunConfig(name=name, run_root=str(tmp_path), total_steps=500, eval_every=250, eval_episodes=1,
-                        final_eval_episodes=1, checkpoint_every=0, progress=False, tensorboard=False)
+        run = RunConfig(
+            name=name,
+            run_root=str(tmp_path),
+            total_steps=500,
+            eval_every=250,
+            eval_episodes=1,
+            final_eval_episodes=1,
+            checkpoint_every=0,
+            progress=False,
+            tensorboard=False,
+        )
         haco = HACOConfig(hidden_sizes=(16, 16), batch_size=16, learning_starts=50, update_block=update_block)
         return ExperimentConfig(haco=haco, run=run)
 
@@ -166,10 +177,31 @@ def test_interrupt_and_resume_reproduces_metrics(tmp_path, stop_after, update_bl
 def test_cli_smoke_run_writes_every_output(tmp_path):
     from haco_jax.cli import main
 
-    args = ["train", "--run.name", "cli", "--run.run_root", str(tmp_path), "--run.total_steps", "600",
-            "--run.eval_every", "300", "--run.eval_episodes", "1", "--run.final_eval_episodes", "2",
-            "--run.checkpoint_every", "300", "--run.progress", "false", "--haco.hidden_sizes", "16,16",
-            "--haco.batch_size", "16", "--haco.learning_starts", "50"]
+    args = [
+        "train",
+        "--run.name",
+        "cli",
+        "--run.run_root",
+        str(tmp_path),
+        "--run.total_steps",
+        "600",
+        "--run.eval_every",
+        "300",
+        "--run.eval_episodes",
+        "1",
+        "--run.final_eval_episodes",
+        "2",
+        "--run.checkpoint_every",
+        "300",
+        "--run.progress",
+        "false",
+        "--haco.hidden_sizes",
+        "16,16",
+        "--haco.batch_size",
+        "16",
+        "--haco.learning_starts",
+        "50",
+    ]
     assert main(args) == 0
     run_dir = tmp_path / "cli"
     for name in ("config.json", "metrics.csv", "eval.json", "curves.png", "summary.json", "policy.msgpack"):
@@ -194,23 +226,26 @@ def test_cli_smoke_run_writes_every_output(tmp_path):
     assert main(["plot", str(run_dir)]) == 0
 
 
-@pytest.mark.parametrize("argv,message", [
-    (["train", "--haco.batch_size", "-1"], "batch_size"),
-    (["train", "--haco.gamma", "abc"], "gamma"),
-    (["train", "--run.realtime", "maybe"], "realtime"),
-    (["train", "--bogus", "1"], "unrecognized"),
-    (["eval", "--checkpoint", "/nonexistent/run"], "neither"),
-    (["eval", "--policy", "/nonexistent/policy.msgpack"], "no such policy file"),
-    (["eval"], "required"),
-    (["eval", "--policy", "p.msgpack", "--checkpoint", "run"], "not allowed"),
-    (["eval", "--policy", "p.msgpack", "--scene-seeds", "1,x"], "scene-seeds"),
-    (["train", "--gate.style", "sometimes"], "style"),
-    (["train", "--method", "sac-rs", "--gate.kind", "simulated"], "learns without a human"),
-    (["train", "--gate.kind", "none"], "needs a human gate"),
-    (["train", "--method", "ppo"], "invalid choice"),
-    (["train", "--gate.seed", "3"], "seeded by run.seed"),
-    (["train", "--env.split", "test"], "trains on the train split"),
-])
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["train", "--haco.batch_size", "-1"], "batch_size"),
+        (["train", "--haco.gamma", "abc"], "gamma"),
+        (["train", "--run.realtime", "maybe"], "realtime"),
+        (["train", "--bogus", "1"], "unrecognized"),
+        (["eval", "--checkpoint", "/nonexistent/run"], "neither"),
+        (["eval", "--policy", "/nonexistent/policy.msgpack"], "no such policy file"),
+        (["eval"], "required"),
+        (["eval", "--policy", "p.msgpack", "--checkpoint", "run"], "not allowed"),
+        (["eval", "--policy", "p.msgpack", "--scene-seeds", "1,x"], "scene-seeds"),
+        (["train", "--gate.style", "sometimes"], "style"),
+        (["train", "--method", "sac-rs", "--gate.kind", "simulated"], "learns without a human"),
+        (["train", "--gate.kind", "none"], "needs a human gate"),
+        (["train", "--method", "ppo"], "invalid choice"),
+        (["train", "--gate.seed", "3"], "seeded by run.seed"),
+        (["train", "--env.split", "test"], "trains on the train split"),
+    ],
+)
 def test_cli_errors_are_one_line(argv, message, capsys):
     from haco_jax.cli import main
 

@@ -155,7 +155,9 @@ def test_temperature_loss_matches_reference():
 
 def test_tanh_log_det_is_exact_and_stable():
     u = np.linspace(-4, 4, 41)[:, None]
-    np.testing.assert_allclose(tanh_log_det(jnp.asarray(u, jnp.float32)), np.log(1 - np.tanh(u[:, 0]) ** 2), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(
+        tanh_log_det(jnp.asarray(u, jnp.float32)), np.log(1 - np.tanh(u[:, 0]) ** 2), rtol=1e-4, atol=1e-4
+    )
     big = tanh_log_det(jnp.asarray([[40.0], [-40.0]], jnp.float32))
     assert np.all(np.isfinite(big)) and np.all(np.asarray(big) < -70)
 
@@ -170,7 +172,9 @@ def test_one_sgd_step_raises_human_over_agent_gap(setup):
         q_n = critic.apply(q, batch["obs"], batch["agent_action"])[:, takeover]
         return float(jnp.mean(q_h - q_n))
 
-    grads = jax.grad(lambda q: losses.proxy_q_loss(q, params["q_t"], critic, batch, na, nl, 0.2, 0.99, 10.0)[0])(params["q"])
+    grads = jax.grad(lambda q: losses.proxy_q_loss(q, params["q_t"], critic, batch, na, nl, 0.2, 0.99, 10.0)[0])(
+        params["q"]
+    )
     stepped = jax.tree_util.tree_map(lambda p, g: p - 1e-3 * g, params["q"], grads)
     assert gap(stepped) > gap(params["q"]) + 1e-4
 
@@ -191,14 +195,22 @@ def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_i
         total, _ = losses.proxy_q_loss(p["proxy_q"], params["q_t"], critic, batch, na, nl, alpha, 0.99, 10.0)
         if use_int:
             total += losses.intervention_q_loss(p["int_q"], params["qc_t"], critic, batch, na, 0.99, "min")[0]
-        pi, m = losses.policy_loss(p["actor"], p["proxy_q"], p["int_q"] if use_int else None, actor, critic,
-                                   batch["obs"], noise, alpha, "min")
+        pi, m = losses.policy_loss(
+            p["actor"], p["proxy_q"], p["int_q"] if use_int else None, actor, critic, batch["obs"], noise, alpha, "min"
+        )
         return total + pi + losses.temperature_loss(p["temperature"], losses.sg(m["policy/log_prob"]), -2.0)[0]
 
     def fused(p):
-        return losses.haco_objective(p, {"proxy_q": params["q_t"], "int_q": params["qc_t"]}, actor, critic, batch,
-                                     losses.PolicySamples(na, nl, noise), alpha,
-                                     losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, use_int))[0]
+        return losses.haco_objective(
+            p,
+            {"proxy_q": params["q_t"], "int_q": params["qc_t"]},
+            actor,
+            critic,
+            batch,
+            losses.PolicySamples(na, nl, noise),
+            alpha,
+            losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, use_int),
+        )[0]
 
     np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)
     chex.assert_trees_all_close(jax.grad(fused)(trainable), jax.grad(separate)(trainable), rtol=2e-4, atol=1e-5)
@@ -223,8 +235,9 @@ def test_td_regression_huber_matches_reference_in_value_and_gradient(rng):
     grad = jax.grad(lambda p: losses.td_regression(p, jnp.asarray(target), "huber", DELTA))(jnp.asarray(pred))
     np.testing.assert_allclose(grad, np.clip(error, -DELTA, DELTA) / B, rtol=1e-5, atol=1e-7)
     # Where every |error| <= delta, Huber is the MSE form.
-    np.testing.assert_allclose(losses.td_regression(jnp.asarray(pred), jnp.asarray(target), "huber", 1e3), mse,
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        losses.td_regression(jnp.asarray(pred), jnp.asarray(target), "huber", 1e3), mse, rtol=1e-6
+    )
     with pytest.raises(ValueError, match="td_loss"):
         losses.td_regression(jnp.asarray(pred), jnp.asarray(target), "l1")
 
@@ -249,12 +262,14 @@ def test_huber_proxy_q_loss_matches_reference_and_keeps_the_conservative_term(se
 def test_huber_intervention_q_loss_matches_reference(setup, agg):
     _, critic, params, batch, noise = setup
     na = ref.policy_sample(params["actor"], batch["next_obs"], noise)[0].astype(np.float32)
-    loss, metrics = losses.intervention_q_loss(params["qc"], params["qc_t"], critic, batch, na, 0.99, agg,
-                                               td_loss="huber", huber_delta=DELTA)
+    loss, metrics = losses.intervention_q_loss(
+        params["qc"], params["qc_t"], critic, batch, na, 0.99, agg, td_loss="huber", huber_delta=DELTA
+    )
     expected = ref.intervention_q_loss(params["qc"], params["qc_t"], batch, na, 0.99, agg, "huber", DELTA)
     np.testing.assert_allclose(loss, expected, rtol=1e-4)
-    np.testing.assert_allclose(metrics["int_q/mse"],
-                               ref.intervention_q_loss(params["qc"], params["qc_t"], batch, na, 0.99, agg), rtol=1e-4)
+    np.testing.assert_allclose(
+        metrics["int_q/mse"], ref.intervention_q_loss(params["qc"], params["qc_t"], batch, na, 0.99, agg), rtol=1e-4
+    )
 
 
 def test_fused_objective_with_huber_equals_sum_of_losses(setup):
@@ -269,13 +284,22 @@ def test_fused_objective_with_huber_equals_sum_of_losses(setup):
     def separate(p):
         total = losses.proxy_q_loss(p["proxy_q"], params["q_t"], critic, batch, na, nl, alpha, 0.99, 10.0, **huber)[0]
         total += losses.intervention_q_loss(p["int_q"], params["qc_t"], critic, batch, na, 0.99, "min", **huber)[0]
-        pi, m = losses.policy_loss(p["actor"], p["proxy_q"], p["int_q"], actor, critic, batch["obs"], noise, alpha, "min")
+        pi, m = losses.policy_loss(
+            p["actor"], p["proxy_q"], p["int_q"], actor, critic, batch["obs"], noise, alpha, "min"
+        )
         return total + pi + losses.temperature_loss(p["temperature"], losses.sg(m["policy/log_prob"]), -2.0)[0]
 
     def fused(p):
-        return losses.haco_objective(p, {"proxy_q": params["q_t"], "int_q": params["qc_t"]}, actor, critic, batch,
-                                     losses.PolicySamples(na, nl, noise), alpha,
-                                     losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, True, **huber))[0]
+        return losses.haco_objective(
+            p,
+            {"proxy_q": params["q_t"], "int_q": params["qc_t"]},
+            actor,
+            critic,
+            batch,
+            losses.PolicySamples(na, nl, noise),
+            alpha,
+            losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, True, **huber),
+        )[0]
 
     np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)
     chex.assert_trees_all_close(jax.grad(fused)(trainable), jax.grad(separate)(trainable), rtol=2e-4, atol=1e-5)

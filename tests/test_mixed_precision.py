@@ -3,7 +3,8 @@
 Tolerances: every loss within 2% of its float32 value (measured: at most 0.6% over three random
 draws) and every gradient within 10% relative L2 distance with cosine similarity > 0.995
 (measured: at most 6% and at least 0.998, the proxy-Q gradient, whose conservative term is a
-difference of two Q values) on random parameters and batches; one whole ``update`` gives the same metrics within 3%; after 500 updates on a fixed
+difference of two Q values) on random parameters and batches; one whole ``update`` gives the
+same metrics within 3%; after 500 updates on a fixed
 synthetic buffer the Q values of the bf16 run stay within 3% relative L2 distance of the
 float32 run's (measured: 0.5%); on a one-step copilot task both dtypes learn to stop being taken
 over (measured: takeover rate 0.89 over the first 200 steps, 0.00 over the last 200, both).
@@ -36,7 +37,9 @@ def configs(**kw):
 
 
 def perturbed(tree, rng, scale=0.05):
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x) + scale * rng.normal(size=np.shape(x)), jnp.float32), tree)
+    return jax.tree_util.tree_map(
+        lambda x: jnp.asarray(np.asarray(x) + scale * rng.normal(size=np.shape(x)), jnp.float32), tree
+    )
 
 
 def rel_l2(a, b) -> float:
@@ -52,9 +55,12 @@ def problem():
     rng = np.random.default_rng(5)
     cfg = configs()["float32"]
     state = ts.create(cfg, OBS, ACT, seed=1)
-    params = {"actor": perturbed(state.actor.params, rng), "proxy_q": perturbed(state.proxy_q.params, rng),
-              "int_q": perturbed(state.int_q.params, rng),
-              "temperature": {"params": {"log_alpha": jnp.asarray(-0.7, jnp.float32)}}}
+    params = {
+        "actor": perturbed(state.actor.params, rng),
+        "proxy_q": perturbed(state.proxy_q.params, rng),
+        "int_q": perturbed(state.int_q.params, rng),
+        "temperature": {"params": {"log_alpha": jnp.asarray(-0.7, jnp.float32)}},
+    }
     targets = {"q": perturbed(state.proxy_q.params, rng), "qc": perturbed(state.int_q.params, rng)}
     batch = {k: jnp.asarray(v) for k, v in make_batch(rng, B, OBS, ACT).items()}
     noise = jnp.asarray(rng.normal(size=(B, ACT)), jnp.float32)
@@ -69,15 +75,33 @@ def objectives(dtype, params, targets, batch, noise, next_noise):
     na, nl = losses.sg(na), losses.sg(nl)
     alpha = 0.5
     fns = {
-        "proxy_q": (lambda p: losses.proxy_q_loss(p, targets["q"], critic, batch, na, nl, alpha, 0.99, 10.0)[0],
-                    params["proxy_q"]),
-        "int_q": (lambda p: losses.intervention_q_loss(p, targets["qc"], critic, batch, na, 0.99, "min")[0],
-                  params["int_q"]),
-        "policy": (lambda p: losses.policy_loss(p, params["proxy_q"], params["int_q"], actor, critic, batch["obs"],
-                                                noise, alpha, "min")[0], params["actor"]),
-        "fused": (lambda p: losses.haco_objective(p, {"proxy_q": targets["q"], "int_q": targets["qc"]}, actor, critic,
-                                                  batch, losses.PolicySamples(na, nl, noise), alpha,
-                                                  losses.ObjectiveSettings(0.99, 10.0))[0], params),
+        "proxy_q": (
+            lambda p: losses.proxy_q_loss(p, targets["q"], critic, batch, na, nl, alpha, 0.99, 10.0)[0],
+            params["proxy_q"],
+        ),
+        "int_q": (
+            lambda p: losses.intervention_q_loss(p, targets["qc"], critic, batch, na, 0.99, "min")[0],
+            params["int_q"],
+        ),
+        "policy": (
+            lambda p: losses.policy_loss(
+                p, params["proxy_q"], params["int_q"], actor, critic, batch["obs"], noise, alpha, "min"
+            )[0],
+            params["actor"],
+        ),
+        "fused": (
+            lambda p: losses.haco_objective(
+                p,
+                {"proxy_q": targets["q"], "int_q": targets["qc"]},
+                actor,
+                critic,
+                batch,
+                losses.PolicySamples(na, nl, noise),
+                alpha,
+                losses.ObjectiveSettings(0.99, 10.0),
+            )[0],
+            params,
+        ),
     }
     return {name: jax.jit(jax.value_and_grad(fn))(arg) for name, (fn, arg) in fns.items()}
 
@@ -111,6 +135,7 @@ def test_whole_update_agrees_with_float32():
     for key in m32:
         a, b = float(m16[key]), float(m32[key])
         assert abs(a - b) <= 0.03 * abs(b) + 2e-3, (key, a, b)
+
     # master parameters and optimizer state stay float32
     def arrays(state):  # the static fields (tx, apply_fn) differ between the configs
         q = state.proxy_q
@@ -167,12 +192,27 @@ class TargetGate(HumanGate):
 
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
 def test_copilot_task_learns_with_both_dtypes(tmp_path, dtype):
-    haco = HACOConfig(hidden_sizes=(64, 64), batch_size=128, learning_starts=64, actor_lr=1e-3,
-                      critic_lr=1e-3, alpha_lr=1e-3, update_block=8, matmul_dtype=dtype)
-    run = RunConfig(name=dtype, run_root=str(tmp_path), total_steps=1200, eval_every=0, final_eval_episodes=0,
-                    checkpoint_every=0, progress=False, tensorboard=False)
-    trainer = Trainer(ExperimentConfig(haco=haco, run=run), env=OneStepEnv(), eval_env=OneStepEnv(),
-                      gate=TargetGate())
+    haco = HACOConfig(
+        hidden_sizes=(64, 64),
+        batch_size=128,
+        learning_starts=64,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        alpha_lr=1e-3,
+        update_block=8,
+        matmul_dtype=dtype,
+    )
+    run = RunConfig(
+        name=dtype,
+        run_root=str(tmp_path),
+        total_steps=1200,
+        eval_every=0,
+        final_eval_episodes=0,
+        checkpoint_every=0,
+        progress=False,
+        tensorboard=False,
+    )
+    trainer = Trainer(ExperimentConfig(haco=haco, run=run), env=OneStepEnv(), eval_env=OneStepEnv(), gate=TargetGate())
     trainer.run()
     takeover = trainer.buffer.data["takeover"][: len(trainer.buffer)]
     trainer.close()

@@ -26,7 +26,8 @@ def _trained_state(obs_dim=260, hidden=(16, 16), moved=True, config=None):
     if moved:
         rng = np.random.default_rng(1)
         params = jax.tree_util.tree_map(
-            lambda x: (np.asarray(x) + 0.3 * rng.normal(size=x.shape)).astype(np.float32), params)
+            lambda x: (np.asarray(x) + 0.3 * rng.normal(size=x.shape)).astype(np.float32), params
+        )
     return SimpleNamespace(actor=SimpleNamespace(params=params), config=config, obs_dim=obs_dim, act_dim=2)
 
 
@@ -34,8 +35,7 @@ def test_round_trip_gives_the_train_states_deterministic_actions(tmp_path):
     from haco_jax.envs import EnvConfig
 
     state = _trained_state()
-    path = save_policy(str(tmp_path / "policy.msgpack"), state, "haco", EnvConfig(lidar_beams=240),
-                       {"env_steps": 123})
+    path = save_policy(str(tmp_path / "policy.msgpack"), state, "haco", EnvConfig(lidar_beams=240), {"env_steps": 123})
     policy = load_policy(path)
     assert (policy.obs_dim, policy.act_dim, policy.config.hidden_sizes) == (260, 2, (16, 16))
     assert policy.meta["method"] == "haco" and policy.meta["env_steps"] == 123
@@ -75,11 +75,17 @@ def test_bad_files_give_one_clear_error(tmp_path):
     cases["not a policy"] = (str(tmp_path / "other.msgpack"), other, "no 'haco-policy' header")
     restored = serialization.msgpack_restore(data)
     restored["meta"]["obs_dim"] = 99
-    cases["wrong sizes"] = (str(tmp_path / "sizes.msgpack"), serialization.msgpack_serialize(restored),
-                            "do not fit a [16, 16] actor for 99 observations")
+    cases["wrong sizes"] = (
+        str(tmp_path / "sizes.msgpack"),
+        serialization.msgpack_serialize(restored),
+        "do not fit a [16, 16] actor for 99 observations",
+    )
     del restored["meta"]["hidden_sizes"]
-    cases["no sizes"] = (str(tmp_path / "meta.msgpack"), serialization.msgpack_serialize(restored),
-                         "incomplete metadata")
+    cases["no sizes"] = (
+        str(tmp_path / "meta.msgpack"),
+        serialization.msgpack_serialize(restored),
+        "incomplete metadata",
+    )
     for name, (path, content, message) in cases.items():
         if content is not None:
             with open(path, "wb") as f:
@@ -118,9 +124,11 @@ def test_cli_eval_policy_and_its_errors(tmp_path, capsys):
     capsys.readouterr()
     # errors: one line each
     (tmp_path / "bad.msgpack").write_bytes(b"junk")
-    for argv, message in ((["eval", "--policy", str(tmp_path / "bad.msgpack")], "not a usable policy file"),
-                          (["eval", "--policy", str(tmp_path / "none.msgpack")], "no such policy file"),
-                          (["eval", "--policy", path, "--env.lidar_beams", "32"], "takes 36 observations")):
+    for argv, message in (
+        (["eval", "--policy", str(tmp_path / "bad.msgpack")], "not a usable policy file"),
+        (["eval", "--policy", str(tmp_path / "none.msgpack")], "no such policy file"),
+        (["eval", "--policy", path, "--env.lidar_beams", "32"], "takes 36 observations"),
+    ):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err, err

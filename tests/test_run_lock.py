@@ -30,7 +30,13 @@ SECOND_WRITER = textwrap.dedent(
 def run_second_writer(run_dir):
     env = {**os.environ, "PYTHONPATH": REPO + os.pathsep + os.environ.get("PYTHONPATH", "")}
     return subprocess.run(
-        [sys.executable, "-c", SECOND_WRITER, str(run_dir)], cwd=REPO, env=env, check=False, capture_output=True, text=True, timeout=60
+        [sys.executable, "-c", SECOND_WRITER, str(run_dir)],
+        cwd=REPO,
+        env=env,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
 
 
@@ -88,6 +94,5 @@ def test_lock_of_another_host_is_not_taken_over(tmp_path):
     with pytest.raises(RunLockedError) as info:
         RunLock(run_dir).acquire()
     assert str(info.value) == (
-        f"{run_dir} is in use by pid 1 on host elsewhere since T0; "
-        f"if that process is gone, delete {run_dir / '.lock'}"
+        f"{run_dir} is in use by pid 1 on host elsewhere since T0; if that process is gone, delete {run_dir / '.lock'}"
     )

@@ -7,6 +7,7 @@ import json
 import os
 import signal
 
+import numpy as np
 import pytest
 
 from haco_jax.config import ExperimentConfig, HACOConfig, RunConfig
@@ -14,24 +15,30 @@ from haco_jax.human import ScriptedGate
 from haco_jax.loop import Trainer
 from tests.tiny_env import TinyDriveEnv
 
-import numpy as np
-
 HUMAN = np.array([0.5, -0.5], np.float32)
 SCHEDULE = {0, 1, 2, 9, 10, 23, 24, 25, 40}
 
 
 def config(tmp_path, name, total_steps=60, hidden=(16, 16), batch_size=8, **run):
-    settings = dict(eval_every=20, eval_episodes=1, final_eval_episodes=1, checkpoint_every=0,
-                    progress=False, tensorboard=False)
+    settings = dict(
+        eval_every=20, eval_episodes=1, final_eval_episodes=1, checkpoint_every=0, progress=False, tensorboard=False
+    )
     settings.update(run)
-    return ExperimentConfig(haco=HACOConfig(hidden_sizes=hidden, batch_size=batch_size, learning_starts=4,
-                                            update_block=3),
-                            run=RunConfig(name=name, run_root=str(tmp_path), total_steps=total_steps, **settings))
+    return ExperimentConfig(
+        haco=HACOConfig(hidden_sizes=hidden, batch_size=batch_size, learning_starts=4, update_block=3),
+        run=RunConfig(name=name, run_root=str(tmp_path), total_steps=total_steps, **settings),
+    )
 
 
 def trainer(cfg, resume=False):
-    return Trainer(cfg, env=TinyDriveEnv(7), eval_env=TinyDriveEnv(7), gate=ScriptedGate(SCHEDULE, human_action=HUMAN),
-                   run_dir=os.path.join(cfg.run.run_root, cfg.run.name), resume=resume)
+    return Trainer(
+        cfg,
+        env=TinyDriveEnv(7),
+        eval_env=TinyDriveEnv(7),
+        gate=ScriptedGate(SCHEDULE, human_action=HUMAN),
+        run_dir=os.path.join(cfg.run.run_root, cfg.run.name),
+        resume=resume,
+    )
 
 
 def rows(path):
@@ -66,7 +73,9 @@ def test_sigterm_mid_run_saves_and_resume_equals_an_uninterrupted_run(tmp_path):
     part = t.run()
     t.close()
     assert part["interrupted"] and part["env_steps"] == 32
-    assert os.path.exists(tmp_path / "part" / "summary.json") and os.path.isdir(tmp_path / "part" / "checkpoints" / "32")
+    assert os.path.exists(tmp_path / "part" / "summary.json") and os.path.isdir(
+        tmp_path / "part" / "checkpoints" / "32"
+    )
     resumed = trainer(config(tmp_path, "part"), resume=True)
     done = resumed.run()
     resumed.close()
@@ -147,9 +156,28 @@ def test_cli_second_writer_and_bad_resume_are_one_line_errors(tmp_path, capsys):
     from haco_jax.cli import main
     from haco_jax.run_lock import RunLock
 
-    flags = ["--run.run_root", str(tmp_path), "--run.name", "r", "--run.total_steps", "30", "--run.eval_every", "0",
-             "--run.final_eval_episodes", "0", "--run.progress", "false", "--run.tensorboard", "false",
-             "--haco.hidden_sizes", "8,8", "--haco.batch_size", "4", "--haco.learning_starts", "10"]
+    flags = [
+        "--run.run_root",
+        str(tmp_path),
+        "--run.name",
+        "r",
+        "--run.total_steps",
+        "30",
+        "--run.eval_every",
+        "0",
+        "--run.final_eval_episodes",
+        "0",
+        "--run.progress",
+        "false",
+        "--run.tensorboard",
+        "false",
+        "--haco.hidden_sizes",
+        "8,8",
+        "--haco.batch_size",
+        "4",
+        "--haco.learning_starts",
+        "10",
+    ]
     assert main(["train", *flags]) == 0
     capsys.readouterr()
     with RunLock(str(tmp_path / "r")):  # another writer holds the folder

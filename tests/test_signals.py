@@ -45,7 +45,13 @@ def test_signal_raises_run_interrupted_and_the_save_completes(tmp_path, name):
     marker = tmp_path / "marker"
     env = {**os.environ, "PYTHONPATH": REPO + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.run(
-        [sys.executable, "-c", CHILD, str(marker), name], cwd=REPO, env=env, check=False, capture_output=True, text=True, timeout=60
+        [sys.executable, "-c", CHILD, str(marker), name],
+        cwd=REPO,
+        env=env,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "exited cleanly"

@@ -117,8 +117,7 @@ def test_random_agent_mostly_taken_over():
 
 @pytest.mark.parametrize("min_hold", [1, 5, 12])
 def test_min_hold_respected_and_release_after_agreement(min_hold):
-    gate = make(min_takeover_steps=min_hold, release_agreement_steps=2, reaction_delay_steps=0,
-                action_noise_std=0.0)
+    gate = make(min_takeover_steps=min_hold, release_agreement_steps=2, reaction_delay_steps=0, action_noise_std=0.0)
     # one bad proposal (hard left, far from the expert) at t=10, otherwise copy the expert
     agent = lambda env, t, rng: [-1.0, -1.0] if t == 10 else FakeExpert().act(env)
     ds, _ = rollout(gate, agent, n=60)
@@ -150,8 +149,7 @@ def test_rare_long_intervenes_less_often_but_longer():
     ds_rl, _ = rollout(rl, badish_agent, n=1500, seed=1)
     assert rl.total_takeover_starts < 0.5 * fs.total_takeover_starts
     assert fs.total_takeover_starts > 20 and rl.total_takeover_starts >= 1
-    assert np.mean(segments([d.takeover for d in ds_rl])) > 2 * np.mean(
-        segments([d.takeover for d in ds_fs]))
+    assert np.mean(segments([d.takeover for d in ds_rl])) > 2 * np.mean(segments([d.takeover for d in ds_fs]))
     assert np.all(np.array(segments([d.takeover for d in ds_rl])) >= 30)
 
 

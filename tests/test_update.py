@@ -19,8 +19,12 @@ CONFIG = HACOConfig(hidden_sizes=(32, 32), batch_size=B, matmul_dtype="float32")
 
 def params_of(state):
     return {
-        "actor": state.actor.params, "q": state.proxy_q.params, "q_t": state.proxy_q.target_params,
-        "qc": state.int_q.params, "qc_t": state.int_q.target_params, "alpha": state.temperature.params,
+        "actor": state.actor.params,
+        "q": state.proxy_q.params,
+        "q_t": state.proxy_q.target_params,
+        "qc": state.int_q.params,
+        "qc_t": state.int_q.target_params,
+        "alpha": state.temperature.params,
     }
 
 
@@ -35,7 +39,10 @@ def test_update_changes_every_trained_component(rng):
     assert int(new.step) == 1
     for name in ("actor", "q", "q_t", "qc", "qc_t", "alpha"):
         before, after = params_of(state)[name], params_of(new)[name]
-        diffs = [float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(after))]
+        diffs = [
+            float(jnp.max(jnp.abs(x - y)))
+            for x, y in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(after))
+        ]
         assert max(diffs) > 0, name
     for key, value in metrics.items():
         chex.assert_shape(value, ())
@@ -46,7 +53,9 @@ def test_update_is_reward_free(rng):
     """Permuting reward and env_cost leaves the update bit-identical."""
     state = ts.create(CONFIG, OBS, ACT, seed=0)
     batch = make_batch(rng, B, OBS, ACT)
-    shuffled = dict(batch, reward=rng.permutation(batch["reward"]) * 100.0, env_cost=rng.permutation(batch["env_cost"]) + 5.0)
+    shuffled = dict(
+        batch, reward=rng.permutation(batch["reward"]) * 100.0, env_cost=rng.permutation(batch["env_cost"]) + 5.0
+    )
     assert not np.array_equal(shuffled["reward"], batch["reward"])
     a, ma = ts.update(state, batch)
     b, mb = ts.update(state, shuffled)
@@ -76,7 +85,10 @@ def test_no_intervention_q_freezes_q_int_and_changes_policy_gradient(rng):
     assert "int_q/loss" in ma and "int_q/loss" not in mb and "policy/q_int" not in mb
     # Same critics, same noise: only the Q_int term differs, so the actor step must differ.
     assert_trees_bit_equal(a.proxy_q.params, b.proxy_q.params)
-    diff = max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree_util.tree_leaves(a.actor.params), jax.tree_util.tree_leaves(b.actor.params)))
+    diff = max(
+        float(jnp.max(jnp.abs(x - y)))
+        for x, y in zip(jax.tree_util.tree_leaves(a.actor.params), jax.tree_util.tree_leaves(b.actor.params))
+    )
     assert diff > 1e-7
 
 
@@ -105,7 +117,10 @@ def test_same_seed_same_parameters(rng):
     b = ts.update(ts.create(CONFIG, OBS, ACT, seed=11), batch)[0]
     c = ts.update(ts.create(CONFIG, OBS, ACT, seed=12), batch)[0]
     assert_trees_bit_equal(params_of(a), params_of(b))
-    assert not np.array_equal(np.asarray(jax.tree_util.tree_leaves(a.actor.params)[0]), np.asarray(jax.tree_util.tree_leaves(c.actor.params)[0]))
+    assert not np.array_equal(
+        np.asarray(jax.tree_util.tree_leaves(a.actor.params)[0]),
+        np.asarray(jax.tree_util.tree_leaves(c.actor.params)[0]),
+    )
 
 
 def test_targets_follow_polyak_average(rng):
@@ -144,7 +159,10 @@ def adam_moments(opt_state):
 
 
 def max_change(before, after):
-    return max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(after)))
+    return max(
+        float(jnp.max(jnp.abs(x - y)))
+        for x, y in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(after))
+    )
 
 
 def test_unclipped_optimizers_are_plain_adam(rng):
@@ -154,8 +172,9 @@ def test_unclipped_optimizers_are_plain_adam(rng):
     assert jax.tree_util.tree_structure(state.proxy_q.opt_state) == jax.tree_util.tree_structure(plain)
     _, metrics = ts.update(state, make_batch(rng, B, OBS, ACT))
     assert not any(k.startswith("grad_norm/") or k.endswith("mse") for k in metrics)
-    _, clipped = ts.update(ts.create(HACOConfig(hidden_sizes=(32, 32), batch_size=B), OBS, ACT, seed=0),
-                           make_batch(rng, B, OBS, ACT))
+    _, clipped = ts.update(
+        ts.create(HACOConfig(hidden_sizes=(32, 32), batch_size=B), OBS, ACT, seed=0), make_batch(rng, B, OBS, ACT)
+    )
     assert HACOConfig().grad_clip_norm == 10.0 and "grad_norm/proxy_q" in clipped  # the default clips
 
 
@@ -181,7 +200,9 @@ def test_grad_clip_bounds_the_gradient_adam_sees_and_the_update(rng):
     start = ts.create(CONFIG, OBS, ACT, seed=0)
     for name in ("actor", "proxy_q", "int_q"):
         before = getattr(start, name).params
-        assert max_change(before, getattr(tiny, name).params) < 0.1 * max_change(before, getattr(unclipped, name).params), name
+        assert max_change(before, getattr(tiny, name).params) < 0.1 * max_change(
+            before, getattr(unclipped, name).params
+        ), name
     # The temperature is never clipped.
     chex.assert_trees_all_close(tiny.temperature.params, unclipped.temperature.params, rtol=1e-6)
 

@@ -43,7 +43,7 @@ import numpy as np
 import optax
 from flax.training.train_state import TrainState
 
-from haco_jax.config import BC_LOSSES, BCConfig
+from haco_jax.config import BCConfig
 from haco_jax.networks import TanhGaussianActor, gaussian_log_prob, tanh_log_det
 from haco_jax.train_state import networks, train_state
 
@@ -67,9 +67,14 @@ def _actor(config: BCConfig, act_dim: int) -> TanhGaussianActor:
 def create(config: BCConfig, obs_dim: int, act_dim: int, seed: int) -> BCState:
     k_actor, k_rng = jax.random.split(jax.random.PRNGKey(seed))
     params = _actor(config, act_dim).init(k_actor, jnp.zeros((1, obs_dim), jnp.float32))
-    return BCState(step=jnp.zeros((), jnp.int32), rng=k_rng,
-                   actor=train_state(_actor(config, act_dim), params, optax.adam(config.lr)),
-                   config=config, obs_dim=int(obs_dim), act_dim=int(act_dim))
+    return BCState(
+        step=jnp.zeros((), jnp.int32),
+        rng=k_rng,
+        actor=train_state(_actor(config, act_dim), params, optax.adam(config.lr)),
+        config=config,
+        obs_dim=int(obs_dim),
+        act_dim=int(act_dim),
+    )
 
 
 def bc_loss(params, actor: TanhGaussianActor, obs: jax.Array, action: jax.Array, loss: str):
@@ -89,7 +94,8 @@ def _step(state: BCState, obs_all: jax.Array, act_all: jax.Array):
     rng, k = jax.random.split(state.rng)
     idx = jax.random.randint(k, (config.batch_size,), 0, obs_all.shape[0])
     (_, metrics), grads = jax.value_and_grad(bc_loss, has_aux=True)(
-        state.actor.params, _actor(config, state.act_dim), obs_all[idx], act_all[idx], config.loss)
+        state.actor.params, _actor(config, state.act_dim), obs_all[idx], act_all[idx], config.loss
+    )
     actor = state.actor.apply_gradients(grads=grads)
     return state.replace(step=state.step + 1, rng=rng, actor=actor), metrics
 
@@ -119,8 +125,14 @@ def dataset_arrays(dataset: Any, action_key: str = "behavior_action") -> tuple[n
     return obs, action
 
 
-def train_bc(dataset: Any, config: Optional[BCConfig] = None, steps: Optional[int] = None, seed: int = 0,
-             history: Optional[list] = None, progress: bool = False) -> BCState:
+def train_bc(
+    dataset: Any,
+    config: Optional[BCConfig] = None,
+    steps: Optional[int] = None,
+    seed: int = 0,
+    history: Optional[list] = None,
+    progress: bool = False,
+) -> BCState:
     """Fit BC on ``dataset`` (ReplayBuffer / ``.npz`` path / dict with ``obs`` and
     ``behavior_action`` or ``action``) with ``config`` (default ``BCConfig()``) for ``steps``
     gradient steps (default ``config.steps``).
@@ -160,8 +172,9 @@ def main(argv=None) -> int:
     from haco_jax.evaluate import TEST_KEYS, evaluate, haco_policy
     from haco_jax.policy_file import POLICY_FILE, save_policy
 
-    p = Parser(prog="python -m haco_jax.baselines.bc",
-               description="Train BC on expert demos and evaluate it on test scenes.")
+    p = Parser(
+        prog="python -m haco_jax.baselines.bc", description="Train BC on expert demos and evaluate it on test scenes."
+    )
     p.add_argument("--demos", required=True, help="ReplayBuffer .npz (experiments/collect_demos.py)")
     p.add_argument("--out", required=True, help="output folder (summary.json, config.json, losses.json)")
     p.add_argument("--seed", type=int, default=0, help="seeds the initial actor and the minibatches (default: 0)")
@@ -177,28 +190,46 @@ def main(argv=None) -> int:
     os.makedirs(args.out, exist_ok=True)
     obs, action = dataset_arrays(args.demos)
     with open(os.path.join(args.out, "config.json"), "w") as f:
-        json.dump({"bc": dataclasses.asdict(config), "demos": os.path.abspath(args.demos),
-                   "dataset_size": int(len(obs)), "seed": args.seed}, f, indent=2)
+        json.dump(
+            {
+                "bc": dataclasses.asdict(config),
+                "demos": os.path.abspath(args.demos),
+                "dataset_size": int(len(obs)),
+                "seed": args.seed,
+            },
+            f,
+            indent=2,
+        )
     start = time.perf_counter()
     history: list = []
-    state = train_bc({"obs": obs, "action": action}, config, seed=args.seed, history=history,
-                     progress=not args.no_progress)
+    state = train_bc(
+        {"obs": obs, "action": action}, config, seed=args.seed, history=history, progress=not args.no_progress
+    )
     train_s = time.perf_counter() - start
-    save_policy(os.path.join(args.out, POLICY_FILE), state, "bc", EnvConfig(),
-                {"gradient_steps": int(config.steps), "dataset_size": int(len(obs)), "seed": args.seed})
+    save_policy(
+        os.path.join(args.out, POLICY_FILE),
+        state,
+        "bc",
+        EnvConfig(),
+        {"gradient_steps": int(config.steps), "dataset_size": int(len(obs)), "seed": args.seed},
+    )
     result = evaluate(haco_policy(state), make_env(EnvConfig(split="test")), args.eval_episodes)
     with open(os.path.join(args.out, "losses.json"), "w") as f:
         json.dump(history, f)
     with open(os.path.join(args.out, "eval.json"), "w") as f:
         json.dump({"history": [], "final": {k: v for k, v in result.items() if k != "wall_s"}}, f, indent=2)
     summary = {
-        "run_dir": os.path.abspath(args.out), "interrupted": False, "method": "bc",
+        "run_dir": os.path.abspath(args.out),
+        "interrupted": False,
+        "method": "bc",
         "env_steps": int(len(obs)),  # training data usage: the demonstration transitions
         "takeover_steps": int(len(obs)),  # every demo step is a human (expert) action
         "total_safety_violations": None,  # offline: no training-time interaction
-        "gradient_steps": int(config.steps), "final_loss": history[-1]["bc/loss"] if history else None,
+        "gradient_steps": int(config.steps),
+        "final_loss": history[-1]["bc/loss"] if history else None,
         "test": {k: result[k] for k in TEST_KEYS},
-        "wall_s": time.perf_counter() - start, "train_s": train_s,
+        "wall_s": time.perf_counter() - start,
+        "train_s": train_s,
     }
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)

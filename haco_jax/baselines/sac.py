@@ -54,8 +54,9 @@ def create(config: SACConfig, obs_dim: int, act_dim: int, seed: int) -> SACState
     )
 
 
-def critic_loss(q_params, q_target_params, critic, batch, next_action, next_log_prob, alpha,
-                gamma: float, cost_penalty: float):
+def critic_loss(
+    q_params, q_target_params, critic, batch, next_action, next_log_prob, alpha, gamma: float, cost_penalty: float
+):
     """Soft TD loss on the shaped reward ``r - cost_penalty * c_env``; returns (loss, metrics)."""
     not_done = 1.0 - batch["terminated"]
     reward = batch["reward"] - cost_penalty * batch["env_cost"]
@@ -78,12 +79,23 @@ def _update_step(state: SACState, batch: Mapping[str, jax.Array]):
     next_action, next_log_prob = losses.sg(next_action), losses.sg(next_log_prob)
 
     def total(trainable):
-        q_loss, metrics = critic_loss(trainable["q"], state.q.target_params, critic, batch, next_action,
-                                      next_log_prob, alpha, config.gamma, config.cost_penalty)
-        pi_loss, pi_metrics = losses.policy_loss(trainable["actor"], trainable["q"], None, actor, critic,
-                                                 batch["obs"], noise_now, alpha, "min")
-        a_loss, a_metrics = losses.temperature_loss(trainable["temperature"], pi_metrics["policy/log_prob"],
-                                                    config.resolved_target_entropy(state.act_dim))
+        q_loss, metrics = critic_loss(
+            trainable["q"],
+            state.q.target_params,
+            critic,
+            batch,
+            next_action,
+            next_log_prob,
+            alpha,
+            config.gamma,
+            config.cost_penalty,
+        )
+        pi_loss, pi_metrics = losses.policy_loss(
+            trainable["actor"], trainable["q"], None, actor, critic, batch["obs"], noise_now, alpha, "min"
+        )
+        a_loss, a_metrics = losses.temperature_loss(
+            trainable["temperature"], pi_metrics["policy/log_prob"], config.resolved_target_entropy(state.act_dim)
+        )
         return q_loss + pi_loss + a_loss, {**metrics, **pi_metrics, **a_metrics}
 
     trainable = {"actor": state.actor.params, "q": state.q.params, "temperature": state.temperature.params}

@@ -23,8 +23,7 @@ from haco_jax.envs.safe_driving import SafeDrivingEnv  # noqa: E402
 __all__ = ["SafeDrivingEnv", "EnvConfig", "make_env", "ENV_ID"]
 
 
-def make_env(config: EnvConfig | None = None, render_mode: str | None = None,
-             **overrides) -> SafeDrivingEnv:
+def make_env(config: EnvConfig | None = None, render_mode: str | None = None, **overrides) -> SafeDrivingEnv:
     """Build a (non-wrapped) ``SafeDrivingEnv``; ``overrides`` replace fields of ``config``."""
     return SafeDrivingEnv(config, render_mode=render_mode, **overrides)
 

@@ -128,78 +128,142 @@ class EnvConfig:
         if self.scene_seeds is not None:
             if isinstance(self.scene_seeds, list):
                 object.__setattr__(self, "scene_seeds", tuple(self.scene_seeds))
-            ok = (isinstance(self.scene_seeds, tuple) and len(self.scene_seeds) > 0
-                  and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
-                          for s in self.scene_seeds))
-            require(ok, self, "scene_seeds", "None or a non-empty tuple of non-negative ints",
-                    self.scene_seeds)
-        require(isinstance(self.num_scenes_per_split, int) and 1 <= self.num_scenes_per_split
-                <= 10_000, self, "num_scenes_per_split", "an int in [1, 10000]",
-                self.num_scenes_per_split)
+            ok = (
+                isinstance(self.scene_seeds, tuple)
+                and len(self.scene_seeds) > 0
+                and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in self.scene_seeds)
+            )
+            require(ok, self, "scene_seeds", "None or a non-empty tuple of non-negative ints", self.scene_seeds)
+        require(
+            isinstance(self.num_scenes_per_split, int) and 1 <= self.num_scenes_per_split <= 10_000,
+            self,
+            "num_scenes_per_split",
+            "an int in [1, 10000]",
+            self.num_scenes_per_split,
+        )
         for f in ("train_seed_start", "test_seed_start"):
             v = getattr(self, f)
             require(isinstance(v, int) and v >= 0, self, f, "a non-negative int", v)
         a0, a1 = self.train_seed_start, self.train_seed_start + self.num_scenes_per_split
         b0, b1 = self.test_seed_start, self.test_seed_start + self.num_scenes_per_split
-        require(a1 <= b0 or b1 <= a0, self, "test_seed_start",
-                "such that train and test seed ranges do not overlap", self.test_seed_start)
-        for f in ("num_blocks_range", "lanes_range", "lane_width_range",
-                  "curve_radius_range", "curve_angle_range", "straight_length_range",
-                  "traffic_speed_range"):
+        require(
+            a1 <= b0 or b1 <= a0,
+            self,
+            "test_seed_start",
+            "such that train and test seed ranges do not overlap",
+            self.test_seed_start,
+        )
+        for f in (
+            "num_blocks_range",
+            "lanes_range",
+            "lane_width_range",
+            "curve_radius_range",
+            "curve_angle_range",
+            "straight_length_range",
+            "traffic_speed_range",
+        ):
             v = getattr(self, f)
             if isinstance(v, list):
                 object.__setattr__(self, f, tuple(v))
         check_min_max(self, "num_blocks_range", self.num_blocks_range, 1, 12)
-        require(all(isinstance(v, int) for v in self.num_blocks_range), self, "num_blocks_range",
-                "a tuple of ints", self.num_blocks_range)
+        require(
+            all(isinstance(v, int) for v in self.num_blocks_range),
+            self,
+            "num_blocks_range",
+            "a tuple of ints",
+            self.num_blocks_range,
+        )
         check_min_max(self, "lanes_range", self.lanes_range, 1, 6)
-        require(all(isinstance(v, int) for v in self.lanes_range), self, "lanes_range",
-                "a tuple of ints", self.lanes_range)
+        require(
+            all(isinstance(v, int) for v in self.lanes_range), self, "lanes_range", "a tuple of ints", self.lanes_range
+        )
         check_min_max(self, "lane_width_range", self.lane_width_range, 2.5, 5.0)
         check_min_max(self, "curve_radius_range", self.curve_radius_range, 20.0, 1000.0)
         check_min_max(self, "curve_angle_range", self.curve_angle_range, 5.0, 120.0)
         check_min_max(self, "straight_length_range", self.straight_length_range, 10.0, 1000.0)
-        require(20.0 <= self.start_straight_length <= 500.0, self, "start_straight_length",
-                "in [20, 500]", self.start_straight_length)
-        require(0.0 <= self.traffic_density <= 1.0, self, "traffic_density", "in [0, 1]",
-                self.traffic_density)
-        require(0.0 <= self.obstacle_probability <= 1.0, self, "obstacle_probability", "in [0, 1]",
-                self.obstacle_probability)
+        require(
+            20.0 <= self.start_straight_length <= 500.0,
+            self,
+            "start_straight_length",
+            "in [20, 500]",
+            self.start_straight_length,
+        )
+        require(0.0 <= self.traffic_density <= 1.0, self, "traffic_density", "in [0, 1]", self.traffic_density)
+        require(
+            0.0 <= self.obstacle_probability <= 1.0,
+            self,
+            "obstacle_probability",
+            "in [0, 1]",
+            self.obstacle_probability,
+        )
         require(0.0 < self.max_speed <= 40.0, self, "max_speed", "in (0, 40]", self.max_speed)
         check_min_max(self, "traffic_speed_range", self.traffic_speed_range, 0.0, self.max_speed)
-        require(isinstance(self.horizon, int) and self.horizon >= 1, self, "horizon", "an int >= 1",
-                self.horizon)
-        require(isinstance(self.policy_frequency, int) and 1 <= self.policy_frequency <= 100,
-                self, "policy_frequency", "an int in [1, 100]", self.policy_frequency)
-        require(isinstance(self.simulation_frequency, int)
-                and self.simulation_frequency >= self.policy_frequency
-                and self.simulation_frequency % self.policy_frequency == 0
-                and self.simulation_frequency <= 200,
-                self, "simulation_frequency", "an int multiple of policy_frequency, <= 200",
-                self.simulation_frequency)
-        require(self.spawn_lane_index is None or (isinstance(self.spawn_lane_index, int)
-                                                  and self.spawn_lane_index >= 0),
-                self, "spawn_lane_index", "None or an int >= 0", self.spawn_lane_index)
-        require(0.0 <= self.initial_speed <= self.max_speed, self, "initial_speed",
-                "in [0, max_speed]", self.initial_speed)
-        require(0.0 < self.ego_target_speed <= self.max_speed, self, "ego_target_speed",
-                "in (0, max_speed]", self.ego_target_speed)
+        require(isinstance(self.horizon, int) and self.horizon >= 1, self, "horizon", "an int >= 1", self.horizon)
+        require(
+            isinstance(self.policy_frequency, int) and 1 <= self.policy_frequency <= 100,
+            self,
+            "policy_frequency",
+            "an int in [1, 100]",
+            self.policy_frequency,
+        )
+        require(
+            isinstance(self.simulation_frequency, int)
+            and self.simulation_frequency >= self.policy_frequency
+            and self.simulation_frequency % self.policy_frequency == 0
+            and self.simulation_frequency <= 200,
+            self,
+            "simulation_frequency",
+            "an int multiple of policy_frequency, <= 200",
+            self.simulation_frequency,
+        )
+        require(
+            self.spawn_lane_index is None or (isinstance(self.spawn_lane_index, int) and self.spawn_lane_index >= 0),
+            self,
+            "spawn_lane_index",
+            "None or an int >= 0",
+            self.spawn_lane_index,
+        )
+        require(
+            0.0 <= self.initial_speed <= self.max_speed, self, "initial_speed", "in [0, max_speed]", self.initial_speed
+        )
+        require(
+            0.0 < self.ego_target_speed <= self.max_speed,
+            self,
+            "ego_target_speed",
+            "in (0, max_speed]",
+            self.ego_target_speed,
+        )
         require(0.0 < self.max_accel <= 20.0, self, "max_accel", "in (0, 20]", self.max_accel)
         require(0.0 < self.max_steer <= 1.0472, self, "max_steer", "in (0, pi/3]", self.max_steer)
-        require(-1.0 <= self.out_of_road_margin <= 3.0, self, "out_of_road_margin", "in [-1, 3]",
-                self.out_of_road_margin)
-        require(0.5 <= self.arrival_distance <= 50.0, self, "arrival_distance", "in [0.5, 50]",
-                self.arrival_distance)
+        require(
+            -1.0 <= self.out_of_road_margin <= 3.0, self, "out_of_road_margin", "in [-1, 3]", self.out_of_road_margin
+        )
+        require(0.5 <= self.arrival_distance <= 50.0, self, "arrival_distance", "in [0.5, 50]", self.arrival_distance)
         for f in ("speed_reward", "arrival_reward", "crash_penalty"):
             v = getattr(self, f)
             require(isinstance(v, (int, float)) and v >= 0, self, f, "a float >= 0", v)
-        require(isinstance(self.lidar_beams, int) and 4 <= self.lidar_beams <= 1024,
-                self, "lidar_beams", "an int in [4, 1024]", self.lidar_beams)
+        require(
+            isinstance(self.lidar_beams, int) and 4 <= self.lidar_beams <= 1024,
+            self,
+            "lidar_beams",
+            "an int in [4, 1024]",
+            self.lidar_beams,
+        )
         require(0.0 < self.lidar_range <= 200.0, self, "lidar_range", "in (0, 200]", self.lidar_range)
-        require(isinstance(self.screen_width, int) and 64 <= self.screen_width <= 4096,
-                self, "screen_width", "an int in [64, 4096]", self.screen_width)
-        require(isinstance(self.screen_height, int) and 64 <= self.screen_height <= 4096,
-                self, "screen_height", "an int in [64, 4096]", self.screen_height)
+        require(
+            isinstance(self.screen_width, int) and 64 <= self.screen_width <= 4096,
+            self,
+            "screen_width",
+            "an int in [64, 4096]",
+            self.screen_width,
+        )
+        require(
+            isinstance(self.screen_height, int) and 64 <= self.screen_height <= 4096,
+            self,
+            "screen_height",
+            "an int in [64, 4096]",
+            self.screen_height,
+        )
         require(0.5 <= self.scaling <= 50.0, self, "scaling", "in [0.5, 50]", self.scaling)
 
     # -------------------------------------------------------------------------------------

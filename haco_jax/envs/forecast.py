@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from highway_env.vehicle.objects import Landmark
 
 __all__ = ["forecast_unsafe", "rollout_ego", "drift_departure"]

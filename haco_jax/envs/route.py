@@ -129,8 +129,12 @@ class Route:
         return float(self.poly_curvature[min(i, len(self.poly_curvature) - 1)])
 
     def describe(self) -> list[str]:
-        return [f"{b.kind}(L={b.length:.0f}m" + (f",R={b.radius:.0f}m,{math.degrees(b.angle):+.0f}deg"
-                                                 if b.radius else "") + ")" for b in self.blocks]
+        return [
+            f"{b.kind}(L={b.length:.0f}m"
+            + (f",R={b.radius:.0f}m,{math.degrees(b.angle):+.0f}deg" if b.radius else "")
+            + ")"
+            for b in self.blocks
+        ]
 
 
 # -------------------------------------------------------------------------------------------
@@ -140,20 +144,33 @@ def _lane_for_block(blk: Block, offset: float, width: float, line_types, speed_l
     n = np.array([-math.sin(h), math.cos(h)])  # lateral (driver's right on screen)
     if blk.kind == "straight":
         start = blk.start + offset * n
-        return StraightLane(start, start + blk.length * t, width=width, line_types=line_types,
-                            speed_limit=speed_limit)
+        return StraightLane(start, start + blk.length * t, width=width, line_types=line_types, speed_limit=speed_limit)
     if blk.kind == "curve_right":  # clockwise on screen, heading increases
         center = blk.start + blk.radius * n
         phase0 = h - math.pi / 2
-        return CircularLane(center, blk.radius - offset, phase0, phase0 + abs(blk.angle),
-                            clockwise=True, width=width, line_types=line_types,
-                            speed_limit=speed_limit)
+        return CircularLane(
+            center,
+            blk.radius - offset,
+            phase0,
+            phase0 + abs(blk.angle),
+            clockwise=True,
+            width=width,
+            line_types=line_types,
+            speed_limit=speed_limit,
+        )
     # curve_left
     center = blk.start - blk.radius * n
     phase0 = h + math.pi / 2
-    return CircularLane(center, blk.radius + offset, phase0, phase0 - abs(blk.angle),
-                        clockwise=False, width=width, line_types=line_types,
-                        speed_limit=speed_limit)
+    return CircularLane(
+        center,
+        blk.radius + offset,
+        phase0,
+        phase0 - abs(blk.angle),
+        clockwise=False,
+        width=width,
+        line_types=line_types,
+        speed_limit=speed_limit,
+    )
 
 
 def _block_end(blk: Block) -> tuple[np.ndarray, float]:
@@ -173,8 +190,7 @@ def generate_route(seed: int, cfg) -> tuple[Route, np.random.Generator]:
     lane_width = float(rng.uniform(*cfg.lane_width_range))
     n_blocks = int(rng.integers(cfg.num_blocks_range[0], cfg.num_blocks_range[1] + 1))
 
-    specs: list[tuple[str, float, float, str]] = [("straight", cfg.start_straight_length, 0.0,
-                                                    "straight")]
+    specs: list[tuple[str, float, float, str]] = [("straight", cfg.start_straight_length, 0.0, "straight")]
     heading_rel = 0.0  # heading relative to the start, kept within +-80 deg (no self-crossing)
     max_rel = math.radians(80.0)
     min_radius = max(cfg.curve_radius_range[0], 0.5 * num_lanes * lane_width + 15.0)
@@ -186,8 +202,7 @@ def generate_route(seed: int, cfg) -> tuple[Route, np.random.Generator]:
             p = np.array([0.1, 0.6, 0.3])
         kind = str(rng.choice(kinds, p=p))
         if kind == "straight":
-            specs.append(("straight", float(rng.uniform(*cfg.straight_length_range)), 0.0,
-                          "straight"))
+            specs.append(("straight", float(rng.uniform(*cfg.straight_length_range)), 0.0, "straight"))
         elif kind == "curve":
             radius = float(rng.uniform(min_radius, max(cfg.curve_radius_range[1], min_radius)))
             ang = math.radians(float(rng.uniform(*cfg.curve_angle_range)))
@@ -198,8 +213,14 @@ def generate_route(seed: int, cfg) -> tuple[Route, np.random.Generator]:
                 ang = max(max_rel - abs(heading_rel), math.radians(10.0))
                 sign = -math.copysign(1.0, heading_rel) if heading_rel else sign
             heading_rel += sign * ang
-            specs.append(("curve_right" if sign > 0 else "curve_left", radius, sign * ang,
-                          "curve_right" if sign > 0 else "curve_left"))
+            specs.append(
+                (
+                    "curve_right" if sign > 0 else "curve_left",
+                    radius,
+                    sign * ang,
+                    "curve_right" if sign > 0 else "curve_left",
+                )
+            )
         else:
             radius = float(rng.uniform(min_radius, max(cfg.curve_radius_range[1], min_radius)))
             ang = 0.6 * math.radians(float(rng.uniform(*cfg.curve_angle_range)))
@@ -208,8 +229,7 @@ def generate_route(seed: int, cfg) -> tuple[Route, np.random.Generator]:
                 sign = -sign
             for sg in (sign, -sign):
                 heading_rel += sg * ang
-                specs.append(("curve_right" if sg > 0 else "curve_left", radius, sg * ang,
-                              "s_bend"))
+                specs.append(("curve_right" if sg > 0 else "curve_left", radius, sg * ang, "s_bend"))
         prev = kind
 
     # build blocks
@@ -236,8 +256,7 @@ def generate_route(seed: int, cfg) -> tuple[Route, np.random.Generator]:
             lane = _lane_for_block(blk, off, lane_width, [left, right], cfg.max_speed)
             net.add_lane(f"b{k}", f"b{k + 1}", lane)
 
-    route = Route(blocks=blocks, num_lanes=num_lanes, lane_width=lane_width,
-                  speed_limit=cfg.max_speed, network=net)
+    route = Route(blocks=blocks, num_lanes=num_lanes, lane_width=lane_width, speed_limit=cfg.max_speed, network=net)
     s0 = np.zeros(len(blocks))
     acc = 0.0
     for k, blk in enumerate(blocks):

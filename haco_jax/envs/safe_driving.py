@@ -84,8 +84,7 @@ from highway_env.road.graphics import RoadGraphics
 from haco_jax.envs.env_config import EnvConfig
 from haco_jax.envs.observation import N_EGO_NAV, Lidar, ego_nav_features, observation_space
 from haco_jax.envs.route import Route, generate_route
-from haco_jax.envs.vehicles import (BrokenDownCar, Cone, DestinationMarker, EgoVehicle, FastRoad,
-                                    TrafficVehicle)
+from haco_jax.envs.vehicles import BrokenDownCar, Cone, DestinationMarker, EgoVehicle, FastRoad, TrafficVehicle
 
 __all__ = ["SafeDrivingEnv"]
 
@@ -109,13 +108,13 @@ class _Viewer(EnvViewer):
         if ego is None or env.route is None:
             return np.zeros(2)
         ahead = env.route.point_at(ego.route_s + 30.0)
-        return 0.5 * (ego.position + ahead) if np.linalg.norm(ahead - ego.position) < 80 \
-            else ego.position
+        return 0.5 * (ego.position + ahead) if np.linalg.norm(ahead - ego.position) < 80 else ego.position
 
     def display(self) -> None:
         if not self.enabled:
             return
         import pygame
+
         env = self.env
         surf = self.sim_surface
         surf.move_display_window_to(self.window_position())
@@ -127,9 +126,9 @@ class _Viewer(EnvViewer):
             pts = [surf.vec2pix(r.point_at(s)) for s in ss]
             pygame.draw.lines(surf, self.ROUTE_COLOR, False, pts, 2)
         RoadGraphics.display_road_objects(env.road, surf, offscreen=self.offscreen)
-        RoadGraphics.display_traffic(env.road, surf,
-                                     simulation_frequency=env.config["simulation_frequency"],
-                                     offscreen=self.offscreen)
+        RoadGraphics.display_traffic(
+            env.road, surf, simulation_frequency=env.config["simulation_frequency"], offscreen=self.offscreen
+        )
         if not self.offscreen:
             self.screen.blit(surf, (0, 0))
             pygame.display.flip()
@@ -140,8 +139,7 @@ class SafeDrivingEnv(AbstractEnv):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
 
-    def __init__(self, config: EnvConfig | dict | None = None, render_mode: Optional[str] = None,
-                 **overrides):
+    def __init__(self, config: EnvConfig | dict | None = None, render_mode: Optional[str] = None, **overrides):
         if config is None:
             config = EnvConfig()
         elif isinstance(config, dict):
@@ -158,8 +156,12 @@ class SafeDrivingEnv(AbstractEnv):
         self._episode_cost = 0.0
         self._collisions = 0
         self._last_obs = None
-        if render_mode == "rgb_array" and "SDL_VIDEODRIVER" not in os.environ \
-                and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        if (
+            render_mode == "rgb_array"
+            and "SDL_VIDEODRIVER" not in os.environ
+            and not os.environ.get("DISPLAY")
+            and not os.environ.get("WAYLAND_DISPLAY")
+        ):
             os.environ["SDL_VIDEODRIVER"] = "offscreen"
         super().__init__(config=None, render_mode=render_mode)
 
@@ -368,18 +370,19 @@ class SafeDrivingEnv(AbstractEnv):
                 # round a broken-down car ahead did not get past in 600 steps).
                 ego.speed = 0.0
         self._prev_contacts = contacts
-        out_of_road = bool(abs(ego.route_d) > route.half_width + cfg.out_of_road_margin
-                           or ego.route_s < -2.0)
-        arrived = bool(ego.route_s >= route.length - cfg.arrival_distance and not out_of_road
-                       and not (crashed and cfg.crash_terminates))
+        out_of_road = bool(abs(ego.route_d) > route.half_width + cfg.out_of_road_margin or ego.route_s < -2.0)
+        arrived = bool(
+            ego.route_s >= route.length - cfg.arrival_distance
+            and not out_of_road
+            and not (crashed and cfg.crash_terminates)
+        )
         unsafe = crashed or out_of_road
         reward = progress + cfg.speed_reward * ego.speed / cfg.max_speed
         if arrived:
             reward += cfg.arrival_reward
         if unsafe:
             reward -= cfg.crash_penalty
-        terminated = bool(arrived or (out_of_road and cfg.out_of_road_terminates)
-                          or (crashed and cfg.crash_terminates))
+        terminated = bool(arrived or (out_of_road and cfg.out_of_road_terminates) or (crashed and cfg.crash_terminates))
         truncated = bool(self._t >= cfg.horizon and not terminated)
         cost = 1.0 if unsafe else 0.0
         self._episode_cost += cost
@@ -395,8 +398,7 @@ class SafeDrivingEnv(AbstractEnv):
     def _make_info(self, crashed, out_of_road, arrived, cost, in_contact=False) -> dict:
         ego = self.vehicle
         r = self.route
-        comp = 1.0 if arrived else min(max(ego.route_s / (r.length - self.env_config
-                                                            .arrival_distance), 0.0), 1.0)
+        comp = 1.0 if arrived else min(max(ego.route_s / (r.length - self.env_config.arrival_distance), 0.0), 1.0)
         return {
             "crashed": bool(crashed),
             "out_of_road": bool(out_of_road),
@@ -418,8 +420,7 @@ class SafeDrivingEnv(AbstractEnv):
         out = np.empty(N_EGO_NAV + self.env_config.lidar_beams, dtype=np.float32)
         ego_nav_features(out, ego, self.route, self.env_config.max_speed, ego.last_action)
         keep = road._not_ego
-        self._lidar.scan(ego, road._pos[keep], road._hd[keep], road._hl[keep], road._hw[keep],
-                         out[N_EGO_NAV:])
+        self._lidar.scan(ego, road._pos[keep], road._hd[keep], road._hl[keep], road._hw[keep], out[N_EGO_NAV:])
         self._last_obs = out
         return out
 

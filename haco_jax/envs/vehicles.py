@@ -22,8 +22,7 @@ from highway_env.vehicle.objects import Landmark, Obstacle
 
 from haco_jax.envs.route import Route
 
-__all__ = ["FastRoad", "EgoVehicle", "TrafficVehicle", "BrokenDownCar", "Cone",
-           "DestinationMarker"]
+__all__ = ["FastRoad", "EgoVehicle", "TrafficVehicle", "BrokenDownCar", "Cone", "DestinationMarker"]
 
 
 class _RouteMixin:
@@ -92,8 +91,7 @@ class EgoVehicle(_RouteMixin, Vehicle):
     MAX_SPEED = 25.0
     MIN_SPEED = 0.0
 
-    def __init__(self, road, position, heading: float = 0, speed: float = 0,
-                 target_speed: float = 16.0):
+    def __init__(self, road, position, heading: float = 0, speed: float = 0, target_speed: float = 16.0):
         super().__init__(road, position, heading, speed)
         # highway-env pitfall: traffic MOBIL reads ego.target_speed when predicting its braking
         self.target_speed = float(target_speed)
@@ -148,8 +146,11 @@ class DriverMixin(_RouteMixin):
                 d0 = 0.5 * (self.LENGTH + front.LENGTH) + self.STATIC_GAP
             else:
                 d0 = self.DISTANCE_WANTED
-            star = d0 + v * self.TIME_WANTED + v * (v - fv) / (
-                2.0 * math.sqrt(-self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN))
+            star = (
+                d0
+                + v * self.TIME_WANTED
+                + v * (v - fv) / (2.0 * math.sqrt(-self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN))
+            )
             acc -= self.COMFORT_ACC_MAX * (max(star, 0.0) / gap) ** 2
         return acc
 
@@ -198,8 +199,10 @@ class DriverMixin(_RouteMixin):
                 new_following_pred_a = IDMVehicle.acceleration(self, new_following, self)
             if new_following_pred_a < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
                 return False, 0.0
-        if new_preceding is not None and new_preceding.route_s - self.route_s < \
-                0.5 * (self.LENGTH + new_preceding.LENGTH) + 2.0:
+        if (
+            new_preceding is not None
+            and new_preceding.route_s - self.route_s < 0.5 * (self.LENGTH + new_preceding.LENGTH) + 2.0
+        ):
             return False, 0.0  # someone right beside / just ahead in that lane
         old_preceding, _ = road.neighbour_vehicles(self, self.lane_index)
         gain = self.idm(new_preceding) - self.idm(old_preceding)
@@ -218,11 +221,21 @@ class TrafficVehicle(DriverMixin, IDMVehicle):
     LANE_CHANGE_MAX_BRAKING_IMPOSED = 2.0
     LANE_CHANGE_DELAY = 1.0
 
-    def __init__(self, road, position, heading: float = 0, speed: float = 0,
-                 target_lane_index=None, target_speed=None, route=None,
-                 enable_lane_change: bool = True, timer=None):
-        super().__init__(road, position, heading, speed, target_lane_index, target_speed,
-                         route, enable_lane_change, timer)
+    def __init__(
+        self,
+        road,
+        position,
+        heading: float = 0,
+        speed: float = 0,
+        target_lane_index=None,
+        target_speed=None,
+        route=None,
+        enable_lane_change: bool = True,
+        timer=None,
+    ):
+        super().__init__(
+            road, position, heading, speed, target_lane_index, target_speed, route, enable_lane_change, timer
+        )
         self._update_route_coords()
         self.target_lane_index = self.lane_index
 
@@ -238,9 +251,10 @@ class TrafficVehicle(DriverMixin, IDMVehicle):
         if self.enable_lane_change:
             self.change_lane_policy()
         steer = self.steering_control(self.target_lane_index)
-        self.action = {"steering": min(max(steer, -self.MAX_STEERING_ANGLE),
-                                       self.MAX_STEERING_ANGLE),
-                       "acceleration": self.longitudinal()}
+        self.action = {
+            "steering": min(max(steer, -self.MAX_STEERING_ANGLE), self.MAX_STEERING_ANGLE),
+            "acceleration": self.longitudinal(),
+        }
 
     def on_state_update(self) -> None:
         if self.road is not None:
@@ -259,8 +273,9 @@ class FastRoad(Road):
     LANE_MARGIN = 0.0  # an object counts in a lane if its body overlaps it by more than this [m]
 
     def __init__(self, route: Route, np_random=None, record_history: bool = False):
-        super().__init__(network=route.network, vehicles=[], road_objects=[],
-                         np_random=np_random, record_history=record_history)
+        super().__init__(
+            network=route.network, vehicles=[], road_objects=[], np_random=np_random, record_history=record_history
+        )
         self.route = route
         self._objs: list = []
         self._index: dict[int, int] = {}
@@ -274,8 +289,7 @@ class FastRoad(Road):
 
     # --------------------------------------------------------------------------------------
     def refresh_cache(self) -> None:
-        objs = [v for v in self.vehicles] + [o for o in self.objects
-                                             if not isinstance(o, Landmark)]
+        objs = [v for v in self.vehicles] + [o for o in self.objects if not isinstance(o, Landmark)]
         self._objs = objs
         self._index = {id(o): i for i, o in enumerate(objs)}
         self._s = np.fromiter((o.route_s for o in objs), float, len(objs))

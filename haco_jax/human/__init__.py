@@ -5,11 +5,11 @@ imported lazily so that ``import haco_jax.human`` does not import pygame; submod
 ``haco_jax.human.expert`` import without side effects.
 """
 
+from haco_jax.human.behaviour import BehaviourHuman  # noqa: E402  (subclass of the above)
 from haco_jax.human.costs import constant_cost, cosine_cost, get_cost_fn
 from haco_jax.human.gate import GateDecision, HumanGate, NullGate, ScriptedGate
 from haco_jax.human.gate_config import BEHAVIOUR_STYLE_PRESETS, STYLE_PRESETS, GateConfig
 from haco_jax.human.simulated import SimulatedHuman, weighted_deviation
-from haco_jax.human.behaviour import BehaviourHuman  # noqa: E402  (subclass of the above)
 
 _LAZY = {
     "KeyboardGate": "haco_jax.human.keyboard",
@@ -50,7 +50,22 @@ def make_gate(config: GateConfig, **kwargs) -> HumanGate:
 
 
 __all__ = [
-    "GateConfig", "STYLE_PRESETS", "BEHAVIOUR_STYLE_PRESETS", "BehaviourHuman", "GateDecision", "HumanGate", "NullGate", "ScriptedGate", "SimulatedHuman",
-    "KeyboardGate", "JoystickGate", "DrivingWindow", "HudState", "cosine_cost", "constant_cost",
-    "get_cost_fn", "weighted_deviation", "make_gate",
+    "GateConfig",
+    "STYLE_PRESETS",
+    "BEHAVIOUR_STYLE_PRESETS",
+    "BehaviourHuman",
+    "GateDecision",
+    "HumanGate",
+    "NullGate",
+    "ScriptedGate",
+    "SimulatedHuman",
+    "KeyboardGate",
+    "JoystickGate",
+    "DrivingWindow",
+    "HudState",
+    "cosine_cost",
+    "constant_cost",
+    "get_cost_fn",
+    "weighted_deviation",
+    "make_gate",
 ]

@@ -83,6 +83,7 @@ class BehaviourHuman(SimulatedHuman):
         super().__init__(*args, **kwargs)
         if drift_fn is None:
             from haco_jax.envs.forecast import drift_departure
+
             drift_fn = drift_departure
         self.drift_fn = drift_fn
         self.trigger_counts.update(slow=0, heading=0, lane=0)
@@ -90,9 +91,9 @@ class BehaviourHuman(SimulatedHuman):
 
     def _reset_windows(self) -> None:
         window = max(self.config.judge_window_steps, self.config.release_agreement_steps)
-        self._sq_devs: deque = deque(maxlen=window)   # dev(a_n, a_e)^2 of recent proposals
+        self._sq_devs: deque = deque(maxlen=window)  # dev(a_n, a_e)^2 of recent proposals
         self._proposals: deque = deque(maxlen=self.config.release_agreement_steps)
-        self._motion: Optional[np.ndarray] = None     # EMA of the executed controls
+        self._motion: Optional[np.ndarray] = None  # EMA of the executed controls
 
     def _clear_state(self) -> None:
         super()._clear_state()
@@ -129,8 +130,12 @@ class BehaviourHuman(SimulatedHuman):
 
     def _too_slow(self, env, motion, a_e) -> bool:
         st = _speed_and_target(env, self.expert)
-        slow = (st is not None and st[0] < self.config.slow_speed_fraction * st[1]
-                and a_e[0] > SLOW_GO_ACCEL and motion[0] < 0.5 * a_e[0])
+        slow = (
+            st is not None
+            and st[0] < self.config.slow_speed_fraction * st[1]
+            and a_e[0] > SLOW_GO_ACCEL
+            and motion[0] < 0.5 * a_e[0]
+        )
         self._slow_count = self._slow_count + 1 if slow else 0
         return self._slow_count >= self.config.slow_patience_steps
 
@@ -146,8 +151,7 @@ class BehaviourHuman(SimulatedHuman):
         if h <= 0:
             return ""
         why = ""
-        if self._unsafe(env, motion, h)[1] == "collision" \
-                and self._unsafe(env, self._proposal, h)[1] == "collision":
+        if self._unsafe(env, motion, h)[1] == "collision" and self._unsafe(env, self._proposal, h)[1] == "collision":
             why = "collision"
         elif self.drift_fn is not None and self.drift_fn(env, h):
             why = "out_of_road"
@@ -209,8 +213,10 @@ class BehaviourHuman(SimulatedHuman):
         if self.in_control:
             self._held += 1
             proposed = np.mean(self._proposals, axis=0)
-            agree = (self._rms(cfg.release_agreement_steps) <= cfg.release_threshold
-                     and self._unsafe(env, proposed)[1] != "collision")
+            agree = (
+                self._rms(cfg.release_agreement_steps) <= cfg.release_threshold
+                and self._unsafe(env, proposed)[1] != "collision"
+            )
             self._agree = self._agree + 1 if agree else 0
             if self._held - 1 >= cfg.min_takeover_steps and agree:
                 self._clear_state()
@@ -222,8 +228,7 @@ class BehaviourHuman(SimulatedHuman):
             return True, a_h, info
 
         motion = self._smoothed(a_n)
-        takeover = self._react(env, motion, a_e, info,
-                               lambda: self._behaviour_trigger(env, motion, a_e))
+        takeover = self._react(env, motion, a_e, info, lambda: self._behaviour_trigger(env, motion, a_e))
         self._motion = self._smoothed(a_h) if takeover else motion
         info["motion"] = motion.astype(np.float32)
         return takeover, a_h, info

@@ -82,8 +82,13 @@ class DrivingWindow:
 
     BORDER = 4
 
-    def __init__(self, frame_size: Tuple[int, int] = (800, 600), hud_height: int = 120,
-                 title: str = "haco-jax: human-AI copilot", font_size: int = 22) -> None:
+    def __init__(
+        self,
+        frame_size: Tuple[int, int] = (800, 600),
+        hud_height: int = 120,
+        title: str = "haco-jax: human-AI copilot",
+        font_size: int = 22,
+    ) -> None:
         pygame.display.init()
         pygame.font.init()
         self.frame_size = (int(frame_size[0]), int(frame_size[1]))
@@ -136,8 +141,7 @@ class DrivingWindow:
 
         y0, x0, lh = fh + 8, 10, self.font.get_linesize() + 2
         pygame.draw.rect(self.screen, ctrl, (x0, y0, 16, 16))
-        self._text("HUMAN in control (takeover)" if hud.takeover else "AGENT in control",
-                   (x0 + 24, y0), ctrl)
+        self._text("HUMAN in control (takeover)" if hud.takeover else "AGENT in control", (x0 + 24, y0), ctrl)
         col2 = fw // 2
         lines_left = [
             f"takeover rate: {100 * hud.takeover_rate:5.1f}%   episode: {100 * hud.episode_takeover_rate:5.1f}%",
@@ -153,12 +157,14 @@ class DrivingWindow:
         if hud.status_message:
             self._text(hud.status_message, (x0, y0 + 4 * lh), WARN_COLOR)
         if hud.paused:
-            banner = self.big_font.render("PAUSED  (E to resume)" if not hud.status_message
-                                          else "PAUSED", True, PAUSE_COLOR)
+            banner = self.big_font.render(
+                "PAUSED  (E to resume)" if not hud.status_message else "PAUSED", True, PAUSE_COLOR
+            )
             bx = fw // 2 - banner.get_width() // 2
             by = fh // 2 - banner.get_height() // 2
-            pygame.draw.rect(self.screen, (0, 0, 0), (bx - 10, by - 6, banner.get_width() + 20,
-                                                      banner.get_height() + 12))
+            pygame.draw.rect(
+                self.screen, (0, 0, 0), (bx - 10, by - 6, banner.get_width() + 20, banner.get_height() + 12)
+            )
             self.screen.blit(banner, (bx, by))
             if hud.status_message:
                 msg = self.font.render(hud.status_message, True, WARN_COLOR)

@@ -59,9 +59,14 @@ class ExpertDriver:
     def reset(self, env) -> None:
         u = env.unwrapped
         ego = u.vehicle
-        c = _ExpertController(u.road, ego.position.copy(), ego.heading, ego.speed,
-                              target_lane_index=ego.lane_index,
-                              target_speed=min(self.target_speed, u.env_config.max_speed))
+        c = _ExpertController(
+            u.road,
+            ego.position.copy(),
+            ego.heading,
+            ego.speed,
+            target_lane_index=ego.lane_index,
+            target_speed=min(self.target_speed, u.env_config.max_speed),
+        )
         c.mirror_of = ego
         c.timer = 0.0
         self._ctrl = c

@@ -33,7 +33,7 @@ have ``replayable = False``: their state dict holds only the statistics.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Optional, Union
+from typing import Any, Callable, Iterable, Union
 
 import numpy as np
 
@@ -44,7 +44,7 @@ STATE_VERSION = 1
 _HEADER_KEYS = ("gate", "version", "stats")
 #: Cumulative statistics (not cleared by ``reset``) held in every state dict under ``"stats"``.
 STAT_KEYS = ("total_steps", "total_takeover_steps", "total_takeover_starts", "total_cost", "episodes")
-_SAFE_INT = 2 ** 53  # larger ints are written as hex strings (JSON readers with 64-bit / double ints)
+_SAFE_INT = 2**53  # larger ints are written as hex strings (JSON readers with 64-bit / double ints)
 
 
 def rng_state_to_json(rng: np.random.Generator) -> dict:
@@ -186,8 +186,7 @@ class HumanGate:
             self.episode_takeover_starts += 1
         self.total_cost += cost
         self.episode_cost += cost
-        return GateDecision(takeover=takeover, human_action=a_h, cost=cost,
-                            takeover_start=start, info=dict(info))
+        return GateDecision(takeover=takeover, human_action=a_h, cost=cost, takeover_start=start, info=dict(info))
 
     def poll(self) -> None:
         """Process pending device events without deciding (call while ``paused``)."""
@@ -374,5 +373,14 @@ class NullGate(HumanGate):
         return False, np.zeros(2, np.float32), {}
 
 
-__all__ = ["STATE_VERSION", "STAT_KEYS", "GateDecision", "HumanGate", "NullGate", "ScriptedGate",
-           "as_action", "rng_state_from_json", "rng_state_to_json"]
+__all__ = [
+    "STATE_VERSION",
+    "STAT_KEYS",
+    "GateDecision",
+    "HumanGate",
+    "NullGate",
+    "ScriptedGate",
+    "as_action",
+    "rng_state_from_json",
+    "rng_state_to_json",
+]

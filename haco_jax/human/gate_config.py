@@ -274,8 +274,13 @@ class GateConfig:
         check_int(self, "joy_takeover_button", -1)
         check_int(self, "joy_pause_button", -1)
         check_range(self, "joy_dead_zone", 0.0, 1.0, hi_open=True)
-        for b in ("kb_invert_steer", "joy_invert_steer", "joy_invert_throttle",
-                  "joy_invert_brake", "joy_pedals_rest_at_minus_one"):
+        for b in (
+            "kb_invert_steer",
+            "joy_invert_steer",
+            "joy_invert_throttle",
+            "joy_invert_brake",
+            "joy_pedals_rest_at_minus_one",
+        ):
             if not isinstance(getattr(self, b), bool):
                 raise invalid(self, b, getattr(self, b), "a bool")
 
@@ -303,5 +308,12 @@ class GateConfig:
         return cls(**dict(d))
 
 
-__all__ = ["GateConfig", "STYLE_PRESETS", "BEHAVIOUR_STYLE_PRESETS", "PRESETS_BY_JUDGE",
-           "GATE_KINDS", "STYLES", "JUDGES"]
+__all__ = [
+    "GateConfig",
+    "STYLE_PRESETS",
+    "BEHAVIOUR_STYLE_PRESETS",
+    "PRESETS_BY_JUDGE",
+    "GATE_KINDS",
+    "STYLES",
+    "JUDGES",
+]

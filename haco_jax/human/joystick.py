@@ -173,11 +173,11 @@ class JoystickGate(HumanGate):
         cfg = self.config
         steer = dead_zone(self._axis(cfg.joy_steer_axis, cfg.joy_invert_steer), cfg.joy_dead_zone)
         if cfg.joy_brake_axis < 0:
-            accel = dead_zone(self._axis(cfg.joy_throttle_axis, cfg.joy_invert_throttle),
-                              cfg.joy_dead_zone)
+            accel = dead_zone(self._axis(cfg.joy_throttle_axis, cfg.joy_invert_throttle), cfg.joy_dead_zone)
         else:
-            accel = (self._pedal(cfg.joy_throttle_axis, cfg.joy_invert_throttle)
-                     - self._pedal(cfg.joy_brake_axis, cfg.joy_invert_brake))
+            accel = self._pedal(cfg.joy_throttle_axis, cfg.joy_invert_throttle) - self._pedal(
+                cfg.joy_brake_axis, cfg.joy_invert_brake
+            )
         return np.clip(np.array([accel, steer], np.float32), -1.0, 1.0)
 
     def _decide(self, obs, agent_action, env):
@@ -186,8 +186,7 @@ class JoystickGate(HumanGate):
         button = self.config.joy_takeover_button >= 0 and self.config.joy_takeover_button in self.buttons
         deflected = bool(np.any(action != 0.0))
         takeover = (button or deflected) and not self.paused
-        return takeover, action, {"button": button, "deflected": deflected,
-                                  "connected": self.connected}
+        return takeover, action, {"button": button, "deflected": deflected, "connected": self.connected}
 
     def close(self) -> None:
         self.axes.clear()

@@ -48,8 +48,7 @@ from haco_jax.human.gate_config import GateConfig
 ForecastFn = Callable[..., Tuple[bool, str]]
 
 
-def weighted_deviation(agent_action, expert_action, steer_weight: float = 2.0,
-                       accel_weight: float = 0.5) -> float:
+def weighted_deviation(agent_action, expert_action, steer_weight: float = 2.0, accel_weight: float = 0.5) -> float:
     """Weighted Euclidean distance between two (2,) actions ``[accel, steer]``."""
     a = np.asarray(agent_action, np.float64)
     e = np.asarray(expert_action, np.float64)
@@ -87,21 +86,28 @@ class SimulatedHuman(HumanGate):
 
     JUDGE = "proposal"
 
-    def __init__(self, config: Optional[GateConfig] = None, *, expert=None,
-                 forecast_fn: Optional[ForecastFn] = None, seed: Optional[int] = None,
-                 cost_fn="cosine") -> None:
-        cfg = dataclasses.replace(config if config is not None else GateConfig(),
-                                  judge=self.JUDGE).resolved()
+    def __init__(
+        self,
+        config: Optional[GateConfig] = None,
+        *,
+        expert=None,
+        forecast_fn: Optional[ForecastFn] = None,
+        seed: Optional[int] = None,
+        cost_fn="cosine",
+    ) -> None:
+        cfg = dataclasses.replace(config if config is not None else GateConfig(), judge=self.JUDGE).resolved()
         super().__init__(cost_fn)
         self.config = cfg
         self.seed = cfg.seed if seed is None else int(seed)
         self.rng = np.random.default_rng(self.seed)
         if expert is None:
             from haco_jax.human.expert import ExpertDriver  # lazy: optional at import time
+
             expert = ExpertDriver()
         self.expert = expert
         if forecast_fn is None:
             from haco_jax.envs.forecast import forecast_unsafe
+
             forecast_fn = forecast_unsafe
         self.forecast_fn = forecast_fn
         self.forecast_calls = 0
@@ -111,9 +117,9 @@ class SimulatedHuman(HumanGate):
     # ------------------------------------------------------------------ internals
     def _clear_state(self) -> None:
         self.in_control = False
-        self._held = 0          # takeover steps so far (including the current one)
-        self._agree = 0         # consecutive agreeing agent proposals while in control
-        self._dev_count = 0     # consecutive over-threshold deviations while not in control
+        self._held = 0  # takeover steps so far (including the current one)
+        self._agree = 0  # consecutive agreeing agent proposals while in control
+        self._dev_count = 0  # consecutive over-threshold deviations while not in control
         self._pending: Optional[int] = None  # steps until a committed takeover begins
         self._pending_reason = ""
 
@@ -126,15 +132,19 @@ class SimulatedHuman(HumanGate):
         self._clear_state()
 
     def _state(self) -> dict:
-        return {"seed": int(self.seed), "rng": rng_state_to_json(self.rng),
-                "forecast_calls": int(self.forecast_calls),
-                "trigger_counts": {str(k): int(v) for k, v in self.trigger_counts.items()}}
+        return {
+            "seed": int(self.seed),
+            "rng": rng_state_to_json(self.rng),
+            "forecast_calls": int(self.forecast_calls),
+            "trigger_counts": {str(k): int(v) for k, v in self.trigger_counts.items()},
+        }
 
     def _load_state(self, state: dict) -> None:
         counts = state["trigger_counts"]
         if set(counts) != set(self.trigger_counts):
-            raise ValueError(f"{type(self).__name__}: trigger_counts keys {sorted(counts)}, "
-                             f"expected {sorted(self.trigger_counts)}")
+            raise ValueError(
+                f"{type(self).__name__}: trigger_counts keys {sorted(counts)}, expected {sorted(self.trigger_counts)}"
+            )
         self.seed = int(state["seed"])
         rng_state_from_json(self.rng, state["rng"])
         self.forecast_calls = int(state["forecast_calls"])
@@ -146,8 +156,7 @@ class SimulatedHuman(HumanGate):
         unsafe, reason = self.forecast_fn(env, action, h)
         return bool(unsafe), str(reason)
 
-    def agent_dangerous(self, env, agent_action, expert_action,
-                        horizon: Optional[int] = None) -> Tuple[bool, str]:
+    def agent_dangerous(self, env, agent_action, expert_action, horizon: Optional[int] = None) -> Tuple[bool, str]:
         """Holding the agent's action is forecast unsafe while holding the expert's is not.
 
         ``horizon`` defaults to ``forecast_horizon_steps``.
@@ -164,8 +173,7 @@ class SimulatedHuman(HumanGate):
         return h > 0 and self.agent_dangerous(env, a_n, a_e, h)[0]
 
     def deviation(self, agent_action, expert_action) -> float:
-        return weighted_deviation(agent_action, expert_action,
-                                  self.config.steer_weight, self.config.accel_weight)
+        return weighted_deviation(agent_action, expert_action, self.config.steer_weight, self.config.accel_weight)
 
     def _trigger(self, env, a_n, a_e, dev) -> Tuple[bool, str, bool]:
         """Return ``(triggered, reason, urgent)``."""
@@ -211,8 +219,7 @@ class SimulatedHuman(HumanGate):
             info["reason"] = "hold"
             return True, a_h, info
 
-        return self._react(env, a_n, a_e, info,
-                           lambda: self._trigger(env, a_n, a_e, dev)), a_h, info
+        return self._react(env, a_n, a_e, info, lambda: self._trigger(env, a_n, a_e, dev)), a_h, info
 
     def _reaction_delay(self) -> int:
         """Steps between a (non-reflex) trigger and the takeover."""
