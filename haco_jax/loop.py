@@ -71,9 +71,9 @@ class Trainer:
         self.run_dir.lock()
         try:
             frames = "rgb_array" if run.realtime or run.render else None
-            self.env = env if env is not None else self._make_env("train", frames)
-            self.eval_env = eval_env if eval_env is not None else self._make_env("test", None)
-            self.gate = gate if gate is not None else self._make_gate()
+            self.env = env if env is not None else default_env(config, "train", frames)
+            self.eval_env = eval_env if eval_env is not None else default_env(config, "test", None)
+            self.gate = gate if gate is not None else default_gate(config)
             self.window = window
             self.obs_dim = int(np.prod(self.env.observation_space.shape))
             self.act_dim = int(np.prod(self.env.action_space.shape))
@@ -100,22 +100,6 @@ class Trainer:
             self.run_dir.close()
             raise
 
-    # ------------------------------------------------------------------------------ building
-    def _make_env(self, split: str, render_mode):
-        from haco_jax.envs import make_env
-
-        return make_env(dataclasses.replace(self.config.env, split=split), render_mode=render_mode)
-
-    def _make_gate(self):
-        from haco_jax.human import make_gate
-
-        if self.config.gate.kind == "none":
-            return make_gate(self.config.gate)
-        kwargs = {"cost_fn": self.config.haco.cost_fn}
-        if self.config.gate.kind == "simulated":
-            kwargs["seed"] = self.config.run.seed
-        return make_gate(self.config.gate, **kwargs)
-
     # ------------------------------------------------------------------------------ one step
     def begin_episode(self) -> None:
         seed = episode_seed(self.config.run.seed, self.counters.episodes)
@@ -141,19 +125,7 @@ class Trainer:
         executed = decision.human_action if decision.takeover else agent_action
         next_obs, reward, terminated, truncated, info = self.env.step(executed)
         env_cost = float(info.get("cost", 0.0))
-        row = {
-            "obs": self.obs,
-            "agent_action": agent_action,
-            "behavior_action": executed,
-            "human_action": decision.human_action if decision.takeover else np.zeros_like(agent_action),
-            "takeover": float(decision.takeover),
-            "intervention_cost": decision.cost,
-            "next_obs": next_obs,
-            "terminated": float(terminated),
-            "truncated": float(truncated),
-            "reward": float(reward),
-            "env_cost": env_cost,
-        }
+        row = buffer_row(self.obs, agent_action, executed, decision, next_obs, terminated, truncated, reward, env_cost)
         self.counters.record_step(decision, reward, env_cost)
         self.obs = next_obs
         return row, terminated, truncated, info, decision
@@ -192,7 +164,7 @@ class Trainer:
                     self.step_once()
                     bar.update(1)
                     if self.counters.env_steps % 50 == 0:
-                        bar.set_postfix(self.postfix(), refresh=False)
+                        bar.set_postfix(progress_postfix(self), refresh=False)
             except KeyboardInterrupt:  # also SIGTERM / SIGHUP (signals.RunInterrupted)
                 interrupted = True
             finally:
@@ -220,16 +192,6 @@ class Trainer:
         if run.checkpoint_every and steps % run.checkpoint_every == 0:
             resume_lib.save_checkpoint(self)
 
-    def postfix(self) -> dict:
-        c = self.counters
-        return {
-            "takeover": f"{c.takeover_rate:.2f}",
-            "viol": f"{c.safety_violations:.0f}",
-            "test_success": f"{self.evals.last_success():.2f}",
-            "ep": c.episodes,
-            "upd/s": f"{c.updates / max(self.wall_seconds(), 1e-9):.1f}",
-        }
-
     # ------------------------------------------------------------------------------ finishing
     def finish(self, interrupted: bool) -> dict:
         """Final evaluation (unless interrupted), checkpoint, policy file, summary and plots."""
@@ -239,13 +201,8 @@ class Trainer:
             self.evals.evaluate(self, run.final_eval_episodes, kind="final")
             self.evals.report_final_at(run.report_at, self.counters.env_steps, self.counters)
         resume_lib.save_checkpoint(self)
-        save_policy(
-            self.run_dir.file(POLICY_FILE),
-            self.state,
-            self.learner.method,
-            env_config_of(self.env),
-            {"env_steps": self.counters.env_steps, "updates": self.counters.updates, "interrupted": bool(interrupted)},
-        )
+        meta = {"env_steps": self.counters.env_steps, "updates": self.counters.updates, "interrupted": interrupted}
+        save_policy(self.run_dir.file(POLICY_FILE), self.state, self.learner.method, env_config_of(self.env), meta)
         summary = self.summary(interrupted)
         self.run_dir.write_summary(summary)
         self.run_dir.flush()
@@ -253,14 +210,9 @@ class Trainer:
         return summary
 
     def summary(self, interrupted: bool = False) -> dict:
+        c, evals = self.counters, self.evals
         return run_summary(
-            self.counters,
-            self.learner.method,
-            self.evals.final,
-            self.evals.reports,
-            self.wall_seconds(),
-            interrupted,
-            self.frame_stats,
+            c, self.learner.method, evals.final, evals.reports, self.wall_seconds(), interrupted, self.frame_stats
         )
 
     def close(self) -> None:
@@ -278,3 +230,46 @@ class Trainer:
         from haco_jax.realtime import render
 
         render(self, row)
+
+
+# ---------------------------------------------------------------------------------- helpers
+def default_env(config: ExperimentConfig, split: str, render_mode):
+    """SafeDriving with ``config.env`` on ``split``."""
+    from haco_jax.envs import make_env
+
+    return make_env(dataclasses.replace(config.env, split=split), render_mode=render_mode)
+
+
+def default_gate(config: ExperimentConfig):
+    """The gate of ``config.gate`` (the simulated human priced by ``haco.cost_fn`` and seeded by
+    ``run.seed``; ``NullGate`` for kind ``none``)."""
+    from haco_jax.human import make_gate
+
+    if config.gate.kind == "none":
+        return make_gate(config.gate)
+    kwargs = {"cost_fn": config.haco.cost_fn}
+    if config.gate.kind == "simulated":
+        kwargs["seed"] = config.run.seed
+    return make_gate(config.gate, **kwargs)
+
+
+def buffer_row(obs, agent_action, executed, decision, next_obs, terminated, truncated, reward, env_cost) -> dict:
+    """One replay-buffer row (:data:`haco_jax.buffer.FIELDS`); ``human_action`` is zero unless
+    the human drove the step."""
+    human = decision.human_action if decision.takeover else np.zeros_like(agent_action)
+    return {
+        "obs": obs, "agent_action": agent_action, "behavior_action": executed, "human_action": human,
+        "takeover": float(decision.takeover), "intervention_cost": decision.cost, "next_obs": next_obs,
+        "terminated": float(terminated), "truncated": float(truncated), "reward": float(reward),
+        "env_cost": env_cost,
+    }  # fmt: skip
+
+
+def progress_postfix(trainer: Trainer) -> dict:
+    """The progress bar's live numbers."""
+    c = trainer.counters
+    return {
+        "takeover": f"{c.takeover_rate:.2f}", "viol": f"{c.safety_violations:.0f}",
+        "test_success": f"{trainer.evals.last_success():.2f}", "ep": c.episodes,
+        "upd/s": f"{c.updates / max(trainer.wall_seconds(), 1e-9):.1f}",
+    }  # fmt: skip

@@ -1,0 +1,179 @@
+"""``haco eval``: the deterministic policy of a checkpoint (any run folder) or of a policy file,
+without the guardian, on the test split, the train split or explicit scene seeds; the metrics
+are printed and written as JSON beside the run / the policy file."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+from typing import Any, Optional
+
+from haco_jax.flags import CLIError, config_from_args
+
+
+def load_run_config(run_dir: str):
+    """The ``ExperimentConfig`` of a run folder's ``config.json`` (one-line errors)."""
+    from haco_jax.config import ExperimentConfig
+
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        raise CLIError(f"{run_dir} has no config.json: not a run folder")
+    try:
+        with open(path) as f:
+            return ExperimentConfig.from_dict(json.load(f))
+    except (OSError, ValueError, TypeError) as err:
+        raise CLIError(f"{path} is not a usable run config: {err}") from None
+
+
+def _checkpoint_location(path: str) -> tuple[str, Optional[int]]:
+    """``(run_dir, step)`` for a run folder, its checkpoints folder or one checkpoint step."""
+    path = os.path.abspath(path)
+    if os.path.exists(os.path.join(path, "config.json")):
+        return path, None
+    if os.path.basename(path) == "checkpoints":
+        return os.path.dirname(path), None
+    parent = os.path.dirname(path)
+    if os.path.basename(parent) == "checkpoints" and os.path.basename(path).isdigit():
+        return os.path.dirname(parent), int(os.path.basename(path))
+    raise CLIError(f"{path} is neither a run folder nor a checkpoint under <run>/checkpoints/")
+
+
+EVAL_PRINT_KEYS = (
+    "success_rate",
+    "safe_success_rate",
+    "mean_cost",
+    "collisions_per_episode",
+    "mean_return",
+    "route_completion",
+    "episodes",
+)
+
+
+def _eval_env_config(args, env_config):
+    """The env settings of an evaluation: ``env_config`` with ``--env.*`` flags, the split and
+    any ``--scene-seeds`` applied."""
+    from haco_jax.config import ExperimentConfig
+    from haco_jax.envs.env_config import EnvConfig
+
+    env_config = env_config if env_config is not None else EnvConfig()
+    env_config = config_from_args(args, ExperimentConfig(env=env_config)).env
+    changes: dict[str, Any] = {"split": args.split}
+    if args.scene_seeds is not None:
+        changes["scene_seeds"] = args.scene_seeds
+    try:
+        return dataclasses.replace(env_config, **changes)
+    except (ValueError, TypeError) as err:
+        raise CLIError(str(err)) from None
+
+
+def _run_eval(args, state, env, extra: dict, default_out: str) -> int:
+    """Evaluate the deterministic policy of ``state`` on ``env``; write and print the metrics."""
+    from haco_jax.evaluate import evaluate, haco_policy
+
+    episodes = (
+        args.episodes if args.episodes is not None else (len(args.scene_seeds) if args.scene_seeds is not None else 50)
+    )
+    obs_dim, act_dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
+    if (state.obs_dim, state.act_dim) != (obs_dim, act_dim):
+        raise CLIError(
+            f"the policy takes {state.obs_dim} observations and gives {state.act_dim} actions "
+            f"but this env has {obs_dim} and {act_dim} (set the env flags it was trained with, "
+            f"e.g. --env.lidar_beams)"
+        )
+    env_config = env.unwrapped.env_config
+    result = evaluate(haco_policy(state), env, episodes)
+    result.update(
+        {
+            "split": args.split,
+            "scene_seeds": list(env_config.seeds),
+            "crash_terminates": env_config.crash_terminates,
+            **extra,
+        }
+    )
+    out = args.out or default_out
+    with open(out, "w") as f:
+        json.dump(result, f, indent=2)
+    print(json.dumps({k: result[k] for k in EVAL_PRINT_KEYS}, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
+def _eval_tag(args) -> str:
+    return args.split if args.scene_seeds is None else "seeds"
+
+
+def cmd_eval(args) -> int:
+    if args.policy is not None:
+        return cmd_eval_policy(args)
+    from haco_jax.checkpoint import Checkpointer, CheckpointError
+    from haco_jax.envs import make_env
+    from haco_jax.learners import make_learner
+
+    run_dir, step = _checkpoint_location(args.checkpoint)
+    config = load_run_config(run_dir)
+    env = make_env(_eval_env_config(args, config.env))
+    template = make_learner(config).create(int(env.observation_space.shape[0]), int(env.action_space.shape[0]), seed=0)
+    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), writer=False)
+    try:
+        try:
+            if step is None:
+                step, state, _, _ = ckpt.restore_latest(template)
+            else:
+                state, _, _ = ckpt.restore(template, step)
+        except (FileNotFoundError, CheckpointError) as err:
+            raise CLIError(str(err)) from None
+        return _run_eval(
+            args,
+            state,
+            env,
+            {"checkpoint_step": step, "run_dir": run_dir},
+            os.path.join(run_dir, f"eval_step{step}_{_eval_tag(args)}.json"),
+        )
+    finally:
+        ckpt.close()
+        env.close()
+
+
+def cmd_eval_policy(args) -> int:
+    """``haco eval --policy FILE``: a committed policy (:mod:`haco_jax.policy_file`)."""
+    from haco_jax.envs import make_env
+    from haco_jax.envs.env_config import EnvConfig
+    from haco_jax.policy_file import PolicyFileError, load_policy
+
+    try:
+        policy = load_policy(args.policy)
+    except PolicyFileError as err:
+        raise CLIError(str(err)) from None
+    stored = policy.meta.get("env")
+    env_config = None
+    if isinstance(stored, dict):
+        known = {f.name for f in dataclasses.fields(EnvConfig)}
+        try:
+            env_config = EnvConfig(**{k: v for k, v in stored.items() if k in known})
+        except (ValueError, TypeError) as err:
+            raise CLIError(f"{args.policy}: its env settings are invalid: {err}") from None
+    env = make_env(_eval_env_config(args, env_config))
+    path = os.path.abspath(args.policy)
+    stem = os.path.splitext(os.path.basename(path))[0]
+    try:
+        return _run_eval(
+            args,
+            policy,
+            env,
+            {"policy": path, "method": policy.meta.get("method")},
+            os.path.join(os.path.dirname(path), f"eval_{stem}_{_eval_tag(args)}.json"),
+        )
+    finally:
+        env.close()
+
+
+def scene_seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"expected non-negative scene seeds, got {text!r}")
+    return seeds
