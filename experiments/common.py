@@ -269,44 +269,10 @@ def run_jobs(jobs: Sequence[Job], parallel: int = 1, poll_s: float = 0.5, echo: 
 
 
 # ------------------------------------------------------------------------------ commands
-TINY_HACO = [
-    "--haco.hidden_sizes",
-    "16,16",
-    "--haco.batch_size",
-    "16",
-    "--haco.learning_starts",
-    "50",
-    "--run.eval_every",
-    "100",
-    "--run.eval_episodes",
-    "1",
-    "--run.final_eval_episodes",
-    "2",
-    "--run.checkpoint_every",
-    "0",
-    "--run.tensorboard",
-    "false",
-    "--run.progress",
-    "false",
-]
-TINY_SAC = [
-    "--sac.hidden_sizes",
-    "16,16",
-    "--sac.batch_size",
-    "16",
-    "--sac.learning_starts",
-    "50",
-    "--run.eval_every",
-    "100",
-    "--run.eval_episodes",
-    "1",
-    "--run.final_eval_episodes",
-    "2",
-    "--run.checkpoint_every",
-    "0",
-    "--run.progress",
-    "false",
-]
+TINY_RUN = ["--run.eval_every", "100", "--run.eval_episodes", "1", "--run.final_eval_episodes", "2",
+            "--run.checkpoint_every", "0", "--run.tensorboard", "false", "--run.progress", "false"]  # fmt: skip
+TINY_HACO = ["--haco.hidden_sizes", "16,16", "--haco.batch_size", "16", "--haco.learning_starts", "50", *TINY_RUN]
+TINY_SAC = ["--sac.hidden_sizes", "16,16", "--sac.batch_size", "16", "--sac.learning_starts", "50", *TINY_RUN]
 TINY_BC = ["--bc.hidden_sizes", "16,16", "--eval-episodes", "2", "--no-progress"]
 
 

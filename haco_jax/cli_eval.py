@@ -10,6 +10,7 @@ import json
 import os
 from typing import Any, Optional
 
+from haco_jax.evaluate import TEST_KEYS
 from haco_jax.flags import CLIError, config_from_args
 
 
@@ -40,15 +41,7 @@ def _checkpoint_location(path: str) -> tuple[str, Optional[int]]:
     raise CLIError(f"{path} is neither a run folder nor a checkpoint under <run>/checkpoints/")
 
 
-EVAL_PRINT_KEYS = (
-    "success_rate",
-    "safe_success_rate",
-    "mean_cost",
-    "collisions_per_episode",
-    "mean_return",
-    "route_completion",
-    "episodes",
-)
+EVAL_PRINT_KEYS = (*TEST_KEYS, "episodes")
 
 
 def _eval_env_config(args, env_config):

@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from haco_jax.baselines.bc import BCConfig, bc_loss, create, train_bc
-from haco_jax.evaluate import haco_policy
+from haco_jax.evaluate import TEST_KEYS, haco_policy
+
+
+def _demo_rows(obs, action):
+    """Buffer rows of expert demonstrations: every row a takeover with ``action``."""
+    zeros = np.zeros(len(obs), np.float32)
+    return {"obs": obs, "agent_action": action, "behavior_action": action, "human_action": action,
+            "takeover": zeros + 1, "intervention_cost": zeros, "next_obs": obs, "terminated": zeros,
+            "truncated": zeros, "reward": zeros, "env_cost": zeros}  # fmt: skip
 
 
 def _synthetic(n=2000, obs_dim=8, seed=0):
@@ -36,22 +44,7 @@ def test_bc_deterministic_and_buffer_input(tmp_path):
 
     obs, action, _ = _synthetic(n=64)
     buf = ReplayBuffer(64, obs.shape[1], 2)
-    zeros = np.zeros(64, np.float32)
-    buf.add_batch(
-        {
-            "obs": obs,
-            "agent_action": action,
-            "behavior_action": action,
-            "human_action": action,
-            "takeover": zeros + 1,
-            "intervention_cost": zeros,
-            "next_obs": obs,
-            "terminated": zeros,
-            "truncated": zeros,
-            "reward": zeros,
-            "env_cost": zeros,
-        }
-    )
+    buf.add_batch(_demo_rows(obs, action))
     path = str(tmp_path / "demos.npz")
     buf.save(path)
     config = BCConfig(hidden_sizes=(8,), scan_block=50)
@@ -140,14 +133,7 @@ def test_sac_rs_runs_through_the_one_trainer_and_resumes(tmp_path):
         assert (run_dir / name).exists(), name
     assert summary["method"] == "sac-rs" and summary["run_dir"] == "."
     assert summary["env_steps"] == 250 and summary["updates"] == 201 and summary["takeover_steps"] == 0
-    assert set(summary["test"]) == {
-        "success_rate",
-        "safe_success_rate",
-        "mean_cost",
-        "collisions_per_episode",
-        "mean_return",
-        "route_completion",
-    }
+    assert set(summary["test"]) == set(TEST_KEYS)
     assert summary["test"]["safe_success_rate"] <= summary["test"]["success_rate"]
     _check_policy_file(run_dir / "policy.msgpack", trainer.state, "sac-rs")
     rep = summary["reports"]["150"]
@@ -210,23 +196,8 @@ def test_bc_cli_writes_its_policy(tmp_path):
     n, obs_dim = 64, 260
     obs = rng.uniform(-1, 1, (n, obs_dim)).astype(np.float32)
     action = np.tile(np.array([[0.5, 0.0]], np.float32), (n, 1))
-    zeros = np.zeros(n, np.float32)
     buf = ReplayBuffer(n, obs_dim, 2)
-    buf.add_batch(
-        {
-            "obs": obs,
-            "agent_action": action,
-            "behavior_action": action,
-            "human_action": action,
-            "takeover": zeros + 1,
-            "intervention_cost": zeros,
-            "next_obs": obs,
-            "terminated": zeros,
-            "truncated": zeros,
-            "reward": zeros,
-            "env_cost": zeros,
-        }
-    )
+    buf.add_batch(_demo_rows(obs, action))
     buf.save(str(tmp_path / "demos.npz"))
     out = tmp_path / "bc"
     assert (
