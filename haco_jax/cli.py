@@ -31,12 +31,12 @@ from haco_jax.flags import (  # noqa: F401 (the public flag API, re-exported)
     SECTIONS,
     CLIError,
     Parser,
-    _section_classes,
     add_config_flags,
     config_from_args,
     config_from_flags,
     parse_flag_value,
     section_changes,
+    section_classes,
 )
 
 
@@ -166,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", help="metrics JSON path (default: beside the checkpoint's run / the policy file)")
     add_config_flags(
         ev,
-        {"env": _section_classes()["env"]},
+        {"env": section_classes()["env"]},
         show_defaults=False,
         titles={"env": "env config (EnvConfig; default: the run's settings)"},
     )

@@ -31,7 +31,7 @@ class Parser(argparse.ArgumentParser):
         raise CLIError(message)
 
 
-def _section_classes():
+def section_classes():
     from haco_jax.config import HACOConfig, RunConfig, SACConfig
     from haco_jax.envs.env_config import EnvConfig
     from haco_jax.human.gate_config import GateConfig
@@ -85,7 +85,7 @@ def add_config_flags(
     group per section (title ``titles[section]`` if given). Each flag's help is the field's
     description (:func:`field_descriptions`), its allowed values and (``show_defaults``) its
     default; a flag not given stays ``None`` (keep the config's value)."""
-    sections = _section_classes() if sections is None else sections
+    sections = section_classes() if sections is None else sections
     for section, cls in sections.items():
         title = (titles or {}).get(section, f"{section} config ({cls.__name__})")
         group = parser.add_argument_group(title)
@@ -136,7 +136,7 @@ def config_from_args(args: argparse.Namespace, base=None):
             raise CLIError(f"this run was trained with --method {base.method}; it cannot continue as {method}")
     except ValueError as err:
         raise CLIError(str(err)) from None
-    classes = _section_classes()
+    classes = section_classes()
     changes = {s: section_changes(args, s, cls, getattr(base, s)) for s, cls in classes.items()}
     try:
         sections = {s: dataclasses.replace(getattr(base, s), **changes[s]) for s in classes}

@@ -139,7 +139,12 @@ class Trainer:
 
     # ------------------------------------------------------------------------------ running
     def wall_seconds(self) -> float:
+        """Wall-clock seconds of the run, over all its sessions."""
         return self._wall_offset + time.perf_counter() - self._wall_start
+
+    def set_elapsed(self, seconds: float) -> None:
+        """Count ``seconds`` of earlier sessions (a resumed run) in :meth:`wall_seconds`."""
+        self._wall_offset, self._wall_start = float(seconds), time.perf_counter()
 
     def run(self, max_steps: Optional[int] = None) -> dict:
         """Train until ``run.total_steps`` env steps (or ``max_steps`` more in this call, which then

@@ -8,7 +8,8 @@ a one-line warning), truncates ``metrics.csv`` to the rows the checkpoint had se
 the current episode: the checkpoint holds the gate's ``state_dict`` at the episode's start, and
 the episode's stored agent actions are stepped again through the env and the gate, so the run
 continues exactly as an uninterrupted one would. A gate that cannot be replayed (a person)
-keeps the data and starts a fresh episode.
+keeps the data, writes the episode the interruption cut as a ``metrics.csv`` row of the steps it
+had, and starts a fresh episode.
 
 Resuming with other settings: another method, or another network shape, is refused in one line;
 any other changed setting is applied and recorded in ``config.json`` under ``"overrides"`` with
@@ -18,7 +19,6 @@ the env step it took effect.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import jax
 import numpy as np
@@ -153,13 +153,15 @@ def resume(trainer) -> None:
     trainer.last_update_metrics = dict(loop.last_update_metrics)
     trainer.evals.history = list(loop.eval_history)
     trainer.evals.reports = dict(loop.reports)
-    trainer._wall_offset, trainer._wall_start = float(loop.wall_s), time.perf_counter()
+    trainer.set_elapsed(float(loop.wall_s))
     trainer.run_dir.truncate_metrics(int(loop.metrics_rows))
     trainer.evals.write()
     snapshot = EpisodeStart(**loop.episode) if loop.episode else None
     if snapshot is not None and snapshot.gate is not None and getattr(trainer.gate, "replayable", False):
         _replay_episode(trainer, snapshot)
-    else:  # a person's gate cannot be replayed: keep the data, start a fresh episode
+    else:  # a person's gate cannot be replayed: keep the data, record the cut episode, start afresh
+        if trainer.counters.ep_steps:
+            trainer.end_episode({"interrupted": True})
         trainer.begin_episode()
 
 

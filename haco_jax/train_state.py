@@ -213,7 +213,7 @@ def _update_many_jit(state: HACOState, batches: Mapping[str, jax.Array]):
     return jax.lax.scan(_update_step, state, batches)
 
 
-def _select_batch(batch: Mapping[str, Any], leading: int) -> dict:
+def select_batch(batch: Mapping[str, Any], leading: int) -> dict:
     """Keep only the keys HACO reads (reward/env_cost are dropped) and check shapes."""
     missing = [k for k in BATCH_KEYS if k not in batch]
     if missing:
@@ -231,7 +231,7 @@ def update(state: HACOState, batch: Mapping[str, Any]) -> tuple[HACOState, dict]
 
     Returns the new state and a dict of scalar metrics (device arrays).
     """
-    return _update_jit(state, _select_batch(batch, leading=0))
+    return _update_jit(state, select_batch(batch, leading=0))
 
 
 def update_many(state: HACOState, batches: Mapping[str, Any]) -> tuple[HACOState, dict]:
@@ -239,7 +239,7 @@ def update_many(state: HACOState, batches: Mapping[str, Any]) -> tuple[HACOState
 
     Equal to ``K`` calls of :func:`update`; metrics come back stacked with shape ``(K,)``.
     """
-    return _update_many_jit(state, _select_batch(batches, leading=1))
+    return _update_many_jit(state, select_batch(batches, leading=1))
 
 
 @functools.lru_cache(maxsize=None)

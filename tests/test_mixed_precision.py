@@ -228,7 +228,7 @@ def test_every_large_product_of_the_update_is_bf16():
     than 2^16 multiply-adds reads bf16 operands and accumulates to f32."""
     cfg = HACOConfig(batch_size=512, matmul_dtype="bfloat16")
     state = ts.create(cfg, 260, 2, seed=0)
-    batch = ts._select_batch(make_batch(np.random.default_rng(0), 512, 260, 2), 0)
+    batch = ts.select_batch(make_batch(np.random.default_rng(0), 512, 260, 2), 0)
     hlo = jax.jit(ts._update_step).lower(state, batch).compile().as_text()
     shape_of = dict(re.findall(r"%([\w.\-]+) = (\w+\[[\d,]*\])", hlo))
     dots = re.findall(r"= (\w+)\[([\d,]*)\]\{[^}]*\} dot\(%([\w.\-]+), %([\w.\-]+)\)", hlo)

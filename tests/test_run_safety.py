@@ -189,3 +189,23 @@ def test_cli_second_writer_and_bad_resume_are_one_line_errors(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "hidden_sizes" in err
     assert main(["train", "--resume", str(tmp_path / "r"), "--method", "sac-rs"]) == 2
     assert "--method haco" in capsys.readouterr().err
+
+
+def test_resuming_a_persons_session_records_the_cut_episode(tmp_path):
+    from haco_jax.human.keyboard import KeyboardGate
+
+    cfg = config(tmp_path, "drive", total_steps=20, eval_every=0)
+
+    def session(resume):
+        return Trainer(cfg, env=TinyDriveEnv(5), eval_env=TinyDriveEnv(5), gate=KeyboardGate(),
+                       run_dir=str(tmp_path / "drive"), resume=resume)  # fmt: skip
+
+    t = session(False)
+    t.run(max_steps=7)  # one whole episode (5 steps) and 2 steps of the next
+    t.close()
+    t = session(True)
+    t.run()
+    t.close()
+    lengths = [int(r["length"]) for r in rows(tmp_path / "drive")]
+    assert lengths == [5, 2, 5, 5]  # then 3 steps of an episode the end of the run cut (no row)
+    assert [int(r["env_steps"]) for r in rows(tmp_path / "drive")][:3] == [5, 7, 12]
