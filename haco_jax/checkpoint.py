@@ -28,26 +28,42 @@ one, printing one warning line per skipped step.
 Restoring needs a *template* state of the same config and shapes (``train_state.create(...)``):
 the static fields (config, dims) come from it, the arrays from disk, so a restored state continues
 bit-identically.
+
+The ``arrays`` handler, the manifest and the errors live in :mod:`haco_jax.checkpoint_io`.
 """
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import json
 import os
 import shutil
 import sys
-import zlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
-from etils import epath
 
 from haco_jax import run_lock
+from haco_jax.checkpoint_io import (
+    ArraysHandler,
+    ArraysRestore,
+    ArraysSave,
+    CheckpointError,
+    CheckpointMismatchError,
+    build_manifest,
+    check_shapes,
+    quiet_closed_loop,
+    read_manifest,
+    short_reason,
+    verify_restored,
+)
+
+# The orbax item handler under its pre-split name: ``_CHECKPOINT_METADATA`` files name it
+# ``haco_jax.checkpoint._ArraysHandler`` (see :mod:`haco_jax.checkpoint_io`).
+_ArraysHandler, _ArraysSave, _ArraysRestore = ArraysHandler, ArraysSave, ArraysRestore
+
+__all__ = ["ITEMS", "CheckpointError", "CheckpointMismatchError", "Checkpointer"]
 
 ITEMS = ("state", "meta", "arrays", "manifest")
 _BACKUP_PREFIX = "replaced-"  # "<dir>/replaced-<step>.bak": a step being re-saved (see save)
@@ -62,98 +78,6 @@ _PHASE_HOOK: Callable[[str], None] | None = None
 def _phase(name: str) -> None:
     if _PHASE_HOOK is not None:
         _PHASE_HOOK(name)
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint cannot be used; the message is one line."""
-
-
-class CheckpointMismatchError(CheckpointError):
-    """The checkpoint's tree or leaf shapes differ from the template's: the run was saved with
-    other network settings. Not corruption, so :meth:`Checkpointer.restore_latest` does not fall
-    back to an older checkpoint on it."""
-
-
-def _crc(array: np.ndarray) -> int:
-    return zlib.crc32(memoryview(np.ascontiguousarray(array)).cast("B")) & 0xFFFFFFFF
-
-
-def _describe(array: np.ndarray) -> dict:
-    return {"shape": list(array.shape), "dtype": str(array.dtype), "crc32": _crc(array)}
-
-
-def _short(exc: BaseException, limit: int = 160) -> str:
-    """One short line for an exception (orbax/tensorstore messages can span dozens of lines)."""
-    text = str(exc).strip().splitlines()
-    line = text[0].strip() if text else ""
-    line = f"{type(exc).__name__}: {line}" if line else type(exc).__name__
-    return line if len(line) <= limit else line[: limit - 3] + "..."
-
-
-# -- the "arrays" item: flat dict of numpy arrays as .npy files ---------------------------------
-class _ArraysHandler(ocp.CheckpointHandler):
-    """Writes ``{name: ndarray}`` as ``<i>.npy`` files and then ``index.json`` (name -> file)."""
-
-    def save(self, directory: epath.Path, args: _ArraysSave) -> None:
-        directory = epath.Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        index = {}
-        for i, (name, value) in enumerate(args.arrays.items()):
-            filename = f"{i:04d}.npy"
-            with open(os.fspath(directory / filename), "wb") as f:
-                np.save(f, np.asarray(value), allow_pickle=False)
-            index[name] = filename
-            if i == 0:
-                _phase("arrays_partial")
-        _phase("arrays_written")
-        (directory / "index.json").write_text(json.dumps(index))
-
-    def restore(self, directory: epath.Path, args: _ArraysRestore | None = None) -> dict:
-        directory = epath.Path(directory)
-        index = json.loads((directory / "index.json").read_text())
-        out = {}
-        for name, filename in index.items():
-            with open(os.fspath(directory / filename), "rb") as f:
-                out[name] = np.load(f, allow_pickle=False)
-        return out
-
-    def metadata(self, directory: epath.Path) -> None:
-        return None
-
-
-@ocp.args.register_with_handler(_ArraysHandler, for_save=True)
-@dataclasses.dataclass
-class _ArraysSave(ocp.args.CheckpointArgs):
-    arrays: Mapping[str, np.ndarray]
-
-
-@ocp.args.register_with_handler(_ArraysHandler, for_restore=True)
-@dataclasses.dataclass
-class _ArraysRestore(ocp.args.CheckpointArgs):
-    pass
-
-
-@contextlib.contextmanager
-def _quiet_closed_loop():
-    """When tensorstore fails on a damaged file, a late callback into orbax's closed event loop
-    prints an "Exception ignored ... Event loop is closed" traceback; drop just that one."""
-    previous = sys.unraisablehook
-
-    def hook(unraisable):
-        exc = unraisable.exc_value
-        if isinstance(exc, RuntimeError) and "Event loop is closed" in str(exc):
-            return
-        previous(unraisable)
-
-    sys.unraisablehook = hook
-    try:
-        yield
-    finally:
-        sys.unraisablehook = previous
-
-
-def _leaf_paths(tree: Any) -> list[tuple[str, Any]]:
-    return [(jax.tree_util.keystr(p), x) for p, x in jax.tree_util.tree_flatten_with_path(tree)[0]]
 
 
 class Checkpointer:
@@ -230,11 +154,7 @@ class Checkpointer:
         for name, value in host_arrays.items():
             if value.dtype == object:
                 raise TypeError(f"array {name!r} has dtype object; only plain numpy arrays are saved")
-        manifest = {
-            "format": 1,
-            "state": {path: _describe(x) for path, x in _leaf_paths(host_state)},
-            "arrays": {name: _describe(x) for name, x in host_arrays.items()},
-        }
+        manifest = build_manifest(host_state, host_arrays)
         _phase("begin")
         for name in os.listdir(self.directory):  # a killed earlier try at this very step
             if name.startswith(f"{step}{_TMP_MARK}"):
@@ -250,7 +170,7 @@ class Checkpointer:
         self._manager.save(
             step,
             args=ocp.args.Composite(
-                arrays=_ArraysSave(host_arrays),  # a blocking item: written first
+                arrays=ArraysSave(host_arrays),  # a blocking item: written first
                 state=ocp.args.StandardSave(host_state),
                 meta=ocp.args.JsonSave(dict(counters or {})),
                 manifest=ocp.args.JsonSave(manifest),
@@ -272,43 +192,6 @@ class Checkpointer:
         return self._manager.latest_step()
 
     # -- reading -----------------------------------------------------------------------------
-    def _read_manifest(self, step: int) -> dict:
-        path = os.path.join(self.directory, str(step), "manifest", "metadata")
-        try:
-            with open(path) as f:
-                manifest = json.load(f)
-            if not isinstance(manifest, dict) or manifest.get("format") != 1:
-                raise ValueError("unknown manifest format")
-            return manifest
-        except FileNotFoundError:
-            raise CheckpointError(f"checkpoint {step} is unreadable (manifest/metadata is missing)") from None
-        except (OSError, ValueError) as e:
-            raise CheckpointError(f"checkpoint {step} is unreadable (manifest: {_short(e)})") from None
-
-    def _check_shapes(self, step: int, manifest: dict, template: Any) -> None:
-        saved = manifest.get("state") or {}
-        expected = _leaf_paths(template)
-        hint = "the run was made with other network settings"
-        for path, leaf in expected:
-            shape = tuple(np.shape(leaf))
-            if path not in saved:
-                raise CheckpointMismatchError(
-                    f"checkpoint {step} under {self.directory} does not fit this config "
-                    f"({hint}): it has no leaf state{path} (shape {shape} here)"
-                )
-            if tuple(saved[path]["shape"]) != shape:
-                raise CheckpointMismatchError(
-                    f"checkpoint {step} under {self.directory} does not fit this config "
-                    f"({hint}): state{path} has shape {tuple(saved[path]['shape'])} there, "
-                    f"{shape} here"
-                )
-        extra = sorted(set(saved) - {p for p, _ in expected})
-        if extra:
-            raise CheckpointMismatchError(
-                f"checkpoint {step} under {self.directory} does not fit this config ({hint}): "
-                f"it has leaf state{extra[0]} that this config lacks"
-            )
-
     def restore(self, template: Any, step: int | None = None) -> tuple[Any, dict, dict]:
         """``(state, counters, arrays)`` of ``step`` (default: the newest) with ``state`` shaped
         like ``template``; ``arrays`` is ``{}`` when none were saved.
@@ -322,8 +205,8 @@ class Checkpointer:
             raise FileNotFoundError(f"no checkpoint under {self.directory}")
         if not os.path.isdir(os.path.join(self.directory, str(step))):
             raise CheckpointError(f"checkpoint {step} is unreadable (its folder is missing)")
-        manifest = self._read_manifest(step)
-        self._check_shapes(step, manifest, template)
+        manifest = read_manifest(self.directory, step)
+        check_shapes(self.directory, step, manifest, template)
         abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, template)
         try:
             restored = self._manager.restore(
@@ -331,7 +214,7 @@ class Checkpointer:
                 args=ocp.args.Composite(
                     state=ocp.args.StandardRestore(abstract),
                     meta=ocp.args.JsonRestore(),
-                    arrays=_ArraysRestore(),
+                    arrays=ArraysRestore(),
                 ),
             )
             host_state = jax.tree_util.tree_map(np.asarray, restored["state"])
@@ -342,17 +225,8 @@ class Checkpointer:
         except CheckpointError:
             raise
         except Exception as e:  # noqa: BLE001 -- orbax / tensorstore / json / numpy errors on damaged files
-            raise CheckpointError(f"checkpoint {step} is unreadable ({_short(e)})") from None
-        for path, leaf in _leaf_paths(host_state):
-            saved = manifest["state"][path]
-            if str(leaf.dtype) == saved["dtype"] and _describe(leaf) != saved:
-                raise CheckpointError(f"checkpoint {step} is unreadable (state{path} differs from its manifest)")
-        saved_arrays = manifest.get("arrays") or {}
-        if set(arrays) != set(saved_arrays):
-            raise CheckpointError(f"checkpoint {step} is unreadable (the arrays differ from the manifest)")
-        for name, value in arrays.items():
-            if _describe(value) != saved_arrays[name]:
-                raise CheckpointError(f"checkpoint {step} is unreadable (array {name!r} differs from its manifest)")
+            raise CheckpointError(f"checkpoint {step} is unreadable ({short_reason(e)})") from None
+        verify_restored(step, manifest, host_state, arrays)
         state = jax.tree_util.tree_map(lambda t, x: jax.numpy.asarray(x, dtype=t.dtype), template, restored["state"])
         return state, dict(counters), arrays
 
@@ -387,7 +261,7 @@ class Checkpointer:
         skipped: list[tuple[int, str]] = []
         for step in steps:
             try:
-                with _quiet_closed_loop():
+                with quiet_closed_loop():
                     state, counters, arrays = self.restore(template, step)
             except CheckpointMismatchError:
                 raise

@@ -1,6 +1,12 @@
+import importlib
+import json
+import os
+import shutil
+
 import jax
 import numpy as np
 
+from haco_jax import checkpoint_io
 from haco_jax import train_state as ts
 from haco_jax.checkpoint import Checkpointer
 from haco_jax.config import HACOConfig
@@ -43,4 +49,33 @@ def test_round_trip_keeps_last_n_and_continues_bit_identically(tmp_path, rng):
 
     older, counters, _ = ckpt.restore(template, step=2)
     assert counters["env_steps"] == 20 and leaves_equal(older, state)
+    ckpt.close()
+
+
+FIXTURE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fixtures", "checkpoint_pre_split")
+
+
+def test_restores_a_checkpoint_written_before_the_checkpoint_io_split(tmp_path):
+    """``tests/fixtures/checkpoint_pre_split`` was saved by the code before the ``arrays`` handler
+    moved to ``haco_jax.checkpoint_io``; its ``_CHECKPOINT_METADATA`` names the handler
+    ``haco_jax.checkpoint._ArraysHandler``. It restores, and new checkpoints name the same class."""
+    directory = tmp_path / "ck"
+    shutil.copytree(FIXTURE, directory)
+    old_name = json.loads((directory / "5" / "_CHECKPOINT_METADATA").read_text())["item_handlers"]["arrays"]
+    assert old_name == "haco_jax.checkpoint._ArraysHandler"
+    module, _, name = old_name.rpartition(".")
+    assert getattr(importlib.import_module(module), name) is checkpoint_io.ArraysHandler
+
+    template = {"b": np.zeros(3, np.float32), "w": np.zeros((2, 3), np.float32)}
+    ckpt = Checkpointer(directory)
+    step, state, counters, arrays = ckpt.restore_latest(template)
+    assert step == 5 and counters == {"step": 5}
+    assert np.array_equal(state["w"], np.arange(6, dtype=np.float32).reshape(2, 3))
+    assert np.array_equal(state["b"], np.ones(3, np.float32))
+    assert sorted(arrays) == ["buffer/obs", "n"] and int(arrays["n"]) == 3
+    assert np.array_equal(arrays["buffer/obs"], np.arange(12, dtype=np.float32).reshape(4, 3))
+
+    ckpt.save(6, state, counters, arrays)  # the current code writes the same handler name
+    new_meta = json.loads((directory / "6" / "_CHECKPOINT_METADATA").read_text())
+    assert new_meta["item_handlers"]["arrays"] == old_name
     ckpt.close()
