@@ -37,13 +37,9 @@ from typing import Callable, Optional, Tuple
 
 import numpy as np
 
-from haco_jax.human.gate import (
-    HumanGate,
-    as_action,
-    rng_state_from_json,
-    rng_state_to_json,
-)
+from haco_jax.human.gate import HumanGate, as_action
 from haco_jax.human.gate_config import GateConfig
+from haco_jax.human.state import rng_state_from_json, rng_state_to_json
 
 ForecastFn = Callable[..., Tuple[bool, str]]
 
@@ -77,7 +73,7 @@ class SimulatedHuman(HumanGate):
     committed takeover begins, or -1).
 
     State (:meth:`state_dict`), besides the base statistics: ``seed`` (int), ``rng`` (the
-    generator's bit-generator state, :func:`~haco_jax.human.gate.rng_state_to_json`),
+    generator's bit-generator state, :func:`~haco_jax.human.state.rng_state_to_json`),
     ``forecast_calls`` (int) and ``trigger_counts`` (dict reason -> int). Not included, because
     ``reset(env)`` clears or rebuilds it: the takeover machinery (in control, hold / agreement /
     deviation counts, a pending decision) and the expert (the default ``ExpertDriver`` rebuilds
