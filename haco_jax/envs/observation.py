@@ -30,7 +30,7 @@ import math
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["N_EGO_NAV", "LOOKAHEADS", "observation_space", "Lidar", "ego_nav_features"]
+__all__ = ["N_EGO_NAV", "LOOKAHEADS", "observation_space", "Lidar", "ego_nav_features", "road_state"]
 
 N_EGO_NAV = 20
 LOOKAHEADS = (10.0, 20.0, 40.0, 80.0)
@@ -78,6 +78,28 @@ def ego_nav_features(out: np.ndarray, ego, route, max_speed: float, last_action)
     for j, la in enumerate(CURV_AHEAD):
         out[16 + j] = _clip(route.curvature_at(s + la) * CURV_NORM)
     out[19] = _clip(1.0 - s / route.length, 0.0, 1.0)
+
+
+def road_state(ego, route) -> dict:
+    """Ground-truth road geometry of ``ego`` on ``route`` (metres / radians): route coordinates,
+    lane, lane offset, edge distances, heading error, road dimensions and curvature."""
+    d = ego.route_d
+    lane_id = route.lane_id_at(d)
+    herr = (ego.heading - route.heading_at(ego.route_s) + math.pi) % (2 * math.pi) - math.pi
+    return {
+        "s": float(ego.route_s),
+        "d": float(d),
+        "lane_id": lane_id,
+        "lane_offset": float(d - route.lane_center(lane_id)),
+        "dist_left_edge": float(d + route.half_width),
+        "dist_right_edge": float(route.half_width - d),
+        "heading_error": float(herr),
+        "half_width": float(route.half_width),
+        "lane_width": float(route.lane_width),
+        "num_lanes": int(route.num_lanes),
+        "route_length": float(route.length),
+        "curvature": float(route.curvature_at(ego.route_s)),
+    }
 
 
 class Lidar:

@@ -67,71 +67,31 @@ For other components
     centres), ``env.unwrapped.road`` (highway-env road: ``vehicles``, ``objects``),
     ``env.unwrapped.road_state()`` (lane offset, edge distances, heading error...),
     ``env.unwrapped.action_to_controls(a)`` (the exact action mapping), ``env.unwrapped.dt``.
+
+Code: the env class here drives the steps; scene construction is in ``scene.py``, the contact
+events, reward, cost, termination and info in ``outcome.py``, the observation (and
+``road_state``) in ``observation.py``, rendering in ``viewer.py``; the road, the ego and the
+traffic in ``fast_road.py``, ``vehicles.py`` and ``traffic.py``.
 """
 
 from __future__ import annotations
 
-import math
 import os
 from typing import Optional
 
 import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
-from highway_env.envs.common.graphics import EnvViewer
-from highway_env.road.graphics import RoadGraphics
 
 from haco_jax.envs.env_config import EnvConfig
-from haco_jax.envs.observation import N_EGO_NAV, Lidar, ego_nav_features, observation_space
+from haco_jax.envs.observation import N_EGO_NAV, Lidar, ego_nav_features, observation_space, road_state
+from haco_jax.envs.outcome import contact_events, judge_step, step_info
 from haco_jax.envs.route import Route, generate_route
-from haco_jax.envs.vehicles import BrokenDownCar, Cone, DestinationMarker, EgoVehicle, FastRoad, TrafficVehicle
+from haco_jax.envs.scene import EGO_START_S, SLOT, build_scene, pick_scene_seed  # noqa: F401  (EGO_START_S, SLOT: re-exported)
+from haco_jax.envs.vehicles import EgoVehicle
+from haco_jax.envs.viewer import SafeDrivingViewer
 
 __all__ = ["SafeDrivingEnv"]
-
-EGO_START_S = 5.0
-SLOT = 25.0
-
-
-class _Viewer(EnvViewer):
-    """highway-env viewer that draws offscreen even with SDL ``dummy`` and looks ahead."""
-
-    ROUTE_COLOR = (90, 160, 255)
-
-    def __init__(self, env, config=None):
-        super().__init__(env, config)
-        if self.offscreen:
-            self.enabled = True  # highway-env disables drawing under SDL_VIDEODRIVER=dummy
-
-    def window_position(self) -> np.ndarray:
-        env = self.env
-        ego = env.vehicle
-        if ego is None or env.route is None:
-            return np.zeros(2)
-        ahead = env.route.point_at(ego.route_s + 30.0)
-        return 0.5 * (ego.position + ahead) if np.linalg.norm(ahead - ego.position) < 80 else ego.position
-
-    def display(self) -> None:
-        if not self.enabled:
-            return
-        import pygame
-
-        env = self.env
-        surf = self.sim_surface
-        surf.move_display_window_to(self.window_position())
-        RoadGraphics.display(env.road, surf)
-        ego = env.vehicle
-        r = env.route
-        ss = np.arange(ego.route_s, min(ego.route_s + 150.0, r.length), 5.0)
-        if len(ss) >= 2:
-            pts = [surf.vec2pix(r.point_at(s)) for s in ss]
-            pygame.draw.lines(surf, self.ROUTE_COLOR, False, pts, 2)
-        RoadGraphics.display_road_objects(env.road, surf, offscreen=self.offscreen)
-        RoadGraphics.display_traffic(
-            env.road, surf, simulation_frequency=env.config["simulation_frequency"], offscreen=self.offscreen
-        )
-        if not self.offscreen:
-            self.screen.blit(surf, (0, 0))
-            pygame.display.flip()
 
 
 class SafeDrivingEnv(AbstractEnv):
@@ -224,93 +184,13 @@ class SafeDrivingEnv(AbstractEnv):
         return r
 
     def _build_scene(self, scene_seed: int) -> None:
-        cfg = self.env_config
-        route = self._get_route(scene_seed)
-        self.route = route
-        road = FastRoad(route, np_random=np.random.RandomState(scene_seed % (2**32)))
-        self.road = road
-        srng = np.random.default_rng(np.random.SeedSequence([int(scene_seed), 1]))
-        if cfg.randomize_traffic:
-            trng = np.random.default_rng(int(self.np_random.integers(2**63 - 1)))
-        else:
-            trng = np.random.default_rng(np.random.SeedSequence([int(scene_seed), 2]))
-
-        def place(s: float, d: float):
-            p = route.point_at(s)
-            h = route.heading_at(s)
-            return p + d * np.array([-math.sin(h), math.cos(h)]), h
-
-        # obstacles: (s, lane) list, at most one per block, >= 70 m apart
-        obstacles: list[tuple[float, int]] = []
-        last_s = -1e9
-        for k in range(1, route.num_blocks):
-            blk_s0 = route.block_s0[k]
-            blk = route.blocks[k]
-            u_present = srng.random()
-            u_lane = int(srng.integers(route.num_lanes))
-            u_pos = srng.uniform(0.15, 0.85)
-            u_kind = srng.random()
-            u_ang = srng.uniform(-0.2, 0.2)
-            if u_present >= cfg.obstacle_probability:
-                continue
-            s = blk_s0 + u_pos * blk.length
-            if s - last_s < 70.0 or s > route.length - 25.0 or s < 40.0:
-                continue
-            last_s = s
-            obstacles.append((s, u_lane))
-            c = route.lane_center(u_lane)
-            if u_kind < 0.5:
-                p, h = place(s, c)
-                road.objects.append(BrokenDownCar(road, p, h + u_ang))
-            else:
-                for j, dd in enumerate((-0.35, 0.0, 0.35)):
-                    p, h = place(s + 2.0 * j, c + dd * route.lane_width)
-                    road.objects.append(Cone(road, p, h))
-        end_p, end_h = place(route.length, 0.0)
-        road.objects.append(DestinationMarker(road, end_p, end_h))
-
-        # ego
-        if cfg.spawn_lane_index is None:
-            lane = int(srng.integers(route.num_lanes))
-        else:
-            lane = min(cfg.spawn_lane_index, route.num_lanes - 1)
-        p, h = place(EGO_START_S, route.lane_center(lane))
-        ego = EgoVehicle(road, p, h, cfg.initial_speed, target_speed=cfg.ego_target_speed)
-        ego.MAX_SPEED = cfg.max_speed
-        road.vehicles.append(ego)
-        road.ego = ego
-        self.vehicle = ego
-
-        # traffic
-        s = EGO_START_S + 30.0
-        while s < route.length - 30.0:
-            for lane_id in range(route.num_lanes):
-                u_fill = trng.random()
-                u_jit = trng.uniform(-4.0, 4.0)
-                u_speed = trng.uniform(*cfg.traffic_speed_range)
-                if u_fill >= cfg.traffic_density:
-                    continue
-                sv = s + u_jit
-                if any(lane_id == ol and os_ - 50.0 < sv < os_ + 15.0 for os_, ol in obstacles):
-                    continue
-                p, h = place(sv, route.lane_center(lane_id))
-                v = TrafficVehicle(road, p, h, u_speed, target_speed=u_speed)
-                road.vehicles.append(v)
-            s += SLOT
-        road.refresh_cache()
+        self.route = self._get_route(scene_seed)
+        self.road, self.vehicle = build_scene(self.route, self.env_config, scene_seed, self.np_random)
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         super(AbstractEnv, self).reset(seed=seed)  # gym.Env.reset: seeds self.np_random
-        seeds = self.env_config.seeds
-        if options and "scene_seed" in options:
-            scene = int(options["scene_seed"])
-        elif options and "scene_index" in options:
-            scene = seeds[int(options["scene_index"]) % len(seeds)]
-        elif seed is not None:
-            scene = seeds[int(seed) % len(seeds)]
-        else:
-            scene = seeds[int(self.np_random.integers(len(seeds)))]
+        scene = pick_scene_seed(self.env_config.seeds, seed, options, self.np_random)
         self.scene_seed = scene
         self.time = 0.0
         self.steps = 0
@@ -354,37 +234,20 @@ class SafeDrivingEnv(AbstractEnv):
             self.time += dt
         self._t += 1
 
-        route = self.route
         progress = ego.route_s - s0
-        if cfg.crash_terminates:  # strict protocol: any collision ends the episode
-            crashed = in_contact = bool(ego.crashed)
-            new_contacts = 1 if crashed else 0
-        else:  # contact events: an object counts when the contact with it starts
-            new_contacts = len(contacts - self._prev_contacts)
-            crashed = new_contacts > 0
-            in_contact = bool(contacts) or bool(ego.crashed)
-            if crashed:
-                # A new contact stops the car. Only a new one: zeroing the speed on every
-                # overlapping step pins the ego to what it hit (with the speed zeroed, the
-                # push-back keeps it touching and it cannot turn away; measured: a car steering
-                # round a broken-down car ahead did not get past in 600 steps).
-                ego.speed = 0.0
-        self._prev_contacts = contacts
-        out_of_road = bool(abs(ego.route_d) > route.half_width + cfg.out_of_road_margin or ego.route_s < -2.0)
-        arrived = bool(
-            ego.route_s >= route.length - cfg.arrival_distance
-            and not out_of_road
-            and not (crashed and cfg.crash_terminates)
+        crashed, in_contact, new_contacts = contact_events(
+            cfg.crash_terminates, ego.crashed, contacts, self._prev_contacts
         )
-        unsafe = crashed or out_of_road
-        reward = progress + cfg.speed_reward * ego.speed / cfg.max_speed
-        if arrived:
-            reward += cfg.arrival_reward
-        if unsafe:
-            reward -= cfg.crash_penalty
-        terminated = bool(arrived or (out_of_road and cfg.out_of_road_terminates) or (crashed and cfg.crash_terminates))
-        truncated = bool(self._t >= cfg.horizon and not terminated)
-        cost = 1.0 if unsafe else 0.0
+        if crashed and not cfg.crash_terminates:
+            # A new contact stops the car. Only a new one: zeroing the speed on every
+            # overlapping step pins the ego to what it hit (with the speed zeroed, the
+            # push-back keeps it touching and it cannot turn away; measured: a car steering
+            # round a broken-down car ahead did not get past in 600 steps).
+            ego.speed = 0.0
+        self._prev_contacts = contacts
+        out_of_road, arrived, reward, cost, terminated, truncated = judge_step(
+            cfg, self.route, ego, progress, crashed, self._t
+        )
         self._episode_cost += cost
         self._collisions += new_contacts
         obs = self._observe()
@@ -396,23 +259,20 @@ class SafeDrivingEnv(AbstractEnv):
         return obs, float(reward), terminated, truncated, info
 
     def _make_info(self, crashed, out_of_road, arrived, cost, in_contact=False) -> dict:
-        ego = self.vehicle
-        r = self.route
-        comp = 1.0 if arrived else min(max(ego.route_s / (r.length - self.env_config.arrival_distance), 0.0), 1.0)
-        return {
-            "crashed": bool(crashed),
-            "out_of_road": bool(out_of_road),
-            "arrived": bool(arrived),
-            "cost": float(cost),
-            "in_contact": bool(in_contact),
-            "episode_cost": float(self._episode_cost),
-            "collisions": int(self._collisions),
-            "route_completion": float(comp),
-            "speed": float(ego.speed),
-            "scene_seed": int(self.scene_seed),
-            "steps": int(self._t),
-            "progress": 0.0,
-        }
+        return step_info(
+            self.vehicle,
+            self.route,
+            self.env_config.arrival_distance,
+            crashed=crashed,
+            out_of_road=out_of_road,
+            arrived=arrived,
+            cost=cost,
+            in_contact=in_contact,
+            episode_cost=self._episode_cost,
+            collisions=self._collisions,
+            scene_seed=self.scene_seed,
+            steps=self._t,
+        )
 
     def _observe(self) -> np.ndarray:
         ego = self.vehicle
@@ -426,32 +286,14 @@ class SafeDrivingEnv(AbstractEnv):
 
     # ----------------------------------------------------------------- helpers for others
     def road_state(self) -> dict:
-        """Ground-truth ego road geometry (metres / radians)."""
-        ego = self.vehicle
-        r = self.route
-        d = ego.route_d
-        lane_id = r.lane_id_at(d)
-        herr = (ego.heading - r.heading_at(ego.route_s) + math.pi) % (2 * math.pi) - math.pi
-        return {
-            "s": float(ego.route_s),
-            "d": float(d),
-            "lane_id": lane_id,
-            "lane_offset": float(d - r.lane_center(lane_id)),
-            "dist_left_edge": float(d + r.half_width),
-            "dist_right_edge": float(r.half_width - d),
-            "heading_error": float(herr),
-            "half_width": float(r.half_width),
-            "lane_width": float(r.lane_width),
-            "num_lanes": int(r.num_lanes),
-            "route_length": float(r.length),
-            "curvature": float(r.curvature_at(ego.route_s)),
-        }
+        """Ground-truth ego road geometry (metres / radians): :func:`observation.road_state`."""
+        return road_state(self.vehicle, self.route)
 
     def render(self):
         if self.render_mode is None:
             return None
         if self.viewer is None:
-            self.viewer = _Viewer(self)
+            self.viewer = SafeDrivingViewer(self)
         self.viewer.display()
         if not self.viewer.offscreen:
             self.viewer.handle_events()
