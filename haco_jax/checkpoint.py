@@ -46,15 +46,20 @@ import orbax.checkpoint as ocp
 
 from haco_jax import run_lock
 from haco_jax.checkpoint_io import (
+    TMP_MARK,
     ArraysHandler,
     ArraysRestore,
     ArraysSave,
     CheckpointError,
     CheckpointMismatchError,
+    backup_path,
     build_manifest,
     check_shapes,
     quiet_closed_loop,
     read_manifest,
+    recover_backups,
+    remove_tmp_folders,
+    set_aside,
     short_reason,
     verify_restored,
 )
@@ -66,9 +71,6 @@ _ArraysHandler, _ArraysSave, _ArraysRestore = ArraysHandler, ArraysSave, ArraysR
 __all__ = ["ITEMS", "CheckpointError", "CheckpointMismatchError", "Checkpointer"]
 
 ITEMS = ("state", "meta", "arrays", "manifest")
-_BACKUP_PREFIX = "replaced-"  # "<dir>/replaced-<step>.bak": a step being re-saved (see save)
-_BACKUP_SUFFIX = ".bak"
-_TMP_MARK = ".orbax-checkpoint-tmp"  # orbax's uncommitted step folders: "<step>.orbax-checkpoint-tmp*"
 
 # Test hook: called with a phase name at each point of a save ("begin", "replace_moved",
 # "arrays_partial", "arrays_written", "committed"); tests set it to kill the process there.
@@ -96,8 +98,8 @@ class Checkpointer:
         os.makedirs(self.directory, exist_ok=True)
         self._writer = bool(writer) and run_lock.held_by_other(os.path.dirname(self.directory)) is None
         if self._writer:
-            self._remove_tmp_folders()
-            self._recover_backups()
+            remove_tmp_folders(self.directory)
+            recover_backups(self.directory)
         self._manager = ocp.CheckpointManager(
             self.directory,
             options=ocp.CheckpointManagerOptions(
@@ -108,31 +110,6 @@ class Checkpointer:
             ),
             item_names=ITEMS,
         )
-
-    def _backup_path(self, step: int) -> str:
-        return os.path.join(self.directory, f"{_BACKUP_PREFIX}{step}{_BACKUP_SUFFIX}")
-
-    def _remove_tmp_folders(self) -> None:
-        """Delete the uncommitted folders of saves that were killed (never listed as steps)."""
-        for name in os.listdir(self.directory):
-            head, sep, _ = name.partition(_TMP_MARK)
-            if sep and head.isdigit():
-                shutil.rmtree(os.path.join(self.directory, name), ignore_errors=True)
-
-    def _recover_backups(self) -> None:
-        """A re-save of step N killed before its commit left ``replaced-N.bak`` and no ``N``:
-        put the old checkpoint back. With both present the re-save committed: drop the copy."""
-        for name in os.listdir(self.directory):
-            if not (name.startswith(_BACKUP_PREFIX) and name.endswith(_BACKUP_SUFFIX)):
-                continue
-            step = name[len(_BACKUP_PREFIX) : -len(_BACKUP_SUFFIX)]
-            backup, final = os.path.join(self.directory, name), os.path.join(self.directory, step)
-            if not step.isdigit():
-                continue
-            if os.path.exists(final):
-                shutil.rmtree(backup, ignore_errors=True)
-            else:
-                os.rename(backup, final)
 
     # -- writing -----------------------------------------------------------------------------
     def save(
@@ -157,11 +134,11 @@ class Checkpointer:
         manifest = build_manifest(host_state, host_arrays)
         _phase("begin")
         for name in os.listdir(self.directory):  # a killed earlier try at this very step
-            if name.startswith(f"{step}{_TMP_MARK}"):
+            if name.startswith(f"{step}{TMP_MARK}"):
                 shutil.rmtree(os.path.join(self.directory, name), ignore_errors=True)
         backup = None
         if step in self._manager.all_steps():  # e.g. a periodic and a final save at one step
-            backup = self._backup_path(step)
+            backup = backup_path(self.directory, step)
             if os.path.exists(backup):
                 shutil.rmtree(backup)
             os.rename(os.path.join(self.directory, str(step)), backup)
@@ -230,18 +207,6 @@ class Checkpointer:
         state = jax.tree_util.tree_map(lambda t, x: jax.numpy.asarray(x, dtype=t.dtype), template, restored["state"])
         return state, dict(counters), arrays
 
-    def _set_aside(self, step: int) -> None:
-        """Rename a corrupt step folder to ``corrupt-<step>[-k]`` (not a step for orbax): later
-        saves, the keep-last-N clean-up and restores no longer see it; it is kept to inspect."""
-        source = os.path.join(self.directory, str(step))
-        target, k = os.path.join(self.directory, f"corrupt-{step}"), 1
-        while os.path.exists(target):
-            target, k = os.path.join(self.directory, f"corrupt-{step}-{k}"), k + 1
-        try:
-            os.rename(source, target)
-        except OSError:
-            pass
-
     def restore_latest(self, template: Any) -> tuple[int, Any, dict, dict]:
         """``(step, state, counters, arrays)`` of the newest *intact* checkpoint.
 
@@ -279,7 +244,7 @@ class Checkpointer:
                     flush=True,
                 )
                 if self._writer:
-                    self._set_aside(bad)
+                    set_aside(self.directory, bad)
             if skipped and self._writer:
                 self._manager.reload()
             return step, state, counters, arrays

@@ -1,4 +1,4 @@
-"""The on-disk parts of :mod:`haco_jax.checkpoint`: errors, the ``arrays`` item and the manifest.
+"""The on-disk parts of :mod:`haco_jax.checkpoint`: errors, the ``arrays`` item, the manifest, folders.
 
 * :class:`ArraysHandler` (orbax ``CheckpointHandler``) writes the ``arrays`` item, a flat
   ``name -> numpy array`` dict, as one ``<i>.npy`` file per array plus an ``index.json`` written
@@ -10,6 +10,8 @@
   (:func:`build_manifest`), read back by :func:`read_manifest`, checked against a template before
   any array is read (:func:`check_shapes`) and against the restored values after
   (:func:`verify_restored`).
+* The step folders: :func:`remove_tmp_folders` and :func:`recover_backups` tidy up after a killed
+  save, :func:`set_aside` renames a corrupt step to ``corrupt-<step>``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import contextlib
 import dataclasses
 import json
 import os
+import shutil
 import sys
 import zlib
 from collections.abc import Mapping
@@ -29,6 +32,9 @@ import orbax.checkpoint as ocp
 from etils import epath
 
 MANIFEST_FORMAT = 1
+BACKUP_PREFIX = "replaced-"  # "<dir>/replaced-<step>.bak": a step being re-saved (see Checkpointer.save)
+BACKUP_SUFFIX = ".bak"
+TMP_MARK = ".orbax-checkpoint-tmp"  # orbax's uncommitted step folders: "<step>.orbax-checkpoint-tmp*"
 
 
 class CheckpointError(RuntimeError):
@@ -202,3 +208,45 @@ def verify_restored(step: int, manifest: dict, host_state: Any, arrays: Mapping[
     for name, value in arrays.items():
         if describe(value) != saved_arrays[name]:
             raise CheckpointError(f"checkpoint {step} is unreadable (array {name!r} differs from its manifest)")
+
+
+# -- step folders: tidying after a killed save, setting a corrupt step aside ---------------------
+def backup_path(directory: str, step: int) -> str:
+    return os.path.join(directory, f"{BACKUP_PREFIX}{step}{BACKUP_SUFFIX}")
+
+
+def remove_tmp_folders(directory: str) -> None:
+    """Delete the uncommitted folders of saves that were killed (never listed as steps)."""
+    for name in os.listdir(directory):
+        head, sep, _ = name.partition(TMP_MARK)
+        if sep and head.isdigit():
+            shutil.rmtree(os.path.join(directory, name), ignore_errors=True)
+
+
+def recover_backups(directory: str) -> None:
+    """A re-save of step N killed before its commit left ``replaced-N.bak`` and no ``N``:
+    put the old checkpoint back. With both present the re-save committed: drop the copy."""
+    for name in os.listdir(directory):
+        if not (name.startswith(BACKUP_PREFIX) and name.endswith(BACKUP_SUFFIX)):
+            continue
+        step = name[len(BACKUP_PREFIX) : -len(BACKUP_SUFFIX)]
+        backup, final = os.path.join(directory, name), os.path.join(directory, step)
+        if not step.isdigit():
+            continue
+        if os.path.exists(final):
+            shutil.rmtree(backup, ignore_errors=True)
+        else:
+            os.rename(backup, final)
+
+
+def set_aside(directory: str, step: int) -> None:
+    """Rename a corrupt step folder to ``corrupt-<step>[-k]`` (not a step for orbax): later
+    saves, the keep-last-N clean-up and restores no longer see it; it is kept to inspect."""
+    source = os.path.join(directory, str(step))
+    target, k = os.path.join(directory, f"corrupt-{step}"), 1
+    while os.path.exists(target):
+        target, k = os.path.join(directory, f"corrupt-{step}-{k}"), k + 1
+    try:
+        os.rename(source, target)
+    except OSError:
+        pass
