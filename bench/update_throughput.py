@@ -141,9 +141,7 @@ def haco_runners(batch_size, obs_dim, act_dim, k, one, many):
         yield Runner(f"HACO {dtype}", f"update_many(K={k})", k, state, lambda s, b=many: haco.update_many(s, b))
     cfg = HACOConfig(batch_size=batch_size, matmul_dtype="float32")
     state = haco.create(cfg, obs_dim, act_dim, seed=0)
-    yield Runner(
-        "HACO-unfused float32", "update", 1, state, lambda s, b=one: _separate_jit(s, haco._select_batch(b, 0))
-    )
+    yield Runner("HACO-unfused float32", "update", 1, state, lambda s, b=one: _separate_jit(s, haco.select_batch(b, 0)))
     cfg = SACConfig(batch_size=batch_size)
     state = sac.create(cfg, obs_dim, act_dim, seed=0)
     yield Runner("SAC float32", "update", 1, state, lambda s, b=one: sac.update(s, b))
