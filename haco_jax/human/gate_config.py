@@ -17,6 +17,12 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional
 
+from haco_jax.human.presets import (  # noqa: F401 (re-exported: the presets of the style fields)
+    BEHAVIOUR_STYLE_PRESETS,
+    PRESET_FIELDS,
+    PRESETS_BY_JUDGE,
+    STYLE_PRESETS,
+)
 from haco_jax.validation import check_choice, check_int, check_range, invalid
 
 GATE_KINDS = ("simulated", "keyboard", "joystick", "none")
@@ -28,71 +34,6 @@ STYLES = ("frequent-short", "rare-long")
 JUDGES = ("behaviour", "proposal")
 #: The allowed values of the choice fields (``haco --help`` prints them).
 CHOICES: dict[str, dict[str, tuple]] = {"GateConfig": {"kind": GATE_KINDS, "judge": JUDGES, "style": STYLES}}
-
-#: Style presets of the proposal-judging simulated human (paper ablation (a)). Keys are
-#: GateConfig field names.
-#:
-#: * ``frequent-short`` (default): intervene as soon as the agent strays (one step over a moderate
-#:   deviation), forecast danger 1 s ahead, hold briefly, hand back quickly -> dense, short takeovers.
-#: * ``rare-long``: tolerate larger / longer deviations and look less far ahead (intervene later),
-#:   then hold for 3 s and hand back only after a longer agreement -> sparse, long takeovers.
-STYLE_PRESETS: dict[str, dict[str, Any]] = {
-    "frequent-short": dict(
-        deviation_threshold=0.6,
-        deviation_patience_steps=1,
-        release_threshold=0.5,
-        min_takeover_steps=5,
-        release_agreement_steps=2,
-        forecast_horizon_steps=10,
-    ),
-    "rare-long": dict(
-        deviation_threshold=1.0,
-        deviation_patience_steps=3,
-        release_threshold=0.6,
-        min_takeover_steps=30,
-        release_agreement_steps=3,
-        forecast_horizon_steps=7,
-    ),
-}
-
-#: Style presets of the behaviour-judging simulated human (the default judge). Here
-#: ``deviation_threshold`` / ``release_threshold`` bound the RMS weighted deviation over a window
-#: of steps (``judge_window_steps`` / ``release_agreement_steps``), not one step's deviation.
-#:
-#: The RMS threshold sits between the noise floor of HACO's exploration around the expert's action
-#: (RMS ~0.45) and a random agent's (~1.2): it stops erratic driving, not a different but sound
-#: line; pointing off the road, straddling a lane, danger and crawling have their own triggers.
-#:
-#: * ``frequent-short``: step in at RMS 1.0, a heading off the road for 0.3 s, crawling for 1 s,
-#:   look 1 s ahead, hold 0.5 s, hand back after 0.3 s of agreement.
-#: * ``rare-long``: tolerate RMS 1.3 for 0.3 s, a heading off the road for 0.6 s, crawling for
-#:   2 s, look 0.7 s ahead, then hold 3 s and hand back after 0.5 s of agreement.
-BEHAVIOUR_STYLE_PRESETS: dict[str, dict[str, Any]] = {
-    "frequent-short": dict(
-        deviation_threshold=1.0,
-        deviation_patience_steps=1,
-        release_threshold=0.75,
-        min_takeover_steps=5,
-        release_agreement_steps=3,
-        forecast_horizon_steps=10,
-        heading_patience_steps=3,
-        slow_patience_steps=10,
-    ),
-    "rare-long": dict(
-        deviation_threshold=1.3,
-        deviation_patience_steps=3,
-        release_threshold=0.75,
-        min_takeover_steps=30,
-        release_agreement_steps=5,
-        forecast_horizon_steps=7,
-        heading_patience_steps=6,
-        slow_patience_steps=20,
-    ),
-}
-
-PRESETS_BY_JUDGE = {"behaviour": BEHAVIOUR_STYLE_PRESETS, "proposal": STYLE_PRESETS}
-
-_PRESET_FIELDS = tuple(STYLE_PRESETS["frequent-short"].keys())
 
 
 @dataclass(frozen=True)
@@ -231,58 +172,7 @@ class GateConfig:
     joy_pause_button: int = -1
 
     def __post_init__(self) -> None:
-        check_choice(self, "kind", GATE_KINDS)
-        check_choice(self, "style", STYLES)
-        check_choice(self, "judge", JUDGES)
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise invalid(self, "seed", self.seed, "an int")
-
-        inf = float("inf")
-        check_range(self, "deviation_threshold", 0.0, inf, lo_open=True, optional=True)
-        check_int(self, "deviation_patience_steps", 1, optional=True)
-        check_range(self, "release_threshold", 0.0, inf, optional=True)
-        check_int(self, "min_takeover_steps", 1, optional=True)
-        check_int(self, "release_agreement_steps", 1, optional=True)
-        check_int(self, "forecast_horizon_steps", 1, optional=True)
-        check_range(self, "steer_weight", 0.0, inf)
-        check_range(self, "accel_weight", 0.0, inf)
-        if self.steer_weight == 0 and self.accel_weight == 0:
-            raise invalid(self, "steer_weight", self.steer_weight, "steer_weight or accel_weight > 0")
-        check_int(self, "judge_window_steps", 1)
-        check_int(self, "motion_smoothing_steps", 1)
-        check_range(self, "slow_speed_fraction", 0.0, 1.0)
-        check_int(self, "slow_patience_steps", 1, optional=True)
-        check_range(self, "heading_limit_rad", 0.0, 3.1416, lo_open=True)
-        check_int(self, "heading_patience_steps", 1, optional=True)
-        check_range(self, "lane_offset_fraction", 0.0, 0.5, lo_open=True)
-        check_int(self, "lane_patience_steps", 1)
-        check_int(self, "reaction_delay_jitter_steps", 0)
-        check_int(self, "reaction_delay_steps", 0)
-        check_int(self, "urgent_horizon_steps", 0)
-        check_range(self, "action_noise_std", 0.0, inf)
-        check_range(self, "miss_probability", 0.0, 1.0)
-
-        check_range(self, "kb_steer_increment", 0.0, 1.0, lo_open=True)
-        check_range(self, "kb_steer_decay", 0.0, 1.0)
-        check_range(self, "kb_throttle", 0.0, 1.0)
-        check_range(self, "kb_brake", -1.0, 0.0)
-
-        check_int(self, "joy_device_index", 0)
-        check_int(self, "joy_steer_axis", 0)
-        check_int(self, "joy_throttle_axis", 0)
-        check_int(self, "joy_brake_axis", -1)
-        check_int(self, "joy_takeover_button", -1)
-        check_int(self, "joy_pause_button", -1)
-        check_range(self, "joy_dead_zone", 0.0, 1.0, hi_open=True)
-        for b in (
-            "kb_invert_steer",
-            "joy_invert_steer",
-            "joy_invert_throttle",
-            "joy_invert_brake",
-            "joy_pedals_rest_at_minus_one",
-        ):
-            if not isinstance(getattr(self, b), bool):
-                raise invalid(self, b, getattr(self, b), "a bool")
+        validate_gate_config(self)
 
     # ------------------------------------------------------------------ presets
     def resolved(self) -> "GateConfig":
@@ -317,3 +207,59 @@ __all__ = [
     "STYLES",
     "JUDGES",
 ]
+
+
+def validate_gate_config(cfg: "GateConfig") -> None:
+    """Check (and normalise) every field of a :class:`GateConfig`; one-line ``ValueError`` on a bad value."""
+    check_choice(cfg, "kind", GATE_KINDS)
+    check_choice(cfg, "style", STYLES)
+    check_choice(cfg, "judge", JUDGES)
+    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool):
+        raise invalid(cfg, "seed", cfg.seed, "an int")
+
+    inf = float("inf")
+    check_range(cfg, "deviation_threshold", 0.0, inf, lo_open=True, optional=True)
+    check_int(cfg, "deviation_patience_steps", 1, optional=True)
+    check_range(cfg, "release_threshold", 0.0, inf, optional=True)
+    check_int(cfg, "min_takeover_steps", 1, optional=True)
+    check_int(cfg, "release_agreement_steps", 1, optional=True)
+    check_int(cfg, "forecast_horizon_steps", 1, optional=True)
+    check_range(cfg, "steer_weight", 0.0, inf)
+    check_range(cfg, "accel_weight", 0.0, inf)
+    if cfg.steer_weight == 0 and cfg.accel_weight == 0:
+        raise invalid(cfg, "steer_weight", cfg.steer_weight, "steer_weight or accel_weight > 0")
+    check_int(cfg, "judge_window_steps", 1)
+    check_int(cfg, "motion_smoothing_steps", 1)
+    check_range(cfg, "slow_speed_fraction", 0.0, 1.0)
+    check_int(cfg, "slow_patience_steps", 1, optional=True)
+    check_range(cfg, "heading_limit_rad", 0.0, 3.1416, lo_open=True)
+    check_int(cfg, "heading_patience_steps", 1, optional=True)
+    check_range(cfg, "lane_offset_fraction", 0.0, 0.5, lo_open=True)
+    check_int(cfg, "lane_patience_steps", 1)
+    check_int(cfg, "reaction_delay_jitter_steps", 0)
+    check_int(cfg, "reaction_delay_steps", 0)
+    check_int(cfg, "urgent_horizon_steps", 0)
+    check_range(cfg, "action_noise_std", 0.0, inf)
+    check_range(cfg, "miss_probability", 0.0, 1.0)
+
+    check_range(cfg, "kb_steer_increment", 0.0, 1.0, lo_open=True)
+    check_range(cfg, "kb_steer_decay", 0.0, 1.0)
+    check_range(cfg, "kb_throttle", 0.0, 1.0)
+    check_range(cfg, "kb_brake", -1.0, 0.0)
+
+    check_int(cfg, "joy_device_index", 0)
+    check_int(cfg, "joy_steer_axis", 0)
+    check_int(cfg, "joy_throttle_axis", 0)
+    check_int(cfg, "joy_brake_axis", -1)
+    check_int(cfg, "joy_takeover_button", -1)
+    check_int(cfg, "joy_pause_button", -1)
+    check_range(cfg, "joy_dead_zone", 0.0, 1.0, hi_open=True)
+    for b in (
+        "kb_invert_steer",
+        "joy_invert_steer",
+        "joy_invert_throttle",
+        "joy_invert_brake",
+        "joy_pedals_rest_at_minus_one",
+    ):
+        if not isinstance(getattr(cfg, b), bool):
+            raise invalid(cfg, b, getattr(cfg, b), "a bool")
