@@ -206,7 +206,8 @@ def paper_row(method: str, table: dict, label: Optional[str] = None) -> Row:
 # ------------------------------------------------------------------------------ jobs
 @dataclasses.dataclass
 class Job:
-    """One subprocess; skipped when ``done_path`` exists. ``after``: names of jobs to wait for."""
+    """One subprocess; skipped when it is done (:func:`finished` of ``done_path``). ``after``: names
+    of jobs to wait for."""
 
     name: str
     cmd: list
@@ -215,7 +216,21 @@ class Job:
     after: tuple = ()
 
     def done(self) -> bool:
-        return os.path.exists(self.done_path)
+        return finished(self.done_path)
+
+
+def finished(done_path: str) -> bool:
+    """``done_path`` exists and, when it is a run's ``summary.json``, the run was not interrupted
+    (an interrupted run, e.g. stopped by SIGTERM, writes its summary too and is resumed)."""
+    if not os.path.exists(done_path):
+        return False
+    if os.path.basename(done_path) != "summary.json":
+        return True
+    try:
+        with open(done_path) as f:
+            return not json.load(f).get("interrupted", False)
+    except (OSError, ValueError):
+        return False
 
 
 def run_jobs(jobs: Sequence[Job], parallel: int = 1, poll_s: float = 0.5, echo: Callable[[str], None] = print) -> dict:
@@ -286,9 +301,7 @@ def train_job(
     """``haco train`` of run ``<root>/runs/<name>`` (``--resume`` when an interrupted run is there)."""
     run_dir = os.path.join(root, "runs", name)
     eval_flags = [] if final_eval_episodes is None else ["--run.final_eval_episodes", str(final_eval_episodes)]
-    if os.path.exists(os.path.join(run_dir, "metrics.csv")) and not os.path.exists(
-        os.path.join(run_dir, "summary.json")
-    ):
+    if os.path.exists(os.path.join(run_dir, "metrics.csv")) and not finished(os.path.join(run_dir, "summary.json")):
         cmd = [PY, "-m", "haco_jax.cli", "train", "--resume", os.path.abspath(run_dir)]
     else:
         cmd = [

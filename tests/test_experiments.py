@@ -220,3 +220,14 @@ def test_main_haco_tiny_smoke(tmp_path):
     md = (out / "table.md").read_text()
     row = [line for line in md.splitlines() if line.startswith("| HACO | ours")][0]
     assert "| 1 |" in row and "| 200 |" in row
+
+
+def test_an_interrupted_run_is_resumed_not_skipped(tmp_path):
+    run_dir = tmp_path / "runs" / "haco-s0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "metrics.csv").write_text("episode\n")
+    (run_dir / "summary.json").write_text(json.dumps({"interrupted": True}))  # e.g. SIGTERM at a session's end
+    job = common.haco_job(str(tmp_path), "haco", 0, 100)
+    assert not job.done() and "--resume" in job.cmd
+    (run_dir / "summary.json").write_text(json.dumps({"interrupted": False}))
+    assert common.haco_job(str(tmp_path), "haco", 0, 100).done()
