@@ -26,6 +26,15 @@ import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY = sys.executable
+
+
+def repo_path(path: str) -> str:
+    """``path`` relative to the repository (the jobs' working directory) when it lies inside it,
+    so the run outputs that record it (``config.json``) name no machine's absolute paths."""
+    full = os.path.abspath(path)
+    return os.path.relpath(full, REPO) if full.startswith(REPO + os.sep) else full
+
+
 DEFAULT_DEMOS = os.path.join("runs", "demos", "expert_36k.npz")
 
 # ------------------------------------------------------------------------------ paper numbers
@@ -302,7 +311,7 @@ def train_job(
     run_dir = os.path.join(root, "runs", name)
     eval_flags = [] if final_eval_episodes is None else ["--run.final_eval_episodes", str(final_eval_episodes)]
     if os.path.exists(os.path.join(run_dir, "metrics.csv")) and not finished(os.path.join(run_dir, "summary.json")):
-        cmd = [PY, "-m", "haco_jax.cli", "train", "--resume", os.path.abspath(run_dir)]
+        cmd = [PY, "-m", "haco_jax.cli", "train", "--resume", repo_path(run_dir)]
     else:
         cmd = [
             PY,
@@ -312,7 +321,7 @@ def train_job(
             "--run.name",
             name,
             "--run.run_root",
-            os.path.abspath(os.path.join(root, "runs")),
+            repo_path(os.path.join(root, "runs")),
             "--run.seed",
             str(seed),
             "--run.total_steps",
@@ -359,7 +368,7 @@ def demos_job(path: str, steps: int, log_dir: str) -> Job:
         "--steps",
         str(steps),
         "--out",
-        os.path.abspath(path),
+        repo_path(path),
         "--no-progress",
     ]
     return Job("demos", cmd, path, os.path.join(log_dir, "demos.log"))
@@ -381,9 +390,9 @@ def bc_job(
         "-m",
         "haco_jax.baselines.bc",
         "--demos",
-        os.path.abspath(demos),
+        repo_path(demos),
         "--out",
-        os.path.abspath(run_dir),
+        repo_path(run_dir),
         "--seed",
         str(seed),
         "--bc.steps",
