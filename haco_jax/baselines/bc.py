@@ -77,16 +77,23 @@ def create(config: BCConfig, obs_dim: int, act_dim: int, seed: int) -> BCState:
     )
 
 
-def bc_loss(params, actor: TanhGaussianActor, obs: jax.Array, action: jax.Array, loss: str):
-    """Mean BC loss over the batch (see the module docstring); returns (loss, metrics)."""
+def bc_row_losses(params, actor: TanhGaussianActor, obs: jax.Array, action: jax.Array, loss: str):
+    """Per-row BC losses ``(B,)`` and per-row squared errors of the mode ``(B,)`` (the loss of
+    row ``i`` is its NLL for ``"mle"``, its squared error for ``"mse"``)."""
     mean, log_std = actor.apply(params, obs)
     target = jnp.clip(action, -ACTION_CLIP, ACTION_CLIP)
-    mse = jnp.mean(jnp.sum((jnp.tanh(mean) - target) ** 2, axis=-1))
+    sq_err = jnp.sum((jnp.tanh(mean) - target) ** 2, axis=-1)
     if loss == "mse":
-        return mse, {"bc/loss": mse, "bc/mse": mse}
+        return sq_err, sq_err
     u = jnp.arctanh(target)
-    nll = -jnp.mean(gaussian_log_prob(u, mean, log_std) - tanh_log_det(u))
-    return nll, {"bc/loss": nll, "bc/mse": mse}
+    return -(gaussian_log_prob(u, mean, log_std) - tanh_log_det(u)), sq_err
+
+
+def bc_loss(params, actor: TanhGaussianActor, obs: jax.Array, action: jax.Array, loss: str):
+    """Mean BC loss over the batch (see the module docstring); returns (loss, metrics)."""
+    rows, sq_err = bc_row_losses(params, actor, obs, action, loss)
+    value, mse = jnp.mean(rows), jnp.mean(sq_err)
+    return value, {"bc/loss": value, "bc/mse": mse}
 
 
 def _step(state: BCState, obs_all: jax.Array, act_all: jax.Array):
