@@ -2,13 +2,14 @@
 
 ``haco eval --checkpoint RUN_OR_STEP`` evaluates a checkpoint of a ``haco train`` run; ``haco eval
 --policy FILE`` a committed policy (``<run>/policy.msgpack``, written by every training run: HACO,
-SAC-RS, BC). Both run the deterministic policy without the guardian on ``--split`` (test) or
+SAC-RS, HG-DAgger, IWR, BC). Both run the deterministic policy without the guardian on ``--split`` (test) or
 ``--scene-seeds``, with the run's env settings (``--env.<field>`` flags override them).
 
-Every config field is a flag named ``--<section>.<field>`` with section ``haco`` (learner),
-``env``, ``gate`` or ``run``, e.g. ``haco train --run.total_steps 2000 --haco.batch_size 256
---gate.style rare-long``. Tuples take comma-separated values (``--haco.hidden_sizes 64,64``),
-booleans ``true/false``, optional fields ``none``. A bad flag or value prints one error line.
+Every config field is a flag named ``--<section>.<field>`` with section ``haco``, ``sac``,
+``hg_dagger``, ``iwr`` (the learners), ``env``, ``gate`` or ``run``, e.g. ``haco train
+--run.total_steps 2000 --haco.batch_size 256 --gate.style rare-long``. Tuples take
+comma-separated values (``--haco.hidden_sizes 64,64``), booleans ``true/false``, optional fields
+``none``. A bad flag or value prints one error line.
 ``haco <command> --help`` gives each flag a line from its config class's docstring, its allowed
 values and its default.
 
@@ -115,15 +116,16 @@ def build_parser() -> argparse.ArgumentParser:
     train = command(
         "train",
         "train HACO with the simulated human (paper's main experiment by default)",
-        "haco train [-h] [--resume RUN_DIR] [--method {haco,sac-rs}] [--<section>.<field> VALUE ...]",
+        "haco train [-h] [--resume RUN_DIR] [--method METHOD] [--<section>.<field> VALUE ...]",
     )
     train.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run")
     train.add_argument(
         "--method",
         choices=tuple(METHODS),
         default=None,
-        help="the learner: haco (default) or sac-rs (SAC with reward shaping, no human; its "
-        "settings are the --sac.* flags and it needs --gate.kind none, the default for it)",
+        help="the learner: haco (default); sac-rs (SAC with reward shaping, no human; its "
+        "settings are the --sac.* flags and it needs --gate.kind none, the default for it); "
+        "hg-dagger or iwr (human-in-the-loop imitation of the takeovers; --hg_dagger.* / --iwr.* flags)",
     )
     add_config_flags(train)
     drive = command(

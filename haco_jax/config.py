@@ -1,6 +1,7 @@
 """Configuration dataclasses: the single source of truth for every hyper-parameter.
 
-The learners' configs (:class:`HACOConfig`, :class:`SACConfig`, :class:`BCConfig`) live in
+The learners' configs (:class:`HACOConfig`, :class:`SACConfig`, :class:`BCConfig`,
+:class:`ILConfig`) live in
 :mod:`haco_jax.learner_config`, environment and gate knobs in :mod:`haco_jax.envs.env_config` and
 :mod:`haco_jax.human.gate_config`; all are re-exported here. This module holds the loop's
 :class:`RunConfig` and the whole run's :class:`ExperimentConfig`.
@@ -19,6 +20,7 @@ from haco_jax.learner_config import (  # noqa: F401 (re-exported)
     TD_LOSSES,
     BCConfig,
     HACOConfig,
+    ILConfig,
     SACConfig,
     detect_matmul_dtype,
     resolve_matmul_dtype,
@@ -93,7 +95,15 @@ def _lazy_env_gate():
 
 
 # method -> (the ExperimentConfig section holding its config, whether a human gate drives it)
-METHODS = {"haco": ("haco", True), "sac-rs": ("sac", False)}
+METHODS = {"haco": ("haco", True), "sac-rs": ("sac", False), "hg-dagger": ("hg_dagger", True), "iwr": ("iwr", True)}
+
+
+def _hg_dagger_config() -> ILConfig:
+    return ILConfig(takeover_fraction=1.0, takeover_only=True)
+
+
+def _iwr_config() -> ILConfig:
+    return ILConfig(takeover_fraction=0.5, takeover_only=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +112,7 @@ class ExperimentConfig:
     and loop settings.
 
     ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
-    its settings come from (``haco`` or ``sac``); the other learner sections are recorded but
+    its settings come from (``haco``, ``sac``, ``hg_dagger`` or ``iwr``); the other learner sections are recorded but
     unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
     non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
     ``"train"``; the trainer evaluates on the test split). Methods without a human
@@ -115,6 +125,8 @@ class ExperimentConfig:
     run: RunConfig = dataclasses.field(default_factory=RunConfig)
     method: str = "haco"
     sac: SACConfig = dataclasses.field(default_factory=SACConfig)
+    hg_dagger: ILConfig = dataclasses.field(default_factory=_hg_dagger_config)
+    iwr: ILConfig = dataclasses.field(default_factory=_iwr_config)
 
     def __post_init__(self) -> None:
         EnvConfig, GateConfig = _lazy_env_gate()
@@ -148,7 +160,7 @@ class ExperimentConfig:
 
     @property
     def learner(self) -> Any:
-        """The settings of the method's learner (``self.haco`` or ``self.sac``)."""
+        """The settings of the method's learner (its section in :data:`METHODS`, e.g. ``self.haco``)."""
         return getattr(self, METHODS[self.method][0])
 
     @classmethod
@@ -179,7 +191,17 @@ class ExperimentConfig:
             data["run"] = {**data.get("run", {}), "report_at": data.pop("report_at")}
         if "gate" not in data and not METHODS[method][1]:
             data["gate"] = {"kind": "none"}
-        sections = {"haco": HACOConfig, "sac": SACConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}
+        sections = {
+            "haco": HACOConfig,
+            "sac": SACConfig,
+            "hg_dagger": ILConfig,
+            "iwr": ILConfig,
+            "env": EnvConfig,
+            "gate": GateConfig,
+            "run": RunConfig,
+        }
+        # the section's own defaults where a field is missing (hg_dagger and iwr differ)
+        defaults = {"hg_dagger": _hg_dagger_config, "iwr": _iwr_config}
         unknown = set(data) - set(sections)
         if unknown:
             raise ValueError(f"unknown config sections {sorted(unknown)}")
@@ -193,7 +215,7 @@ class ExperimentConfig:
             for f in dataclasses.fields(section):  # JSON gives lists where tuples are declared
                 if isinstance(values.get(f.name), list):
                     values[f.name] = tuple(values[f.name])
-            kwargs[key] = section(**values)
+            kwargs[key] = dataclasses.replace(defaults[key](), **values) if key in defaults else section(**values)
         return cls(method=method, **kwargs)
 
 

@@ -16,8 +16,13 @@ from typing import Any, Mapping, Optional
 
 from haco_jax.flag_help import field_help, flag_metavar
 
-SECTIONS = ("haco", "sac", "env", "gate", "run")
-METHODS = ("haco", "sac-rs")  # haco_jax.config.METHODS (not imported here: keeps `haco --help` fast)
+SECTIONS = ("haco", "sac", "hg_dagger", "iwr", "env", "gate", "run")
+METHODS = (
+    "haco",
+    "sac-rs",
+    "hg-dagger",
+    "iwr",
+)  # haco_jax.config.METHODS (not imported here: keeps `haco --help` fast)
 
 
 class CLIError(Exception):
@@ -32,11 +37,19 @@ class Parser(argparse.ArgumentParser):
 
 
 def section_classes():
-    from haco_jax.config import HACOConfig, RunConfig, SACConfig
+    from haco_jax.config import HACOConfig, ILConfig, RunConfig, SACConfig
     from haco_jax.envs.env_config import EnvConfig
     from haco_jax.human.gate_config import GateConfig
 
-    return {"haco": HACOConfig, "sac": SACConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}
+    return {
+        "haco": HACOConfig,
+        "sac": SACConfig,
+        "hg_dagger": ILConfig,
+        "iwr": ILConfig,
+        "env": EnvConfig,
+        "gate": GateConfig,
+        "run": RunConfig,
+    }
 
 
 def parse_flag_value(text: str, type_name: str, default: Any, flag: str):

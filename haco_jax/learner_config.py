@@ -1,4 +1,5 @@
-"""The learners' hyper-parameters: :class:`HACOConfig`, :class:`SACConfig`, :class:`BCConfig`.
+"""The learners' hyper-parameters: :class:`HACOConfig`, :class:`SACConfig`, :class:`BCConfig`,
+:class:`ILConfig`.
 
 Defaults are the paper's values (appendix hyper-parameter tables) or, where the paper is silent
 or ambiguous, the authors' public release (marked *official* in ``DESIGN.md`` §3). Re-exported
@@ -30,6 +31,7 @@ CHOICES: dict[str, dict[str, tuple]] = {
     },
     "SACConfig": {"matmul_dtype": MATMUL_DTYPES},
     "BCConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
+    "ILConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
 }
 
 
@@ -283,5 +285,77 @@ class BCConfig:
         _check_choice(self, "loss", BC_LOSSES)
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError("BCConfig.hidden_sizes must be a non-empty tuple of positive widths")
+        _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
+        object.__setattr__(self, "matmul_dtype", resolve_matmul_dtype(self.matmul_dtype))
+
+
+@dataclasses.dataclass(frozen=True)
+class ILConfig:
+    """Human-in-the-loop imitation: HG-DAgger and IWR (:mod:`haco_jax.baselines.hil`; paper
+    appendix "HG-DAgger" / "IWR" tables: SGD batch 256, learning rate 4e-4; network as HACO's
+    actor).
+
+    The defaults are HG-DAgger's (the ``hg_dagger`` section of
+    :class:`~haco_jax.config.ExperimentConfig`); its ``iwr`` section has
+    ``takeover_fraction=0.5`` and ``takeover_only=False``. ``initial_alpha`` is unused; it is
+    there so that ``train_state.networks`` can build the modules from this config.
+
+    Attributes:
+        lr: Adam learning rate.
+        batch_size: rows per gradient update.
+        learning_starts: env steps collected before the first update.
+        updates_per_step: gradient updates per env step once learning has started.
+        update_block: the trainer runs updates in blocks of this many (``update_many``); 1 = one
+            jitted ``update`` per env step.
+        hidden_sizes: hidden widths of the actor MLP.
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        initial_alpha: unused (it lets ``train_state.networks`` build the modules).
+        loss: ``"mle"`` (negative log-likelihood of the executed action under the tanh-Gaussian)
+            or ``"mse"`` (squared error of the mode), as in :class:`BCConfig`.
+        takeover_fraction: share of each batch drawn from the takeover rows (the rest from the
+            agent's rows; all from one side while the other is empty). HG-DAgger 1.0; IWR 0.5,
+            its re-weighting of the data distribution towards the interventions.
+        takeover_only: weight the loss by the takeover flag, so only the human's actions are
+            imitated and a batch without takeover rows gives zero gradient (HG-DAgger: True);
+            False imitates every executed action, the agent's accepted ones too (IWR).
+        buffer_capacity: replay buffer rows.
+        matmul_dtype: dtype of the operands of every matrix product in the actor (as in
+            :class:`HACOConfig`; float32 by default).
+    """
+
+    lr: float = 4e-4
+    batch_size: int = 256
+    learning_starts: int = 100
+    updates_per_step: int = 1
+    update_block: int = 25
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    initial_alpha: float = 1.0
+    loss: str = "mle"
+    takeover_fraction: float = 1.0
+    takeover_only: bool = True
+    buffer_capacity: int = 1_000_000
+    matmul_dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        _check_range(self, "lr", 0.0, 1.0, lo_open=True)
+        _check_range(self, "batch_size", 1, 1 << 20)
+        _check_range(self, "learning_starts", 0, 1 << 40)
+        _check_range(self, "updates_per_step", 0, 1000)
+        _check_range(self, "update_block", 1, 10_000)
+        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
+            raise ValueError(
+                f"ILConfig.hidden_sizes={self.hidden_sizes!r} is invalid: expected a non-empty tuple of positive widths"
+            )
+        _check_range(self, "log_std_min", -100.0, 100.0)
+        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
+        _check_choice(self, "loss", BC_LOSSES)
+        _check_range(self, "takeover_fraction", 0.0, 1.0)
+        if not isinstance(self.takeover_only, bool):
+            raise ValueError(f"ILConfig.takeover_only={self.takeover_only!r} is invalid: expected a bool")
+        _check_range(self, "buffer_capacity", 1, 1 << 40)
         _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
         object.__setattr__(self, "matmul_dtype", resolve_matmul_dtype(self.matmul_dtype))

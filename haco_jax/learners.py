@@ -157,7 +157,54 @@ class SACLearner(Learner):
         return sac.update_many(state, batches)
 
 
-LEARNERS: dict[str, type[Learner]] = {"haco": HACOLearner, "sac-rs": SACLearner}
+class _ImitationLearner(Learner):
+    """Human-in-the-loop imitation on the takeovers (:mod:`haco_jax.baselines.hil`): BC of the
+    executed actions, weighted by ``config.takeover_only``, on batches with
+    ``config.takeover_fraction`` takeover rows (the base :meth:`Learner.sample_indices`)."""
+
+    needs_human = True
+    metric_keys = ("il/loss", "il/mse", "il/takeover_rows")
+
+    @property
+    def batch_keys(self):
+        from haco_jax.baselines import hil
+
+        return hil.BATCH_KEYS
+
+    def create(self, obs_dim, act_dim, seed):
+        from haco_jax.baselines import hil
+
+        return hil.create(self.config, obs_dim, act_dim, seed)
+
+    def update(self, state, batch):
+        from haco_jax.baselines import hil
+
+        return hil.update(state, batch)
+
+    def update_many(self, state, batches):
+        from haco_jax.baselines import hil
+
+        return hil.update_many(state, batches)
+
+
+class HGDAggerLearner(_ImitationLearner):
+    """HG-DAgger (Kelly et al. 2019): imitate the human's takeover actions only."""
+
+    method = "hg-dagger"
+
+
+class IWRLearner(_ImitationLearner):
+    """IWR (Mandlekar et al. 2020): imitate every executed action, half of each batch takeovers."""
+
+    method = "iwr"
+
+
+LEARNERS: dict[str, type[Learner]] = {
+    "haco": HACOLearner,
+    "sac-rs": SACLearner,
+    "hg-dagger": HGDAggerLearner,
+    "iwr": IWRLearner,
+}
 assert set(LEARNERS) == set(METHODS), "config.METHODS and learners.LEARNERS must name the same methods"
 
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.checkpoint import Checkpointer, CheckpointError
+from haco_jax.config import METHODS
 from haco_jax.loop_state import Counters, EpisodeStart, LoopState
 
 PREFETCH = "prefetch"  # the arrays entry of the prefetched update block's buffer rows
@@ -86,7 +87,7 @@ def refuse_incompatible(trainer) -> None:
             f"{trainer.run_dir.path} was trained with method {saved.get('method', 'haco')!r}; "
             f"it cannot resume as {new['method']!r}"
         )
-    section = {"haco": "haco", "sac-rs": "sac"}[new["method"]]
+    section = METHODS[new["method"]][0]
     old_hidden = saved.get(section, {}).get("hidden_sizes")
     if old_hidden is not None and list(old_hidden) != list(new[section]["hidden_sizes"]):
         raise ResumeError(

@@ -8,12 +8,12 @@ import sys
 import pytest
 
 from haco_jax import cli, flag_help
-from haco_jax.config import BCConfig, HACOConfig, RunConfig, SACConfig
+from haco_jax.config import BCConfig, HACOConfig, ILConfig, RunConfig, SACConfig
 from haco_jax.envs.env_config import EnvConfig
 from haco_jax.human.gate_config import GateConfig
 from haco_jax.validation import field_choices
 
-CONFIG_CLASSES = (HACOConfig, SACConfig, BCConfig, RunConfig, EnvConfig, GateConfig)
+CONFIG_CLASSES = (HACOConfig, SACConfig, BCConfig, ILConfig, RunConfig, EnvConfig, GateConfig)
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

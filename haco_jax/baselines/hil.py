@@ -1,0 +1,119 @@
+"""Human-in-the-loop imitation: HG-DAgger and IWR, trained online by the one trainer.
+
+Both learn only HACO's tanh-Gaussian actor by behaviour cloning (:func:`haco_jax.baselines.bc.bc_row_losses`,
+``ILConfig.loss``) of the executed action ``behavior_action``, which on a takeover row is the
+human's action, on the rows of the replay buffer (the aggregated data set):
+
+* **HG-DAgger** (Kelly et al., 2019, "HG-DAgger: Interactive imitation learning with human
+  experts"; ``ILConfig.takeover_only=True``, ``takeover_fraction=1.0``): only the human's
+  corrections are imitated. Each row's loss is weighted by its takeover flag and the sum is
+  divided by ``max(#takeover rows, 1)``: the mean over the batch's takeover rows, and zero
+  gradient on a batch without any (before the first takeover the sampler can only draw agent
+  rows).
+* **IWR**, intervention weighted regression (Mandlekar et al., 2020, "Human-in-the-loop
+  imitation learning using remote teleoperation"; ``takeover_only=False``,
+  ``takeover_fraction=0.5``): every executed row is imitated, the agent's accepted steps too,
+  with uniform weights; the re-weighting of the data distribution towards the interventions
+  comes from the sampler, which draws half of each batch from the takeover rows.
+
+The paper (HACO, ICLR 2022, Table 1: HG-DAgger 0.04, IWR 0.64 test success at 50K steps)
+warms both up with BC on a 30K pre-collected human data set and then runs 4 rounds of 5,000
+steps with BC epochs between the rounds. **Deviation**: here they train online in
+:class:`haco_jax.loop.Trainer` like HACO (an update every env step after ``learning_starts``,
+in blocks of ``update_block``, on the whole buffer so far) and start from a random actor: a warm
+start from the demos of ``experiments/collect_demos.py`` is not implemented yet.
+
+The state has the actor layout of HACO's (``actor``, ``config``, ``obs_dim``, ``act_dim``), so
+``train_state.act``, evaluation, checkpoints and policy files work unchanged. Metrics:
+``il/loss`` (the weighted loss), ``il/mse`` (the squared error of the mode, same weights) and
+``il/takeover_rows`` (the share of the batch's rows that were takeovers).
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import flax.struct as struct
+import jax
+import jax.numpy as jnp
+import optax
+from flax.training.train_state import TrainState
+
+from haco_jax.baselines.bc import bc_row_losses
+from haco_jax.config import ILConfig
+from haco_jax.train_state import networks, train_state
+
+BATCH_KEYS = ("obs", "behavior_action", "takeover")
+
+
+@struct.dataclass
+class ILState:
+    step: jax.Array  # int32 scalar: gradient updates done
+    rng: jax.Array  # PRNG key (unused by the deterministic loss; kept for HACO's state layout)
+    actor: TrainState
+    config: ILConfig = struct.field(pytree_node=False)
+    obs_dim: int = struct.field(pytree_node=False)
+    act_dim: int = struct.field(pytree_node=False)
+
+
+def create(config: ILConfig, obs_dim: int, act_dim: int, seed: int) -> ILState:
+    """A fresh state: a random actor with Adam at ``config.lr``."""
+    actor = networks(config, act_dim)[0]
+    k_actor, k_rng = jax.random.split(jax.random.PRNGKey(seed))
+    params = actor.init(k_actor, jnp.zeros((1, obs_dim), jnp.float32))
+    return ILState(
+        step=jnp.zeros((), jnp.int32),
+        rng=k_rng,
+        actor=train_state(actor, params, optax.adam(config.lr)),
+        config=config,
+        obs_dim=int(obs_dim),
+        act_dim=int(act_dim),
+    )
+
+
+def il_loss(params, actor, batch: Mapping[str, jax.Array], loss: str, takeover_only: bool):
+    """The weighted BC loss of a batch (see the module docstring); returns (loss, metrics)."""
+    rows, sq_err = bc_row_losses(params, actor, batch["obs"], batch["behavior_action"], loss)
+    is_takeover = (batch["takeover"] > 0.5).astype(jnp.float32)
+    weights = is_takeover if takeover_only else jnp.ones_like(is_takeover)
+    norm = jnp.maximum(jnp.sum(weights), 1.0)
+    value = jnp.sum(weights * rows) / norm
+    return value, {
+        "il/loss": value,
+        "il/mse": jnp.sum(weights * sq_err) / norm,
+        "il/takeover_rows": jnp.mean(is_takeover),
+    }
+
+
+def _update_step(state: ILState, batch: Mapping[str, jax.Array]):
+    config = state.config
+    actor = networks(config, state.act_dim)[0]
+    (_, metrics), grads = jax.value_and_grad(il_loss, has_aux=True)(
+        state.actor.params, actor, batch, config.loss, config.takeover_only
+    )
+    return state.replace(step=state.step + 1, actor=state.actor.apply_gradients(grads=grads)), metrics
+
+
+_update_jit = jax.jit(_update_step)
+
+
+@jax.jit
+def _update_many_jit(state, batches):
+    return jax.lax.scan(_update_step, state, batches)
+
+
+def _select(batch: Mapping) -> dict:
+    missing = [k for k in BATCH_KEYS if k not in batch]
+    if missing:
+        raise KeyError(f"batch is missing keys {missing}; expected {list(BATCH_KEYS)}")
+    return {k: jnp.asarray(batch[k], jnp.float32) for k in BATCH_KEYS}
+
+
+def update(state: ILState, batch: Mapping) -> tuple[ILState, dict]:
+    """One jitted update (keys ``BATCH_KEYS``; extras ignored)."""
+    return _update_jit(state, _select(batch))
+
+
+def update_many(state: ILState, batches: Mapping) -> tuple[ILState, dict]:
+    """``K`` updates in one ``lax.scan`` (every array with a leading ``K`` axis)."""
+    return _update_many_jit(state, _select(batches))
