@@ -8,7 +8,7 @@ checkpoints with their critics, optimizer states and replay buffer.
 Format: ``flax.serialization.msgpack_serialize`` of the dict ::
 
     {"format": "haco-policy", "version": 1,
-     "meta": {"method": "haco" | "sac-rs" | "bc", "obs_dim": int, "act_dim": int,
+     "meta": {"method": "haco" | "sac-rs" | "hg-dagger" | "iwr" | "bc", "obs_dim": int, "act_dim": int,
               "hidden_sizes": [int, ...], "log_std_min": float, "log_std_max": float,
               "env": EnvConfig dict or None (the run's env settings; its split is the train one),
               ...run facts such as "env_steps"},
