@@ -64,6 +64,22 @@ PAPER_TABLE1 = {
         "test_cost": (1.00, 0.45),
         "test_success": (0.01, 0.03),
     },
+    "HG-DAgger": {
+        "train_violations": (38.35, None),
+        "env_steps": (50_000, None),
+        "takeover_steps": None,
+        "test_return": (111.87, None),
+        "test_cost": (2.38, None),
+        "test_success": (0.04, None),
+    },
+    "IWR": {
+        "train_violations": (77.38, None),
+        "env_steps": (50_000, None),
+        "takeover_steps": None,
+        "test_return": (299.78, None),
+        "test_cost": (3.39, None),
+        "test_success": (0.64, None),
+    },
     "HACO": {
         "train_violations": (30.14, 11.36),
         "env_steps": (30_000, None),
@@ -297,6 +313,10 @@ TINY_RUN = ["--run.eval_every", "100", "--run.eval_episodes", "1", "--run.final_
             "--run.checkpoint_every", "0", "--run.tensorboard", "false", "--run.progress", "false"]  # fmt: skip
 TINY_HACO = ["--haco.hidden_sizes", "16,16", "--haco.batch_size", "16", "--haco.learning_starts", "50", *TINY_RUN]
 TINY_SAC = ["--sac.hidden_sizes", "16,16", "--sac.batch_size", "16", "--sac.learning_starts", "50", *TINY_RUN]
+TINY_IL = {
+    m: [f"--{m.replace('-', '_')}.hidden_sizes", "16,16", f"--{m.replace('-', '_')}.batch_size", "16", *TINY_RUN]
+    for m in ("hg-dagger", "iwr")
+}
 TINY_BC = ["--bc.hidden_sizes", "16,16", "--eval-episodes", "2", "--no-progress"]
 
 

@@ -13,6 +13,8 @@ Rows (mean ± std over seeds, population std):
   to ``--demos``), ``haco_jax.baselines.bc`` per seed, evaluated on the 50 test scenes.
 * **HACO**: ``haco train`` per seed with the paper's defaults, ``--steps`` env steps, final eval
   on all 50 test scenes.
+* **HG-DAgger**, **IWR**: ``haco train --method hg-dagger|iwr`` per seed with the same simulated
+  human, ``--il-steps`` env steps (the paper: 50K); not in the default ``--only``.
 
 The paper's numbers are printed under ours. Every run goes to ``<out>/runs/<name>/`` and is
 skipped when its ``summary.json`` exists (interrupted HACO runs are resumed), so the script can
@@ -30,7 +32,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
 
-METHODS = ("expert", "sac", "bc", "haco")
+METHODS = ("expert", "sac", "bc", "haco", "hg-dagger", "iwr")
+DEFAULT_ONLY = ("expert", "sac", "bc", "haco")
 
 
 def parse_args(argv=None):
@@ -43,7 +46,8 @@ def parse_args(argv=None):
     p.add_argument("--demo-steps", type=int, default=36_000)
     p.add_argument("--demos", default=common.DEFAULT_DEMOS, help="expert demo buffer (.npz); collected if missing")
     p.add_argument("--eval-episodes", type=int, default=50, help="final test scenes per run")
-    p.add_argument("--only", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}")
+    p.add_argument("--il-steps", type=int, default=50_000, help="HG-DAgger / IWR env steps (paper: 50K)")
+    p.add_argument("--only", default=",".join(DEFAULT_ONLY), help=f"comma-separated subset of {METHODS}")
     p.add_argument("--parallel", type=int, default=1, help="runs at once (subprocesses)")
     p.add_argument("--out", default="results/main")
     p.add_argument("--extra", default="", help="extra flags for every `haco train` (one quoted string)")
@@ -70,6 +74,17 @@ def build_jobs(args, seeds) -> list:
         jobs += [common.haco_job(args.out, "haco", s, args.steps, haco_flags, eval_episodes) for s in seeds]
     if "sac" in args.only:
         jobs += [common.sac_job(args.out, s, args.sac_steps, [args.steps], sac_flags, eval_episodes) for s in seeds]
+    for method in ("hg-dagger", "iwr"):
+        if method in args.only:
+            flags = [
+                "--method",
+                method,
+                *(common.TINY_IL[method] if args.tiny else []),
+                *common.split_flags(args.extra),
+            ]
+            jobs += [
+                common.train_job(args.out, f"{method}-s{s}", s, args.il_steps, flags, eval_episodes) for s in seeds
+            ]
     if "bc" in args.only:
         demos = common.demos_job(args.demos, args.demo_steps, os.path.join(args.out, "runs"))
         jobs.append(demos)
@@ -106,6 +121,11 @@ def build_rows(args, seeds) -> list:
     bc = summaries(args.out, "bc", seeds)
     rows.append(common.Row("BC", "ours", common.aggregate(bc), len(bc)))
     rows.append(common.paper_row("BC", common.PAPER_TABLE1))
+    for method, label in (("hg-dagger", "HG-DAgger"), ("iwr", "IWR")):
+        found = summaries(args.out, method, seeds)
+        if found:
+            rows.append(common.Row(label, "ours", common.aggregate(found), len(found)))
+            rows.append(common.paper_row(label, common.PAPER_TABLE1))
     haco = summaries(args.out, "haco", seeds)
     rows.append(common.Row("HACO", "ours", common.aggregate(haco), len(haco)))
     rows.append(common.paper_row("HACO", common.PAPER_TABLE1))

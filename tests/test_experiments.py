@@ -231,3 +231,16 @@ def test_an_interrupted_run_is_resumed_not_skipped(tmp_path):
     assert not job.done() and "--resume" in job.cmd
     (run_dir / "summary.json").write_text(json.dumps({"interrupted": False}))
     assert common.haco_job(str(tmp_path), "haco", 0, 100).done()
+
+
+def test_main_iwr_tiny_smoke(tmp_path):
+    import main as main_script
+
+    out = tmp_path / "main"
+    argv = ["--il-steps", "150", "--seeds", "1", "--only", "iwr", "--tiny", "--out", str(out)]
+    assert main_script.main(argv) == 0
+    summary = json.loads((out / "runs" / "iwr-s0" / "summary.json").read_text())
+    assert summary["method"] == "iwr" and summary["env_steps"] == 150
+    md = (out / "table.md").read_text()
+    assert [line for line in md.splitlines() if line.startswith("| IWR | ours")]
+    assert [line for line in md.splitlines() if line.startswith("| IWR | paper")]
