@@ -176,6 +176,13 @@ class ExperimentConfig:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    @staticmethod
+    def section_classes() -> dict:
+        """``{section: config class}`` of every section (the ``--<section>.<field>`` flags)."""
+        EnvConfig, GateConfig = _lazy_env_gate()
+        return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig,
+                "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
+
     @classmethod
     def from_dict(cls, data: dict) -> "ExperimentConfig":
         """The config of a ``config.json``; also reads the layout of earlier SAC-RS runs
@@ -191,15 +198,7 @@ class ExperimentConfig:
             data["run"] = {**data.get("run", {}), "report_at": data.pop("report_at")}
         if "gate" not in data and not METHODS[method][1]:
             data["gate"] = {"kind": "none"}
-        sections = {
-            "haco": HACOConfig,
-            "sac": SACConfig,
-            "hg_dagger": ILConfig,
-            "iwr": ILConfig,
-            "env": EnvConfig,
-            "gate": GateConfig,
-            "run": RunConfig,
-        }
+        sections = cls.section_classes()
         # the section's own defaults where a field is missing (hg_dagger and iwr differ)
         defaults = {"hg_dagger": _hg_dagger_config, "iwr": _iwr_config}
         unknown = set(data) - set(sections)

@@ -37,19 +37,10 @@ class Parser(argparse.ArgumentParser):
 
 
 def section_classes():
-    from haco_jax.config import HACOConfig, ILConfig, RunConfig, SACConfig
-    from haco_jax.envs.env_config import EnvConfig
-    from haco_jax.human.gate_config import GateConfig
+    """``{section: config class}`` (:meth:`haco_jax.config.ExperimentConfig.section_classes`)."""
+    from haco_jax.config import ExperimentConfig
 
-    return {
-        "haco": HACOConfig,
-        "sac": SACConfig,
-        "hg_dagger": ILConfig,
-        "iwr": ILConfig,
-        "env": EnvConfig,
-        "gate": GateConfig,
-        "run": RunConfig,
-    }
+    return ExperimentConfig.section_classes()
 
 
 def parse_flag_value(text: str, type_name: str, default: Any, flag: str):

@@ -278,3 +278,27 @@ def act(state: HACOState, obs, key: jax.Array, deterministic: bool = False):
     if obs.shape[-1] != state.obs_dim or obs.ndim not in (1, 2):
         raise ValueError(f"obs has shape {obs.shape}; expected ({state.obs_dim},) or (N, {state.obs_dim})")
     return _act_fn(state.config, state.act_dim, bool(deterministic))(state.actor.params, obs, key)
+
+
+def jitted_updates(step_fn, batch_keys: tuple):
+    """``(update, update_many)`` of a pure learner step ``step_fn(state, batch) -> (state,
+    metrics)``: ``update`` runs one jitted step on a batch dict of ``(B, ...)`` arrays,
+    ``update_many`` ``K`` steps in one ``lax.scan`` over ``(K, B, ...)`` arrays. Both keep only
+    ``batch_keys`` (as float32; extras are dropped, a missing key is a ``KeyError``). Used by the
+    baselines (SAC-RS, HG-DAgger/IWR); HACO's own :func:`update` also checks shapes."""
+    one = jax.jit(step_fn)
+    many = jax.jit(lambda state, batches: jax.lax.scan(step_fn, state, batches))
+
+    def select(batch):
+        missing = [k for k in batch_keys if k not in batch]
+        if missing:
+            raise KeyError(f"batch is missing keys {missing}; expected {list(batch_keys)}")
+        return {k: jnp.asarray(batch[k], jnp.float32) for k in batch_keys}
+
+    def update(state, batch):
+        return one(state, select(batch))
+
+    def update_many(state, batches):
+        return many(state, select(batches))
+
+    return update, update_many

@@ -7,6 +7,7 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -22,6 +23,11 @@ HUMAN = np.array([0.5, -0.5], np.float32)
 SCHEDULE = {0, 1, 2, 9, 10, 23, 24, 25, 40}
 SECTION = {"hg-dagger": "hg_dagger", "iwr": "iwr"}
 CLIP = 1.0 - 1e-6
+
+
+def _device(batch):
+    """The learner's batch keys as float32 device arrays (what its jitted update receives)."""
+    return {k: jnp.asarray(v, jnp.float32) for k, v in batch.items() if k in hil.BATCH_KEYS}
 
 
 def _batch(n=12, obs_dim=5, takeover=None, seed=0):
@@ -55,7 +61,7 @@ def test_weighted_loss_matches_float64_reference(loss, takeover_only):
     batch = _batch()
     assert 0 < batch["takeover"].sum() < len(batch["takeover"])
     value, metrics = hil.il_loss(
-        state.actor.params, networks(config, 2)[0], hil._select(batch), config.loss, config.takeover_only
+        state.actor.params, networks(config, 2)[0], _device(batch), config.loss, config.takeover_only
     )
     ref, ref_mse = _reference(state.actor.params, batch, loss, takeover_only)
     np.testing.assert_allclose(float(value), ref, rtol=2e-5, atol=1e-5)
@@ -69,7 +75,7 @@ def test_weighted_loss_matches_float64_reference(loss, takeover_only):
 def test_hg_dagger_has_zero_gradient_without_takeover_rows():
     config = ILConfig(hidden_sizes=(16, 16))
     state = hil.create(config, 5, 2, seed=0)
-    batch = hil._select(_batch(takeover=np.zeros(12, np.float32)))
+    batch = _device(_batch(takeover=np.zeros(12, np.float32)))
     grads = jax.grad(lambda p: hil.il_loss(p, networks(config, 2)[0], batch, "mle", True)[0])(state.actor.params)
     assert all(not np.any(np.asarray(g)) for g in jax.tree_util.tree_leaves(grads))
     new, metrics = hil.update(state, batch)

@@ -41,7 +41,7 @@ from flax.training.train_state import TrainState
 
 from haco_jax.baselines.bc import bc_row_losses
 from haco_jax.config import ILConfig
-from haco_jax.train_state import networks, train_state
+from haco_jax.train_state import jitted_updates, networks, train_state
 
 BATCH_KEYS = ("obs", "behavior_action", "takeover")
 
@@ -94,26 +94,6 @@ def _update_step(state: ILState, batch: Mapping[str, jax.Array]):
     return state.replace(step=state.step + 1, actor=state.actor.apply_gradients(grads=grads)), metrics
 
 
-_update_jit = jax.jit(_update_step)
-
-
-@jax.jit
-def _update_many_jit(state, batches):
-    return jax.lax.scan(_update_step, state, batches)
-
-
-def _select(batch: Mapping) -> dict:
-    missing = [k for k in BATCH_KEYS if k not in batch]
-    if missing:
-        raise KeyError(f"batch is missing keys {missing}; expected {list(BATCH_KEYS)}")
-    return {k: jnp.asarray(batch[k], jnp.float32) for k in BATCH_KEYS}
-
-
-def update(state: ILState, batch: Mapping) -> tuple[ILState, dict]:
-    """One jitted update (keys ``BATCH_KEYS``; extras ignored)."""
-    return _update_jit(state, _select(batch))
-
-
-def update_many(state: ILState, batches: Mapping) -> tuple[ILState, dict]:
-    """``K`` updates in one ``lax.scan`` (every array with a leading ``K`` axis)."""
-    return _update_many_jit(state, _select(batches))
+#: ``update(state, batch)``: one jitted step (keys ``BATCH_KEYS``; extras ignored);
+#: ``update_many(state, batches)``: ``K`` steps in one ``lax.scan`` (leading ``K`` axis).
+update, update_many = jitted_updates(_update_step, BATCH_KEYS)

@@ -19,7 +19,7 @@ from flax.training.train_state import TrainState
 
 from haco_jax import losses
 from haco_jax.config import SACConfig
-from haco_jax.train_state import TargetTrainState, critic_state, networks, train_state
+from haco_jax.train_state import TargetTrainState, critic_state, jitted_updates, networks, train_state
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated")
 
@@ -109,26 +109,6 @@ def _update_step(state: SACState, batch: Mapping[str, jax.Array]):
     ), metrics
 
 
-_update_jit = jax.jit(_update_step)
-
-
-@jax.jit
-def _update_many_jit(state, batches):
-    return jax.lax.scan(_update_step, state, batches)
-
-
-def _select(batch: Mapping) -> dict:
-    missing = [k for k in BATCH_KEYS if k not in batch]
-    if missing:
-        raise KeyError(f"batch is missing keys {missing}; expected {list(BATCH_KEYS)}")
-    return {k: jnp.asarray(batch[k], jnp.float32) for k in BATCH_KEYS}
-
-
-def update(state: SACState, batch: Mapping) -> tuple[SACState, dict]:
-    """One jitted SAC-RS update (keys ``BATCH_KEYS``; extras ignored)."""
-    return _update_jit(state, _select(batch))
-
-
-def update_many(state: SACState, batches: Mapping) -> tuple[SACState, dict]:
-    """``K`` updates in one ``lax.scan`` (every array with a leading ``K`` axis)."""
-    return _update_many_jit(state, _select(batches))
+#: ``update(state, batch)``: one jitted step (keys ``BATCH_KEYS``; extras ignored);
+#: ``update_many(state, batches)``: ``K`` steps in one ``lax.scan`` (leading ``K`` axis).
+update, update_many = jitted_updates(_update_step, BATCH_KEYS)
