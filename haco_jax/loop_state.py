@@ -183,7 +183,6 @@ class LoopState:
     eval_history: list
     reports: dict
     wall_s: float
-    prefetched: bool = False  # the arrays hold "prefetch": the next update block's buffer rows
 
     def to_dict(self) -> dict:
         return _jsonable(dataclasses.asdict(self))

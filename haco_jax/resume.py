@@ -65,9 +65,8 @@ def save_checkpoint(trainer) -> None:
         eval_history=trainer.evals.history,
         reports=trainer.evals.reports,
         wall_s=trainer.wall_seconds(),
-        prefetched=trainer.schedule.prefetched is not None,
     )
-    arrays = {BUFFER_PREFIX + k: v for k, v in trainer.buffer.state_arrays().items()}
+    arrays = trainer.buffer.state_arrays(prefix=BUFFER_PREFIX)
     if trainer.schedule.prefetched is not None:
         arrays[PREFETCH] = np.asarray(trainer.schedule.prefetched[0])
     ckpt = checkpointer(trainer)
@@ -78,9 +77,9 @@ def save_checkpoint(trainer) -> None:
     trainer.run_dir.flush()
 
 
-def refuse_incompatible(trainer) -> None:
-    """Refuse (one line) a resume with another method or another network shape."""
-    saved = trainer.run_dir.read_config()
+def refuse_incompatible(trainer, saved: dict) -> None:
+    """Refuse (one line) a resume with another method or another network shape than the run's
+    ``config.json`` (``saved``)."""
     new = trainer.config.to_dict()
     if saved.get("method", "haco") != new["method"]:
         raise ResumeError(
@@ -96,10 +95,9 @@ def refuse_incompatible(trainer) -> None:
         )
 
 
-def record_overrides(trainer) -> None:
+def record_overrides(trainer, saved: dict) -> None:
     """Write the config in effect to ``config.json``, listing the settings that differ from the
-    saved ones under ``"overrides"`` with the env step they take effect (printed too)."""
-    saved = trainer.run_dir.read_config()
+    saved ones (``saved``) under ``"overrides"`` with the env step they take effect (printed too)."""
     new = trainer.config.to_dict()
     overrides = list(saved.get("overrides", []))
     changes = {}
@@ -125,7 +123,8 @@ def _plain(value):
 
 def resume(trainer) -> None:
     """Continue ``trainer``'s run from the newest intact checkpoint (see the module docstring)."""
-    refuse_incompatible(trainer)
+    saved = trainer.run_dir.read_config()
+    refuse_incompatible(trainer, saved)
     ckpt = checkpointer(trainer)
     try:
         if not ckpt.steps():  # stopped before its first save: nothing to keep
@@ -140,13 +139,11 @@ def resume(trainer) -> None:
     finally:
         ckpt.close()
     loop = LoopState.from_dict(meta)
-    buffer = ReplayBuffer.from_state_arrays(
-        {k[len(BUFFER_PREFIX) :]: v for k, v in arrays.items() if k.startswith(BUFFER_PREFIX)}
-    )
+    buffer = ReplayBuffer.from_state_arrays(arrays, prefix=BUFFER_PREFIX)
     trainer.buffer = trainer.schedule.buffer = _grown(buffer, trainer.buffer.capacity)
     trainer.counters = Counters(**loop.counters)
-    record_overrides(trainer)
-    if loop.prefetched and PREFETCH in arrays:
+    record_overrides(trainer, saved)
+    if PREFETCH in arrays:
         trainer.schedule.prefetched = trainer.schedule.draw(np.asarray(arrays[PREFETCH]))
     trainer.act_key = jax.numpy.asarray(np.asarray(loop.act_key, np.uint32))
     trainer.schedule.sample_rng.bit_generator.state = loop.sample_rng
