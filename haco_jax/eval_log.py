@@ -50,14 +50,7 @@ class EvalLog:
         elif kind == "periodic":
             self.history.append(result)
         else:
-            self.reports[str(c.env_steps)] = {
-                "env_steps": c.env_steps,
-                "total_safety_violations": c.safety_violations,
-                "takeover_steps": c.takeover_steps,
-                "episodes": c.episodes,
-                "updates": c.updates,
-                "test": {k: result[k] for k in TEST_KEYS},
-            }
+            self.reports[str(c.env_steps)] = report_entry(c, result)
         self.write()
         return result
 
@@ -65,14 +58,7 @@ class EvalLog:
         """A ``report_at`` step at (or beyond) the run's end is reported with the final eval."""
         for step in steps:
             if step >= env_steps and str(step) not in self.reports and self.final is not None:
-                self.reports[str(step)] = {
-                    "env_steps": counters.env_steps,
-                    "total_safety_violations": counters.safety_violations,
-                    "takeover_steps": counters.takeover_steps,
-                    "episodes": counters.episodes,
-                    "updates": counters.updates,
-                    "test": {k: self.final[k] for k in TEST_KEYS},
-                }
+                self.reports[str(step)] = report_entry(counters, self.final)
         self.write()
 
     def last_success(self) -> float:
@@ -80,3 +66,15 @@ class EvalLog:
 
     def write(self) -> None:
         self.run_dir.write_eval(self.history, self.final, self.reports)
+
+
+def report_entry(counters, result: dict) -> dict:
+    """A ``reports`` entry: the training counters at the evaluation and its test metrics."""
+    return {
+        "env_steps": counters.env_steps,
+        "total_safety_violations": counters.safety_violations,
+        "takeover_steps": counters.takeover_steps,
+        "episodes": counters.episodes,
+        "updates": counters.updates,
+        "test": {k: result[k] for k in TEST_KEYS},
+    }
