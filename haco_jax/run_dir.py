@@ -17,7 +17,6 @@ folder.
 from __future__ import annotations
 
 import csv
-import io
 import json
 import os
 from typing import Any, Optional, Sequence
@@ -28,14 +27,19 @@ EVAL_FILE = "eval.json"
 SUMMARY_FILE = "summary.json"
 
 
-def write_json_atomic(path: str, payload: Any) -> None:
-    """Write ``payload`` as indented JSON to ``path`` via a temporary file and a rename."""
+def write_text_atomic(path: str, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file and a rename (line endings as given)."""
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(payload, f, indent=2)
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def write_json_atomic(path: str, payload: Any) -> None:
+    """Write ``payload`` as indented JSON to ``path`` atomically (:func:`write_text_atomic`)."""
+    write_text_atomic(path, json.dumps(payload, indent=2))
 
 
 def read_json(path: str) -> Any:
@@ -124,16 +128,10 @@ class RunDir:
         lines = []
         if os.path.exists(path):
             with open(path, newline="") as f:
-                lines = [line.rstrip("\r\n") for line in f.read().splitlines()]
-        if not lines:
-            self.start_metrics()
+                lines = f.read().splitlines()  # drops "\n" and "\r\n" alike
+        if not lines:  # missing or empty: just the header
             lines = [",".join(self.metric_columns)]
-        buf = io.StringIO()
-        buf.write("\n".join(lines[: rows + 1]) + "\n")
-        tmp = f"{path}.tmp{os.getpid()}"
-        with open(tmp, "w", newline="") as f:
-            f.write(buf.getvalue())
-        os.replace(tmp, path)
+        write_text_atomic(path, "\n".join(lines[: rows + 1]) + "\n")
         self.metrics_rows = min(rows, len(lines) - 1)
 
     # ------------------------------------------------------------------------------ results
