@@ -188,7 +188,6 @@ class ExperimentConfig:
         """The config of a ``config.json``; also reads the layout of earlier SAC-RS runs
         (``report_at`` at the top level, no ``gate`` section). ``"overrides"`` (the record of
         settings changed on resume) is skipped: the sections hold the values in effect."""
-        EnvConfig, GateConfig = _lazy_env_gate()
         data = dict(data)
         data.pop("overrides", None)  # settings changed on resume (haco_jax.resume), already applied
         method = data.pop("method", "haco")

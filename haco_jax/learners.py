@@ -19,34 +19,42 @@ plus the update schedule read from its config (``batch_size``, ``learning_starts
 
 from __future__ import annotations
 
+from types import ModuleType
 from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
 from haco_jax import train_state as ts
+from haco_jax.baselines import hil, sac
 from haco_jax.config import METHODS
 
 
 class Learner:
-    """One learning method around its config (see the module docstring)."""
+    """One learning method around its config (see the module docstring). Its pure functions
+    come from :attr:`impl`, the method's module: ``create(config, obs_dim, act_dim, seed)``,
+    ``update(state, batch)``, ``update_many(state, batches)`` and ``BATCH_KEYS``."""
 
     method: ClassVar[str]
     needs_human: ClassVar[bool]
-    batch_keys: ClassVar[tuple[str, ...]]
+    impl: ClassVar[ModuleType]
     metric_keys: ClassVar[tuple[str, ...]]
 
     def __init__(self, config: Any):
         self.config = config
 
     # the pure functions -----------------------------------------------------------------
+    @property
+    def batch_keys(self) -> tuple[str, ...]:
+        return self.impl.BATCH_KEYS
+
     def create(self, obs_dim: int, act_dim: int, seed: int) -> Any:
-        raise NotImplementedError
+        return self.impl.create(self.config, obs_dim, act_dim, seed)
 
     def update(self, state: Any, batch: Mapping[str, Any]) -> tuple[Any, dict]:
-        raise NotImplementedError
+        return self.impl.update(state, batch)
 
     def update_many(self, state: Any, batches: Mapping[str, Any]) -> tuple[Any, dict]:
-        raise NotImplementedError
+        return self.impl.update_many(state, batches)
 
     def act(self, state: Any, obs, key, deterministic: bool = False):
         return ts.act(state, obs, key, deterministic)
@@ -94,7 +102,7 @@ class HACOLearner(Learner):
 
     method = "haco"
     needs_human = True
-    batch_keys = ts.BATCH_KEYS
+    impl = ts
     metric_keys = (
         "proxy_q/td_loss",
         "proxy_q/cql_loss",
@@ -110,15 +118,6 @@ class HACOLearner(Learner):
         "grad_norm/int_q",  # pre-clip; with grad_clip_norm only
     )
 
-    def create(self, obs_dim, act_dim, seed):
-        return ts.create(self.config, obs_dim, act_dim, seed)
-
-    def update(self, state, batch):
-        return ts.update(state, batch)
-
-    def update_many(self, state, batches):
-        return ts.update_many(state, batches)
-
     def diagnostics(self, state, buffer, since_row):
         """Q_int next to the Monte-Carlo discounted future intervention cost on the complete
         training episodes that ended since ``since_row`` (:mod:`haco_jax.diagnostics`)."""
@@ -133,28 +132,8 @@ class SACLearner(Learner):
 
     method = "sac-rs"
     needs_human = False
+    impl = sac
     metric_keys = ("sac/q_loss", "sac/q", "policy/loss", "policy/log_prob", "alpha/value")
-
-    @property
-    def batch_keys(self):
-        from haco_jax.baselines import sac
-
-        return sac.BATCH_KEYS
-
-    def create(self, obs_dim, act_dim, seed):
-        from haco_jax.baselines import sac
-
-        return sac.create(self.config, obs_dim, act_dim, seed)
-
-    def update(self, state, batch):
-        from haco_jax.baselines import sac
-
-        return sac.update(state, batch)
-
-    def update_many(self, state, batches):
-        from haco_jax.baselines import sac
-
-        return sac.update_many(state, batches)
 
 
 class _ImitationLearner(Learner):
@@ -163,28 +142,8 @@ class _ImitationLearner(Learner):
     ``config.takeover_fraction`` takeover rows (the base :meth:`Learner.sample_indices`)."""
 
     needs_human = True
+    impl = hil
     metric_keys = ("il/loss", "il/mse", "il/takeover_rows")
-
-    @property
-    def batch_keys(self):
-        from haco_jax.baselines import hil
-
-        return hil.BATCH_KEYS
-
-    def create(self, obs_dim, act_dim, seed):
-        from haco_jax.baselines import hil
-
-        return hil.create(self.config, obs_dim, act_dim, seed)
-
-    def update(self, state, batch):
-        from haco_jax.baselines import hil
-
-        return hil.update(state, batch)
-
-    def update_many(self, state, batches):
-        from haco_jax.baselines import hil
-
-        return hil.update_many(state, batches)
 
 
 class HGDAggerLearner(_ImitationLearner):
