@@ -1,10 +1,8 @@
 """HG-DAgger and IWR: the weighted BC loss vs float64 NumPy, zero gradient without takeovers,
 tiny runs through the one trainer (outputs, resume), ``haco eval`` on a run folder, the CLI."""
 
-import csv
 import dataclasses
 import json
-import os
 
 import jax
 import jax.numpy as jnp
@@ -13,14 +11,10 @@ import pytest
 
 from haco_jax.baselines import hil
 from haco_jax.config import ExperimentConfig, ILConfig, RunConfig
-from haco_jax.human import ScriptedGate
-from haco_jax.loop import Trainer
 from haco_jax.train_state import networks
 from tests.reference import actor_forward
-from tests.tiny_env import TinyDriveEnv
+from tests.run_helpers import SCHEDULE, metrics_rows, scripted_trainer
 
-HUMAN = np.array([0.5, -0.5], np.float32)
-SCHEDULE = {0, 1, 2, 9, 10, 23, 24, 25, 40}
 SECTION = {"hg-dagger": "hg_dagger", "iwr": "iwr"}
 CLIP = 1.0 - 1e-6
 
@@ -72,7 +66,7 @@ def test_weighted_loss_matches_float64_reference(loss, takeover_only):
         np.testing.assert_allclose(ref, _reference(state.actor.params, sub, loss, False)[0], rtol=1e-12)
 
 
-def test_hg_dagger_has_zero_gradient_without_takeover_rows():
+def test_hg_dagger_has_zero_gradient_without_takeovermetrics_rows():
     config = ILConfig(hidden_sizes=(16, 16))
     state = hil.create(config, 5, 2, seed=0)
     batch = _device(_batch(takeover=np.zeros(12, np.float32)))
@@ -134,25 +128,9 @@ def _config(tmp_path, method, name, total_steps=60):
     return ExperimentConfig.for_method(method, run=run, **{SECTION[method]: il})
 
 
-def _trainer(cfg, resume=False):
-    return Trainer(
-        cfg,
-        env=TinyDriveEnv(7),
-        eval_env=TinyDriveEnv(7),
-        gate=ScriptedGate(SCHEDULE, human_action=HUMAN),
-        run_dir=os.path.join(cfg.run.run_root, cfg.run.name),
-        resume=resume,
-    )
-
-
-def _rows(path):
-    with open(os.path.join(path, "metrics.csv"), newline="") as f:
-        return [{k: v for k, v in r.items() if k not in ("wall_s", "updates_per_s")} for r in csv.DictReader(f)]
-
-
 @pytest.mark.parametrize("method", ["hg-dagger", "iwr"])
 def test_tiny_run_writes_outputs_and_resumes_to_the_same_metrics(tmp_path, method):
-    full = _trainer(_config(tmp_path, method, "full"))
+    full = scripted_trainer(_config(tmp_path, method, "full"))
     full_summary = full.run()
     full.close()
     run_dir = tmp_path / "full"
@@ -163,7 +141,7 @@ def test_tiny_run_writes_outputs_and_resumes_to_the_same_metrics(tmp_path, metho
     from tests.test_baselines import _check_policy_file
 
     _check_policy_file(run_dir / "policy.msgpack", full.state, method)
-    rows = _rows(run_dir)
+    rows = metrics_rows(run_dir)
     assert rows and {"il/loss", "il/mse", "il/takeover_rows"} <= set(rows[0])
     share = [float(r["il/takeover_rows"]) for r in rows if r["il/takeover_rows"] not in ("", "nan")]
     assert share and all(0.0 <= s <= 1.0 for s in share)
@@ -174,14 +152,14 @@ def test_tiny_run_writes_outputs_and_resumes_to_the_same_metrics(tmp_path, metho
     saved = json.loads((run_dir / "config.json").read_text())
     assert saved["method"] == method and saved[SECTION[method]]["batch_size"] == 8
 
-    part = _trainer(_config(tmp_path, method, "part"))
+    part = scripted_trainer(_config(tmp_path, method, "part"))
     stopped = part.run(max_steps=32)  # mid-episode, mid-block
     part.close()
     assert stopped["interrupted"] and stopped["env_steps"] == 32
-    resumed = _trainer(_config(tmp_path, method, "part"), resume=True)
+    resumed = scripted_trainer(_config(tmp_path, method, "part"), resume=True)
     summary = resumed.run()
     resumed.close()
-    assert _rows(tmp_path / "part") == rows
+    assert metrics_rows(tmp_path / "part") == rows
     for key in ("env_steps", "updates", "takeover_steps", "total_safety_violations", "test"):
         assert summary[key] == full_summary[key], key
 
@@ -222,10 +200,10 @@ def test_cli_refuses_no_gate_and_lists_the_section_flags(tmp_path, capsys):
 def test_resume_refuses_another_hidden_size(tmp_path):
     from haco_jax.resume import ResumeError
 
-    t = _trainer(_config(tmp_path, "iwr", "run", total_steps=20))
+    t = scripted_trainer(_config(tmp_path, "iwr", "run", total_steps=20))
     t.run(max_steps=10)
     t.close()
     cfg = _config(tmp_path, "iwr", "run", total_steps=20)
     cfg = dataclasses.replace(cfg, iwr=dataclasses.replace(cfg.iwr, hidden_sizes=(32, 32)))
     with pytest.raises(ResumeError, match="iwr.hidden_sizes"):
-        _trainer(cfg, resume=True)
+        scripted_trainer(cfg, resume=True)

@@ -10,6 +10,7 @@ import pytest
 from haco_jax.config import ExperimentConfig, HACOConfig, RunConfig
 from haco_jax.human import ScriptedGate, cosine_cost
 from haco_jax.loop import Trainer
+from tests.run_helpers import eval_record, metrics_rows
 from tests.tiny_env import TinyDriveEnv
 
 HUMAN = np.array([0.5, -0.5], np.float32)
@@ -160,13 +161,10 @@ def test_interrupt_and_resume_reproduces_metrics(tmp_path, stop_after, update_bl
     resumed.close()
 
     def rows(name):
-        with open(tmp_path / name / "metrics.csv") as f:
-            return [{k: v for k, v in r.items() if k not in ("wall_s", "updates_per_s")} for r in csv.DictReader(f)]
+        return metrics_rows(tmp_path / name)
 
     def evals(name):
-        ev = json.load(open(tmp_path / name / "eval.json"))
-        ev.pop("wall_s")
-        return ev
+        return eval_record(tmp_path / name)
 
     assert rows("full") == rows("part") and len(rows("full")) >= 1
     assert evals("full") == evals("part")

@@ -2,21 +2,16 @@
 a truncated newest checkpoint falls back to the previous one, a second writer is refused, changed
 settings on resume are refused (shapes, method) or recorded, relative paths, line endings."""
 
-import csv
 import json
 import os
 import signal
 
-import numpy as np
 import pytest
 
 from haco_jax.config import ExperimentConfig, HACOConfig, RunConfig
-from haco_jax.human import ScriptedGate
 from haco_jax.loop import Trainer
+from tests.run_helpers import eval_record, metrics_rows, scripted_trainer
 from tests.tiny_env import TinyDriveEnv
-
-HUMAN = np.array([0.5, -0.5], np.float32)
-SCHEDULE = {0, 1, 2, 9, 10, 23, 24, 25, 40}
 
 
 def config(tmp_path, name, total_steps=60, hidden=(16, 16), batch_size=8, **run):
@@ -30,30 +25,8 @@ def config(tmp_path, name, total_steps=60, hidden=(16, 16), batch_size=8, **run)
     )
 
 
-def trainer(cfg, resume=False):
-    return Trainer(
-        cfg,
-        env=TinyDriveEnv(7),
-        eval_env=TinyDriveEnv(7),
-        gate=ScriptedGate(SCHEDULE, human_action=HUMAN),
-        run_dir=os.path.join(cfg.run.run_root, cfg.run.name),
-        resume=resume,
-    )
-
-
-def rows(path):
-    with open(os.path.join(path, "metrics.csv"), newline="") as f:
-        return [{k: v for k, v in r.items() if k not in ("wall_s", "updates_per_s")} for r in csv.DictReader(f)]
-
-
-def evals(path):
-    ev = json.load(open(os.path.join(path, "eval.json")))
-    ev.pop("wall_s")
-    return ev
-
-
 def full_run(tmp_path):
-    t = trainer(config(tmp_path, "full"))
+    t = scripted_trainer(config(tmp_path, "full"))
     summary = t.run()
     t.close()
     return summary
@@ -61,7 +34,7 @@ def full_run(tmp_path):
 
 def test_sigterm_mid_run_saves_and_resume_equals_an_uninterrupted_run(tmp_path):
     full = full_run(tmp_path)
-    t = trainer(config(tmp_path, "part"))
+    t = scripted_trainer(config(tmp_path, "part"))
     step_once = t.step_once
 
     def step_then_signal():
@@ -76,11 +49,12 @@ def test_sigterm_mid_run_saves_and_resume_equals_an_uninterrupted_run(tmp_path):
     assert os.path.exists(tmp_path / "part" / "summary.json") and os.path.isdir(
         tmp_path / "part" / "checkpoints" / "32"
     )
-    resumed = trainer(config(tmp_path, "part"), resume=True)
+    resumed = scripted_trainer(config(tmp_path, "part"), resume=True)
     done = resumed.run()
     resumed.close()
-    assert rows(tmp_path / "full") == rows(tmp_path / "part") and len(rows(tmp_path / "full")) >= 8
-    assert evals(tmp_path / "full") == evals(tmp_path / "part")
+    full_rows = metrics_rows(tmp_path / "full")
+    assert full_rows == metrics_rows(tmp_path / "part") and len(full_rows) >= 8
+    assert eval_record(tmp_path / "full") == eval_record(tmp_path / "part")
     for key in ("env_steps", "updates", "takeover_steps", "total_intervention_cost", "test"):
         assert full[key] == done[key], key
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored
@@ -88,7 +62,7 @@ def test_sigterm_mid_run_saves_and_resume_equals_an_uninterrupted_run(tmp_path):
 
 def test_a_truncated_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, capsys):
     full_run(tmp_path)
-    t = trainer(config(tmp_path, "part", checkpoint_every=20))
+    t = scripted_trainer(config(tmp_path, "part", checkpoint_every=20))
     t.run(max_steps=50)  # checkpoints 20, 40 and the interruption's 50
     t.close()
     newest = tmp_path / "part" / "checkpoints" / "50"
@@ -96,37 +70,37 @@ def test_a_truncated_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, 
     with open(victim, "r+b") as f:
         f.truncate(victim.stat().st_size // 2)
     capsys.readouterr()
-    resumed = trainer(config(tmp_path, "part", checkpoint_every=20), resume=True)
+    resumed = scripted_trainer(config(tmp_path, "part", checkpoint_every=20), resume=True)
     warning = [line for line in capsys.readouterr().err.splitlines() if "checkpoint 50" in line]
     assert len(warning) == 1 and "40" in warning[0]
     assert resumed.counters.env_steps == 40
     resumed.run()
     resumed.close()
-    assert rows(tmp_path / "full") == rows(tmp_path / "part")
+    assert metrics_rows(tmp_path / "full") == metrics_rows(tmp_path / "part")
 
 
 def test_a_second_writer_is_refused_in_one_line(tmp_path):
     from haco_jax.run_lock import RunLockedError
 
-    first = trainer(config(tmp_path, "run"))
+    first = scripted_trainer(config(tmp_path, "run"))
     first.run(max_steps=10)
     with pytest.raises(RunLockedError) as err:
-        trainer(config(tmp_path, "run"), resume=True)
+        scripted_trainer(config(tmp_path, "run"), resume=True)
     assert len(str(err.value).splitlines()) == 1 and "in use" in str(err.value)
     first.close()
-    second = trainer(config(tmp_path, "run"), resume=True)  # the lock is gone with the first writer
+    second = scripted_trainer(config(tmp_path, "run"), resume=True)  # the lock is gone with the first writer
     second.close()
 
 
 def test_resume_refuses_another_network_shape_and_records_other_changes(tmp_path):
     from haco_jax.resume import ResumeError
 
-    t = trainer(config(tmp_path, "run"))
+    t = scripted_trainer(config(tmp_path, "run"))
     t.run(max_steps=12)
     t.close()
     with pytest.raises(ResumeError, match="hidden_sizes"):
-        trainer(config(tmp_path, "run", hidden=(32, 32)), resume=True)
-    resumed = trainer(config(tmp_path, "run", batch_size=4, total_steps=80), resume=True)
+        scripted_trainer(config(tmp_path, "run", hidden=(32, 32)), resume=True)
+    resumed = scripted_trainer(config(tmp_path, "run", batch_size=4, total_steps=80), resume=True)
     resumed.run()
     resumed.close()
     saved = json.load(open(tmp_path / "run" / "config.json"))
@@ -144,12 +118,12 @@ def test_resume_refuses_another_network_shape_and_records_other_changes(tmp_path
 
 def test_resume_of_a_folder_without_checkpoint_starts_it_again(tmp_path, capsys):
     full_run(tmp_path)
-    trainer(config(tmp_path, "run")).close()  # stopped before its first save
-    t = trainer(config(tmp_path, "run"), resume=True)
+    scripted_trainer(config(tmp_path, "run")).close()  # stopped before its first save
+    t = scripted_trainer(config(tmp_path, "run"), resume=True)
     assert "no checkpoint" in capsys.readouterr().out
     t.run()
     t.close()
-    assert rows(tmp_path / "full") == rows(tmp_path / "run")
+    assert metrics_rows(tmp_path / "full") == metrics_rows(tmp_path / "run")
 
 
 def test_cli_second_writer_and_bad_resume_are_one_line_errors(tmp_path, capsys):
@@ -206,6 +180,6 @@ def test_resuming_a_persons_session_records_the_cut_episode(tmp_path):
     t = session(True)
     t.run()
     t.close()
-    lengths = [int(r["length"]) for r in rows(tmp_path / "drive")]
+    lengths = [int(r["length"]) for r in metrics_rows(tmp_path / "drive")]
     assert lengths == [5, 2, 5, 5]  # then 3 steps of an episode the end of the run cut (no row)
-    assert [int(r["env_steps"]) for r in rows(tmp_path / "drive")][:3] == [5, 7, 12]
+    assert [int(r["env_steps"]) for r in metrics_rows(tmp_path / "drive")][:3] == [5, 7, 12]
