@@ -6,7 +6,7 @@ SAC-RS, HG-DAgger, IWR, BC). Both run the deterministic policy without the guard
 ``--scene-seeds``, with the run's env settings (``--env.<field>`` flags override them).
 
 Every config field is a flag named ``--<section>.<field>`` with section ``haco``, ``sac``,
-``hg_dagger``, ``iwr`` (the learners), ``env``, ``gate`` or ``run``, e.g. ``haco train
+``hg_dagger``, ``iwr``, ``ppo_rs``, ``ppo_lag`` (the learners), ``env``, ``gate`` or ``run``, e.g. ``haco train
 --run.total_steps 2000 --haco.batch_size 256 --gate.style rare-long``. Tuples take
 comma-separated values (``--haco.hidden_sizes 64,64``), booleans ``true/false``, optional fields
 ``none``. A bad flag or value prints one error line.
@@ -125,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="the learner: haco (default); sac-rs (SAC with reward shaping, no human; its "
         "settings are the --sac.* flags and it needs --gate.kind none, the default for it); "
-        "hg-dagger or iwr (human-in-the-loop imitation of the takeovers; --hg_dagger.* / --iwr.* flags)",
+        "hg-dagger or iwr (human-in-the-loop imitation of the takeovers; --hg_dagger.* / --iwr.* flags); "
+        "ppo-rs or ppo-lag (on-policy PPO with reward shaping / PPO-Lagrangian, no human; --ppo_rs.* / --ppo_lag.*)",
     )
     add_config_flags(train)
     drive = command(

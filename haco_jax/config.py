@@ -1,7 +1,7 @@
 """Configuration dataclasses: the single source of truth for every hyper-parameter.
 
 The learners' configs (:class:`HACOConfig`, :class:`SACConfig`, :class:`BCConfig`,
-:class:`ILConfig`) live in
+:class:`ILConfig`, :class:`PPOConfig`) live in
 :mod:`haco_jax.learner_config`, environment and gate knobs in :mod:`haco_jax.envs.env_config` and
 :mod:`haco_jax.human.gate_config`; all are re-exported here. This module holds the loop's
 :class:`RunConfig` and the whole run's :class:`ExperimentConfig`.
@@ -21,6 +21,7 @@ from haco_jax.learner_config import (  # noqa: F401 (re-exported)
     BCConfig,
     HACOConfig,
     ILConfig,
+    PPOConfig,
     SACConfig,
     detect_matmul_dtype,
     resolve_matmul_dtype,
@@ -95,7 +96,14 @@ def _lazy_env_gate():
 
 
 # method -> (the ExperimentConfig section holding its config, whether a human gate drives it)
-METHODS = {"haco": ("haco", True), "sac-rs": ("sac", False), "hg-dagger": ("hg_dagger", True), "iwr": ("iwr", True)}
+METHODS = {
+    "haco": ("haco", True),
+    "sac-rs": ("sac", False),
+    "hg-dagger": ("hg_dagger", True),
+    "iwr": ("iwr", True),
+    "ppo-rs": ("ppo_rs", False),
+    "ppo-lag": ("ppo_lag", False),
+}
 
 
 def _hg_dagger_config() -> ILConfig:
@@ -106,17 +114,22 @@ def _iwr_config() -> ILConfig:
     return ILConfig(takeover_fraction=0.5, takeover_only=False)
 
 
+def _ppo_lag_config() -> PPOConfig:
+    return PPOConfig(lagrangian=True, cost_penalty=0.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class ExperimentConfig:
     """Everything one run needs: the method and its learner settings, environment, human gate
     and loop settings.
 
     ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
-    its settings come from (``haco``, ``sac``, ``hg_dagger`` or ``iwr``); the other learner sections are recorded but
+    its settings come from (``haco``, ``sac``, ``hg_dagger``, ``iwr``, ``ppo_rs`` (PPO with reward shaping) or
+    ``ppo_lag`` (PPO-Lagrangian)); the other learner sections are recorded but
     unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
     non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
     ``"train"``; the trainer evaluates on the test split). Methods without a human
-    (``sac-rs``) need ``gate.kind="none"`` (the agent drives alone); :meth:`for_method` sets it.
+    (``sac-rs``, ``ppo-rs``, ``ppo-lag``) need ``gate.kind="none"`` (the agent drives alone); :meth:`for_method` sets it.
     """
 
     haco: HACOConfig = dataclasses.field(default_factory=HACOConfig)
@@ -127,6 +140,8 @@ class ExperimentConfig:
     sac: SACConfig = dataclasses.field(default_factory=SACConfig)
     hg_dagger: ILConfig = dataclasses.field(default_factory=_hg_dagger_config)
     iwr: ILConfig = dataclasses.field(default_factory=_iwr_config)
+    ppo_rs: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    ppo_lag: PPOConfig = dataclasses.field(default_factory=_ppo_lag_config)
 
     def __post_init__(self) -> None:
         EnvConfig, GateConfig = _lazy_env_gate()
@@ -181,7 +196,7 @@ class ExperimentConfig:
         """``{section: config class}`` of every section (the ``--<section>.<field>`` flags)."""
         EnvConfig, GateConfig = _lazy_env_gate()
         return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig,
-                "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
+                "ppo_rs": PPOConfig, "ppo_lag": PPOConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: dict) -> "ExperimentConfig":
@@ -199,7 +214,7 @@ class ExperimentConfig:
             data["gate"] = {"kind": "none"}
         sections = cls.section_classes()
         # the section's own defaults where a field is missing (hg_dagger and iwr differ)
-        defaults = {"hg_dagger": _hg_dagger_config, "iwr": _iwr_config}
+        defaults = {"hg_dagger": _hg_dagger_config, "iwr": _iwr_config, "ppo_lag": _ppo_lag_config}
         unknown = set(data) - set(sections)
         if unknown:
             raise ValueError(f"unknown config sections {sorted(unknown)}")

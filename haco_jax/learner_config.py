@@ -1,5 +1,5 @@
 """The learners' hyper-parameters: :class:`HACOConfig`, :class:`SACConfig`, :class:`BCConfig`,
-:class:`ILConfig`.
+:class:`ILConfig`, :class:`PPOConfig`.
 
 Defaults are the paper's values (appendix hyper-parameter tables) or, where the paper is silent
 or ambiguous, the authors' public release (marked *official* in ``DESIGN.md`` §3). Re-exported
@@ -32,6 +32,7 @@ CHOICES: dict[str, dict[str, tuple]] = {
     "SACConfig": {"matmul_dtype": MATMUL_DTYPES},
     "BCConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
     "ILConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
+    "PPOConfig": {"matmul_dtype": MATMUL_DTYPES},
 }
 
 
@@ -359,3 +360,107 @@ class ILConfig:
         _check_range(self, "buffer_capacity", 1, 1 << 40)
         _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
         object.__setattr__(self, "matmul_dtype", resolve_matmul_dtype(self.matmul_dtype))
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """On-policy PPO-RS / PPO-Lag (:mod:`haco_jax.baselines.ppo`; paper appendix "PPO/PPO-Lag"
+    table: KL coefficient 0.2, GAE lambda 0.95, gamma 0.99, 20 SGD epochs, train batch 4000,
+    minibatch 100, learning rate 5e-5, clip 0.2, cost limit 1 for PPO-Lag).
+
+    The ``ppo_rs`` section of :class:`~haco_jax.config.ExperimentConfig` has these defaults
+    (reward shaping ``reward - cost_penalty * env_cost``, as :class:`SACConfig`); its ``ppo_lag``
+    section has ``lagrangian=True`` and ``cost_penalty=0`` (the cost enters through the multiplier).
+
+    Attributes:
+        gamma: discount factor (reward and cost).
+        gae_lambda: GAE lambda (reward and cost advantages).
+        rollout_length: env steps per rollout, the "train batch": one update every this many steps,
+            on exactly those rows (the buffer holds only them: :attr:`buffer_capacity`).
+        minibatch_size: rows per SGD minibatch; must divide ``rollout_length``.
+        epochs: SGD passes over the rollout per update.
+        lr: Adam learning rate of the actor.
+        value_lr: Adam learning rate of the value (and cost-value) network (RLlib: the same ``lr``).
+        clip: PPO's ratio clip epsilon.
+        kl_coeff: initial coefficient of the KL(old || new) penalty (RLlib's PPO loss term).
+        kl_target: adaptive KL target (RLlib): after an update whose mean KL exceeds
+            ``2 * kl_target`` the coefficient grows by 1.5x, below ``kl_target / 2`` it halves;
+            ``0`` keeps it fixed.
+        entropy_coeff: weight of the pre-tanh Gaussian's entropy bonus (RLlib default 0).
+        normalize_advantages: standardize the reward advantages over the rollout and centre the
+            cost advantages (RLlib / safety-starter-agents).
+        hidden_sizes: hidden widths of the actor and of each value network.
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        initial_alpha: unused (it lets ``train_state.networks`` build the modules).
+        cost_penalty: reward shaping: the learner's reward is ``reward - cost_penalty * env_cost``.
+        lagrangian: PPO-Lag: learn a cost value, mix the advantages ``(A_r - lambda A_c) / (1 +
+            lambda)`` and update the multiplier ``lambda``.
+        cost_limit: PPO-Lag's limit on the mean episode cost (the paper: 1).
+        lagrange_lr: step of the projected ascent ``lambda <- max(0, lambda + lagrange_lr *
+            (episode cost - cost_limit))``, once per rollout.
+        lagrange_init: the multiplier's initial value.
+        matmul_dtype: dtype of the operands of every matrix product (float32 by default).
+    """
+
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    rollout_length: int = 4000
+    minibatch_size: int = 100
+    epochs: int = 20
+    lr: float = 5e-5
+    value_lr: float = 5e-5
+    clip: float = 0.2
+    kl_coeff: float = 0.2
+    kl_target: float = 0.01
+    entropy_coeff: float = 0.0
+    normalize_advantages: bool = True
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    initial_alpha: float = 1.0
+    cost_penalty: float = 1.0
+    lagrangian: bool = False
+    cost_limit: float = 1.0
+    lagrange_lr: float = 0.05
+    lagrange_init: float = 0.0
+    matmul_dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
+        _check_range(self, "gae_lambda", 0.0, 1.0)
+        _check_range(self, "rollout_length", 1, 1 << 24)
+        _check_range(self, "minibatch_size", 1, self.rollout_length)
+        if self.rollout_length % self.minibatch_size:
+            raise ValueError(
+                f"PPOConfig.minibatch_size={self.minibatch_size} does not divide rollout_length="
+                f"{self.rollout_length}: every SGD epoch must split the rollout into equal minibatches"
+            )
+        _check_range(self, "epochs", 1, 10_000)
+        _check_range(self, "lr", 0.0, 1.0, lo_open=True)
+        _check_range(self, "value_lr", 0.0, 1.0, lo_open=True)
+        _check_range(self, "clip", 0.0, 1.0, lo_open=True, hi_open=True)
+        _check_range(self, "kl_coeff", 0.0, 1e6)
+        _check_range(self, "kl_target", 0.0, 1e6)
+        _check_range(self, "entropy_coeff", 0.0, 1e6)
+        for name in ("normalize_advantages", "lagrangian"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"PPOConfig.{name}={getattr(self, name)!r} is invalid: expected a bool")
+        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
+            raise ValueError(
+                f"PPOConfig.hidden_sizes={self.hidden_sizes!r} is invalid: expected a non-empty tuple of positive widths"
+            )
+        _check_range(self, "log_std_min", -100.0, 100.0)
+        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
+        _check_range(self, "cost_penalty", 0.0, 1e6)
+        _check_range(self, "cost_limit", 0.0, 1e9)
+        _check_range(self, "lagrange_lr", 0.0, 1e6)
+        _check_range(self, "lagrange_init", 0.0, 1e6)
+        _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
+        object.__setattr__(self, "matmul_dtype", resolve_matmul_dtype(self.matmul_dtype))
+
+    @property
+    def buffer_capacity(self) -> int:
+        """Rows the trainer's buffer holds: one rollout (an on-policy update reads no older row)."""
+        return self.rollout_length

@@ -25,7 +25,7 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from haco_jax import train_state as ts
-from haco_jax.baselines import hil, sac
+from haco_jax.baselines import hil, ppo, sac
 from haco_jax.config import METHODS
 
 
@@ -36,6 +36,7 @@ class Learner:
 
     method: ClassVar[str]
     needs_human: ClassVar[bool]
+    on_policy: ClassVar[bool] = False  # True: one update per rollout (haco_jax.schedule.OnPolicyScheduler)
     impl: ClassVar[ModuleType]
     metric_keys: ClassVar[tuple[str, ...]]
 
@@ -158,11 +159,44 @@ class IWRLearner(_ImitationLearner):
     method = "iwr"
 
 
+class _OnPolicyLearner(Learner):
+    """On-policy PPO on HACO's actor (:mod:`haco_jax.baselines.ppo`): one update per rollout of
+    ``rollout_length`` env steps, on exactly its rows (:class:`haco_jax.schedule.OnPolicyScheduler`)."""
+
+    needs_human = False
+    impl = ppo
+    on_policy = True
+
+    @property
+    def rollout_length(self) -> int:
+        return self.config.rollout_length
+
+    batch_size = learning_starts = rollout_length
+    updates_per_step, update_block = 1, 1
+
+
+class PPORSLearner(_OnPolicyLearner):
+    """PPO with reward shaping ``r - cost_penalty * c`` (Schulman et al. 2017)."""
+
+    method = "ppo-rs"
+    metric_keys = ("ppo/loss", "ppo/kl", "ppo/entropy", "ppo/clip_fraction", "ppo/kl_coeff", "value/loss", "value/v",
+                   "rollout/episode_cost")  # fmt: skip
+
+
+class PPOLagLearner(_OnPolicyLearner):
+    """PPO-Lagrangian (Stooke et al. 2020; Ray et al. 2019)."""
+
+    method = "ppo-lag"
+    metric_keys = PPORSLearner.metric_keys + ("cost_value/loss", "lagrange/penalty")
+
+
 LEARNERS: dict[str, type[Learner]] = {
     "haco": HACOLearner,
     "sac-rs": SACLearner,
     "hg-dagger": HGDAggerLearner,
     "iwr": IWRLearner,
+    "ppo-rs": PPORSLearner,
+    "ppo-lag": PPOLagLearner,
 }
 assert set(LEARNERS) == set(METHODS), "config.METHODS and learners.LEARNERS must name the same methods"
 

@@ -1,7 +1,7 @@
 """The one training loop (DESIGN §2): policy -> human gate -> env.step -> cost -> buffer -> update.
 
 :class:`Trainer` drives one run of any learner (:mod:`haco_jax.learners`: HACO, SAC-RS,
-HG-DAgger, IWR) with any gate (:mod:`haco_jax.human`; ``NullGate`` when the agent drives alone) and owns its run
+HG-DAgger, IWR, PPO-RS, PPO-Lag) with any gate (:mod:`haco_jax.human`; ``NullGate`` when the agent drives alone) and owns its run
 folder (:mod:`haco_jax.run_dir`: ``config.json``, ``metrics.csv``, ``eval.json``,
 ``summary.json``, TensorBoard, ``curves.png``, ``checkpoints/<step>/``, ``policy.msgpack``).
 
@@ -9,7 +9,9 @@ Simulated mode (default; single-threaded and deterministic): after ``learning_st
 steps, ``updates_per_step`` updates per env step, in blocks of ``update_block`` (``K``): one
 jitted ``update_many`` (a ``lax.scan``) every ``K`` env steps. The ``K`` batches of a block are
 drawn right after the previous block is dispatched, so they miss the last ``K`` env steps'
-transitions, and the policy acts with parameters at most ``K - 1`` env steps old.
+transitions, and the policy acts with parameters at most ``K - 1`` env steps old. On-policy
+learners (PPO-RS, PPO-Lag) update once every rollout on exactly its rows
+(:class:`~haco_jax.schedule.OnPolicyScheduler`).
 
 Resume (``Trainer(..., resume=True)``, :mod:`haco_jax.resume`) continues from the newest intact
 checkpoint and reproduces exactly the metrics an uninterrupted run would have. Real-time mode
@@ -35,7 +37,7 @@ from haco_jax.learners import Learner, make_learner
 from haco_jax.loop_state import METRIC_COLUMNS, Counters, episode_seed, run_summary
 from haco_jax.policy_file import POLICY_FILE, env_config_of, save_policy
 from haco_jax.run_dir import RunDir
-from haco_jax.schedule import UpdateScheduler
+from haco_jax.schedule import make_scheduler
 
 
 class Trainer:
@@ -80,7 +82,7 @@ class Trainer:
             self.state = self.learner.create(self.obs_dim, self.act_dim, seed=run.seed)
             capacity = min(self.learner.config.buffer_capacity, run.total_steps + 1)
             self.buffer = ReplayBuffer(capacity, self.obs_dim, self.act_dim)
-            self.schedule = UpdateScheduler(self.learner, self.buffer, run.seed)
+            self.schedule = make_scheduler(self.learner, self.buffer, run.seed)
             self.evals = EvalLog(self.run_dir)
             self.act_key = jax.random.PRNGKey(run.seed + 1)
             self.counters = Counters()

@@ -1,4 +1,5 @@
-"""When the trainer updates the learner, on which rows (:class:`UpdateScheduler`).
+"""When the trainer updates the learner, on which rows (:class:`UpdateScheduler`, off-policy;
+:class:`OnPolicyScheduler`, on-policy; :func:`make_scheduler` picks the learner's).
 
 After ``learning_starts`` env steps, ``updates_per_step`` updates per env step, in blocks of
 ``update_block`` (``K``): one jitted ``update_many`` (a ``lax.scan`` over ``K`` batches) every
@@ -58,3 +59,45 @@ class UpdateScheduler:
         return {
             k: float(np.asarray(self.metrics[k]).reshape(-1)[-1]) for k in self.learner.metric_keys if k in self.metrics
         }
+
+
+class OnPolicyScheduler:
+    """The on-policy schedule: after every ``learner.rollout_length`` (``T``) env steps, one
+    ``update`` on exactly the rows of those ``T`` steps, in time order (gathered at that moment:
+    no prefetch, so no row of an older policy and none missing). The update's randomness lives in
+    the train state, so a checkpoint needs no carry here: ``sample_rng``, ``pending_updates`` and
+    ``prefetched`` exist for the checkpoint layout (:mod:`haco_jax.resume`) and stay unused."""
+
+    def __init__(self, learner, buffer, seed: int):
+        self.learner = learner
+        self.buffer = buffer
+        self.sample_rng = np.random.default_rng([seed, 1])
+        self.pending_updates = 0
+        self.prefetched = None
+        self.metrics: Optional[dict] = None
+
+    def rollout_rows(self) -> np.ndarray:
+        """Ring positions ``(T,)`` of the last ``T`` rows added, oldest first."""
+        length, buffer = self.learner.rollout_length, self.buffer
+        if buffer.total_added < length or buffer.capacity < length:
+            raise RuntimeError(
+                f"an on-policy update needs the last {length} rows; the buffer has added {buffer.total_added} "
+                f"and holds {buffer.capacity}"
+            )
+        return np.arange(buffer.total_added - length, buffer.total_added) % buffer.capacity
+
+    def after_step(self, state: Any, env_steps: int) -> tuple[Any, int]:
+        """The update owed after env step ``env_steps`` (one at each rollout boundary)."""
+        if env_steps == 0 or env_steps % self.learner.rollout_length:
+            return state, 0
+        rows = self.buffer.gather(self.rollout_rows(), self.learner.batch_keys)
+        state, self.metrics = self.learner.update(state, jax.device_put(rows))
+        return state, 1
+
+    last_metrics = UpdateScheduler.last_metrics
+
+
+def make_scheduler(learner, buffer, seed: int):
+    """The schedule of ``learner``: :class:`OnPolicyScheduler` when it is ``on_policy``."""
+    cls = OnPolicyScheduler if getattr(learner, "on_policy", False) else UpdateScheduler
+    return cls(learner, buffer, seed)
