@@ -129,7 +129,8 @@ class ExperimentConfig:
     unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
     non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
     ``"train"``; the trainer evaluates on the test split). Methods without a human
-    (``sac-rs``, ``ppo-rs``, ``ppo-lag``) need ``gate.kind="none"`` (the agent drives alone); :meth:`for_method` sets it.
+    (``sac-rs``, ``ppo-rs``, ``ppo-lag``) need ``gate.kind="none"`` (the agent drives alone);
+    :meth:`for_method` sets it.
     """
 
     haco: HACOConfig = dataclasses.field(default_factory=HACOConfig)
@@ -195,8 +196,8 @@ class ExperimentConfig:
     def section_classes() -> dict:
         """``{section: config class}`` of every section (the ``--<section>.<field>`` flags)."""
         EnvConfig, GateConfig = _lazy_env_gate()
-        return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig,
-                "ppo_rs": PPOConfig, "ppo_lag": PPOConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
+        return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig, "ppo_rs": PPOConfig,
+                "ppo_lag": PPOConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: dict) -> "ExperimentConfig":

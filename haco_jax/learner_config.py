@@ -448,7 +448,8 @@ class PPOConfig:
                 raise ValueError(f"PPOConfig.{name}={getattr(self, name)!r} is invalid: expected a bool")
         if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
             raise ValueError(
-                f"PPOConfig.hidden_sizes={self.hidden_sizes!r} is invalid: expected a non-empty tuple of positive widths"
+                f"PPOConfig.hidden_sizes={self.hidden_sizes!r} is invalid: expected a non-empty tuple of "
+                "positive widths"
             )
         _check_range(self, "log_std_min", -100.0, 100.0)
         _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)

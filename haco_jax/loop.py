@@ -1,8 +1,8 @@
 """The one training loop (DESIGN §2): policy -> human gate -> env.step -> cost -> buffer -> update.
 
 :class:`Trainer` drives one run of any learner (:mod:`haco_jax.learners`: HACO, SAC-RS,
-HG-DAgger, IWR, PPO-RS, PPO-Lag) with any gate (:mod:`haco_jax.human`; ``NullGate`` when the agent drives alone) and owns its run
-folder (:mod:`haco_jax.run_dir`: ``config.json``, ``metrics.csv``, ``eval.json``,
+HG-DAgger, IWR, PPO-RS, PPO-Lag) with any gate (:mod:`haco_jax.human`; ``NullGate`` when the agent
+drives alone) and owns its run folder (:mod:`haco_jax.run_dir`: ``config.json``, ``metrics.csv``, ``eval.json``,
 ``summary.json``, TensorBoard, ``curves.png``, ``checkpoints/<step>/``, ``policy.msgpack``).
 
 Simulated mode (default; single-threaded and deterministic): after ``learning_starts`` env

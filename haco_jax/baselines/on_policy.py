@@ -194,7 +194,9 @@ def _update(policy_step: PolicyStep, state: OnPolicyState, batch: Mapping[str, j
         return ts.apply_fn(ts.params, obs, rows=True)[0], ts.apply_fn(ts.params, next_obs, rows=True)[0]
 
     v, v_next = values(state.value)
-    adv_r = gae(batch["reward"] - config.cost_penalty * cost, v, v_next, terminated, done, config.gamma, config.gae_lambda)
+    adv_r = gae(
+        batch["reward"] - config.cost_penalty * cost, v, v_next, terminated, done, config.gamma, config.gae_lambda
+    )
     returns = adv_r + v
     ended_cost, ended, carry = episode_cost_estimate(cost, done, state.cost_carry)
     episode_cost = jnp.where(ended > 0, ended_cost / jnp.maximum(ended, 1.0), state.episode_cost)
