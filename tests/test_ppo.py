@@ -15,6 +15,7 @@ from haco_jax.baselines import on_policy, ppo
 from haco_jax.config import ExperimentConfig, PPOConfig, RunConfig
 from haco_jax.loop import Trainer
 from tests.run_helpers import eval_record, metrics_rows
+from tests.test_baselines import _check_policy_file
 from tests.tiny_env import TinyDriveEnv
 
 TINY = dict(hidden_sizes=(8,), rollout_length=20, minibatch_size=5, epochs=2)
@@ -236,6 +237,7 @@ def test_ppo_trainer_updates_on_rollout_boundaries_with_the_rollouts_rows(tmp_pa
     for name in ("config.json", "metrics.csv", "eval.json", "summary.json", "policy.msgpack"):
         assert (run_dir / name).exists(), name
     assert summary["method"] == method and summary["env_steps"] == 40
+    _check_policy_file(run_dir / "policy.msgpack", t.state, method)
     rows_ = metrics_rows(str(run_dir))
     assert "ppo/kl" in rows_[-1] and rows_[-1]["ppo/kl"] != ""
     if method == "ppo-lag":
@@ -264,3 +266,17 @@ def test_ppo_lag_resume_matches_an_uninterrupted_run(tmp_path):
     assert eval_record(str(a)) == eval_record(str(b))
     chex.assert_trees_all_close(jax.device_get(full.state.actor.params), jax.device_get(resumed.state.actor.params))
     assert float(full.state.penalty) == float(resumed.state.penalty)
+
+
+@pytest.mark.slow
+def test_cli_trains_ppo_rs_on_safe_driving_and_evaluates_the_run(tmp_path):
+    flags = ["--run.run_root", str(tmp_path), "--run.name", "p", "--run.total_steps", "40", "--run.eval_every", "0",
+             "--run.final_eval_episodes", "1", "--run.progress", "false", "--run.tensorboard", "false",
+             "--ppo_rs.hidden_sizes", "16", "--ppo_rs.rollout_length", "20", "--ppo_rs.minibatch_size", "10",
+             "--ppo_rs.epochs", "1"]  # fmt: skip
+    assert cli.main(["train", "--method", "ppo-rs", *flags]) == 0
+    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
+    assert summary["method"] == "ppo-rs" and summary["updates"] == 2
+    out = tmp_path / "ev.json"
+    assert cli.main(["eval", "--checkpoint", str(tmp_path / "p"), "--episodes", "1", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["episodes"] == 1
