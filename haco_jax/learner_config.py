@@ -1,5 +1,5 @@
 """The learners' hyper-parameters: :class:`HACOConfig`, :class:`SACConfig`, :class:`BCConfig`,
-:class:`ILConfig`.
+:class:`ILConfig`, :class:`CPOConfig`.
 
 Defaults are the paper's values (appendix hyper-parameter tables) or, where the paper is silent
 or ambiguous, the authors' public release (marked *official* in ``DESIGN.md`` §3). Re-exported
@@ -32,6 +32,7 @@ CHOICES: dict[str, dict[str, tuple]] = {
     "SACConfig": {"matmul_dtype": MATMUL_DTYPES},
     "BCConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
     "ILConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
+    "CPOConfig": {"matmul_dtype": MATMUL_DTYPES},
 }
 
 
@@ -359,3 +360,98 @@ class ILConfig:
         _check_range(self, "buffer_capacity", 1, 1 << 40)
         _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
         object.__setattr__(self, "matmul_dtype", resolve_matmul_dtype(self.matmul_dtype))
+
+
+@dataclasses.dataclass(frozen=True)
+class CPOConfig:
+    """CPO (Achiam et al. 2017; :mod:`haco_jax.baselines.cpo`): the paper's appendix "CPO" table
+    plus the trust-region step's own knobs. Network as HACO's actor.
+
+    *Paper table* values: ``kl_coeff`` 0.2, ``gae_lambda`` 0.95, ``gamma`` 0.99, ``sgd_epochs``
+    20, ``train_batch_size`` 8000, ``minibatch_size`` 100, ``lr`` 5e-5, ``clip_param`` 0.2,
+    ``cost_limit`` 1. The table is PPO's layout (the authors' CPO ran on a PPO code base):
+    ``sgd_epochs``, ``minibatch_size`` and ``lr`` train the reward and cost value networks;
+    ``kl_coeff`` and ``clip_param`` have no role in the trust-region policy step (the KL bound
+    ``target_kl`` replaces both) and are kept only so that the config is the table.
+    *Standard choices* (not in the paper's table; the usual TRPO/CPO values): ``target_kl``,
+    ``cg_iters``, ``cg_damping``, ``cg_residual_tol``, ``backtrack_ratio``, ``backtrack_steps``,
+    ``cost_horizon``.
+
+    Attributes:
+        gamma: discount factor (GAE, the value targets; default horizon of ``cost_horizon``).
+        gae_lambda: GAE lambda for both the reward and the cost advantages.
+        kl_coeff: the table's KL coefficient (unused by the trust-region step).
+        clip_param: the table's clip parameter (unused by the trust-region step).
+        sgd_epochs: epochs of minibatch SGD on the value networks per rollout.
+        train_batch_size: env steps per rollout (one policy step each).
+        minibatch_size: rows per value-network SGD step.
+        lr: Adam learning rate of the value networks.
+        cost_limit: ``d``, the bound on the mean episode cost ``J_c``.
+        target_kl: ``delta``, the trust region: the mean KL(old || new) of a step is at most this.
+        cg_iters: conjugate-gradient iterations per solve (two solves per step: ``H^-1 g``, ``H^-1 b``).
+        cg_damping: added to the Fisher-vector product, ``(H + damping I) v``.
+        cg_residual_tol: CG stops once the squared residual is below this.
+        backtrack_ratio: the line search tries the step fractions ``ratio ** j``.
+        backtrack_steps: ``j = 0 .. backtrack_steps - 1``; none accepted -> no policy change.
+        cost_horizon: the factor from the per-step cost surrogate ``mean(ratio * A_c)`` to episode
+            cost units: ``J_c(new) ~ J_c + cost_horizon * (L_c(new) - L_c(old))``. ``None``:
+            ``1 / (1 - gamma)`` (the factor of the paper's surrogate, for discounted costs); a learner may
+            pass the rollout's mean episode length to the step instead.
+        hidden_sizes: hidden widths of the actor MLP (and of the value networks).
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        matmul_dtype: dtype of the actor's matrix products; float32 by default (conjugate
+            gradients on bf16 products are too noisy).
+    """
+
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    kl_coeff: float = 0.2
+    clip_param: float = 0.2
+    sgd_epochs: int = 20
+    train_batch_size: int = 8000
+    minibatch_size: int = 100
+    lr: float = 5e-5
+    cost_limit: float = 1.0
+    target_kl: float = 0.01
+    cg_iters: int = 10
+    cg_damping: float = 0.1
+    cg_residual_tol: float = 1e-10
+    backtrack_ratio: float = 0.8
+    backtrack_steps: int = 10
+    cost_horizon: Optional[float] = None
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    matmul_dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
+        _check_range(self, "gae_lambda", 0.0, 1.0)
+        _check_range(self, "kl_coeff", 0.0, 1e6)
+        _check_range(self, "clip_param", 0.0, 1e6)
+        _check_range(self, "sgd_epochs", 0, 10_000)
+        _check_range(self, "train_batch_size", 1, 1 << 30)
+        _check_range(self, "minibatch_size", 1, 1 << 30)
+        _check_range(self, "lr", 0.0, 1.0, lo_open=True)
+        _check_range(self, "cost_limit", -1e12, 1e12)
+        _check_range(self, "target_kl", 0.0, 1e3, lo_open=True)
+        _check_range(self, "cg_iters", 1, 10_000)
+        _check_range(self, "cg_damping", 0.0, 1e6)
+        _check_range(self, "cg_residual_tol", 0.0, 1e6)
+        _check_range(self, "backtrack_ratio", 0.0, 1.0, lo_open=True, hi_open=True)
+        _check_range(self, "backtrack_steps", 1, 1000)
+        _check_range(self, "cost_horizon", 0.0, 1e12, lo_open=True, optional=True)
+        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
+            raise ValueError(
+                f"CPOConfig.hidden_sizes={self.hidden_sizes!r} is invalid: expected a non-empty tuple of "
+                "positive widths"
+            )
+        _check_range(self, "log_std_min", -100.0, 100.0)
+        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
+        object.__setattr__(self, "matmul_dtype", resolve_matmul_dtype(self.matmul_dtype))
+
+    def resolved_cost_horizon(self) -> float:
+        """``cost_horizon``, or ``1 / (1 - gamma)`` when it is ``None``."""
+        return 1.0 / (1.0 - self.gamma) if self.cost_horizon is None else float(self.cost_horizon)
