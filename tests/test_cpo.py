@@ -143,6 +143,7 @@ def problem(rng, kind, n=6):
         "infeasible_nu": ("random", 0.5),
         "infeasible_no_nu": ("opposed", 0.1),
         "recovery": ("random", 2.0),
+        "boundary": ("aligned", 0.0),  # c = 0 exactly: on the limit, nu > 0 where r > 0
     }
     b_name, reach = kinds[kind]
     b = b[b_name]
@@ -157,6 +158,7 @@ CASES = {
     "infeasible_nu": (cpo.INFEASIBLE, True),
     "infeasible_no_nu": (cpo.INFEASIBLE, False),
     "recovery": (cpo.RECOVERY, True),
+    "boundary": (cpo.INFEASIBLE, True),
 }
 
 
@@ -296,3 +298,12 @@ def test_cpo_policy_step_improves_within_trust_region_and_limit(rng, episode_cos
             assert c + (cost - cost0) == pytest.approx(0.0, abs=0.03)
     else:  # infeasible: the step decreases the cost surrogate
         assert case in (cpo.RECOVERY, cpo.INFEASIBLE) and cost < cost0
+
+
+def test_cpo_policy_step_horizon_argument_overrides_the_config(rng):
+    _, state, batch = rollout(rng)
+    by_config = cpo.cpo_policy_step(state, batch, 0.97, CPOConfig(hidden_sizes=(16,), cost_horizon=10.0))[1]
+    by_arg = cpo.cpo_policy_step(state, batch, 0.97, CPOConfig(hidden_sizes=(16,)), horizon=10.0)[1]
+    default = cpo.cpo_policy_step(state, batch, 0.97, CPOConfig(hidden_sizes=(16,)))[1]  # 1 / (1 - 0.99) = 100
+    chex.assert_trees_all_close(by_arg, by_config, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(default["cpo/s"], 100.0 * by_config["cpo/s"], rtol=1e-3)  # b scales with the horizon
