@@ -2,7 +2,8 @@
 
     SDL_VIDEODRIVER=offscreen JAX_PLATFORMS=cpu python experiments/ablations.py \
         [--seeds 3] [--steps 30000] [--only rare-long,constant-cost,no-int-q,haco] \
-        [--parallel 1] [--out results/ablations] [--main-out results/main] [--tiny] [--extra "..."]
+        [--parallel N] [--address RAY_ADDR | --sequential] [--out results/ablations] [--main-out results/main] \
+        [--tiny] [--extra "..."]
 
 Variants (each ``haco train`` with the paper's defaults plus):
 
@@ -12,7 +13,8 @@ Variants (each ``haco train`` with the paper's defaults plus):
 * ``haco``: the baseline row. Reuses ``<main-out>/runs/haco-s<k>`` when it finished with the same
   ``--steps`` (from ``experiments/main.py``); otherwise runs it under ``<out>/runs``.
 
-Same seeds / budget / skip-if-done / ``--parallel`` behaviour as ``main.py``. Writes
+Same seeds / budget / skip-if-done / resume and the same runner (Ray when installed:
+``--parallel`` / ``--cpus-per-trial`` / ``--address``; else ``--sequential``) as ``main.py``. Writes
 ``<out>/table.md``, ``<out>/table.json`` (test return, test cost, test success, test safe success;
 mean ± std over seeds, the paper's numbers beside) and ``<out>/commands.md``.
 """
@@ -43,7 +45,7 @@ def parse_args(argv=None):
     p.add_argument("--steps", type=int, default=30_000)
     p.add_argument("--eval-episodes", type=int, default=50)
     p.add_argument("--only", default=",".join(VARIANTS), help=f"comma-separated subset of {tuple(VARIANTS)}")
-    p.add_argument("--parallel", type=int, default=1)
+    common.add_runner_args(p)
     p.add_argument("--out", default="results/ablations")
     p.add_argument("--main-out", default="results/main", help="where main.py's HACO runs live (reused)")
     p.add_argument("--extra", default="", help="extra flags for every `haco train` (one quoted string)")
@@ -105,7 +107,7 @@ def main(argv=None) -> int:
     seeds = common.seeds_from_args(args.seeds, args.seed_start)
     os.makedirs(os.path.join(args.out, "runs"), exist_ok=True)
     jobs = build_jobs(args, seeds)
-    common.run_and_log(jobs, args.parallel, args.out, "experiments/ablations.py", argv, args.table_only)
+    common.run_and_log(jobs, args, args.out, "experiments/ablations.py", argv, args.table_only)
     rows = build_rows(args, seeds)
     reused = [s for s in seeds if reusable_main_run(args, s)]
     footer = (

@@ -3,7 +3,8 @@
 * the paper's reference numbers (Table 1, Table 2),
 * run folders, summaries and mean ± std aggregation over seeds,
 * markdown / JSON table writing,
-* a small subprocess pool with dependencies and skip-if-done (``run_jobs``),
+* running the jobs (``run_jobs``: ``haco_jax.sweep`` on Ray when it is installed, else one after
+  another; dependencies, skip-if-done, resume, one progress line per job),
 * HACO / SAC-RS / BC command builders and the ``--tiny`` flag sets used by the smoke tests,
 * the expert reference row and curve aggregation (mean ± std band on a common step grid).
 
@@ -16,13 +17,16 @@ import dataclasses
 import json
 import os
 import shlex
-import subprocess
 import sys
 import time
 import warnings
 from typing import Callable, Iterable, Optional, Sequence
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # this checkout's haco_jax
+
+from haco_jax.sweep.trials import Trial, finished, resumable  # noqa: E402, F401 (finished: re-exported)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY = sys.executable
@@ -229,83 +233,48 @@ def paper_row(method: str, table: dict, label: Optional[str] = None) -> Row:
 
 
 # ------------------------------------------------------------------------------ jobs
-@dataclasses.dataclass
-class Job:
-    """One subprocess; skipped when it is done (:func:`finished` of ``done_path``). ``after``: names
-    of jobs to wait for."""
-
-    name: str
-    cmd: list
-    done_path: str
-    log_path: str
-    after: tuple = ()
-
-    def done(self) -> bool:
-        return finished(self.done_path)
+# A job is a sweep trial (haco_jax/sweep/trials.py: the skip / resume rules live there, in one place).
+Job = Trial
 
 
-def finished(done_path: str) -> bool:
-    """``done_path`` exists and, when it is a run's ``summary.json``, the run was not interrupted
-    (an interrupted run, e.g. stopped by SIGTERM, writes its summary too and is resumed)."""
-    if not os.path.exists(done_path):
-        return False
-    if os.path.basename(done_path) != "summary.json":
-        return True
-    try:
-        with open(done_path) as f:
-            return not json.load(f).get("interrupted", False)
-    except (OSError, ValueError):
-        return False
+def make_job(name: str, cmd: list, done_path: str, log_path: str, after: tuple = (), run_dir=None) -> Job:
+    """A :class:`Job` run from the repository (``cwd`` = :data:`REPO`)."""
+    return Job(name, cmd, done_path, log_path, tuple(after), run_dir, None, REPO)
 
 
-def run_jobs(jobs: Sequence[Job], parallel: int = 1, poll_s: float = 0.5, echo: Callable[[str], None] = print) -> dict:
-    """Run the not-yet-done jobs, at most ``parallel`` at once, respecting ``after``.
+def add_runner_args(p) -> None:
+    """``--parallel`` / ``--cpus-per-trial`` / ``--address`` / ``--sequential``: how the jobs run."""
+    p.add_argument(
+        "--parallel",
+        type=int,
+        default=None,
+        help="runs at once on the local Ray (it gets PARALLEL x --cpus-per-trial CPUs; default: this machine's cores)",
+    )
+    p.add_argument("--cpus-per-trial", type=float, default=1.0, help="Ray CPUs per run (default 1)")
+    p.add_argument("--address", default=None, help="run on this Ray cluster (default: a local Ray)")
+    p.add_argument("--sequential", action="store_true", help="no Ray: one run after another (also without Ray)")
 
-    Returns ``{name: "skipped" | "ok" | "failed (rc N)" | "blocked"}``. Each job's stdout and
-    stderr go to its ``log_path``.
-    """
-    status = {j.name: "skipped" for j in jobs if j.done()}
-    pending = [j for j in jobs if j.name not in status]
-    running: dict[str, tuple] = {}
-    env = {
-        **os.environ,
-        "SDL_VIDEODRIVER": os.environ.get("SDL_VIDEODRIVER", "offscreen"),
-        "SDL_AUDIODRIVER": os.environ.get("SDL_AUDIODRIVER", "dummy"),
-    }
-    while pending or running:
-        for name, (proc, job, log, start) in list(running.items()):
-            rc = proc.poll()
-            if rc is None:
-                continue
-            log.close()
-            ok = rc == 0 and job.done()
-            status[name] = "ok" if ok else f"failed (rc {rc}, see {job.log_path})"
-            echo(f"[{time.strftime('%H:%M:%S')}] {name}: {status[name]} in {time.time() - start:.0f}s")
-            del running[name]
-        for job in list(pending):
-            if len(running) >= max(1, parallel):
-                break
-            dep = [status.get(a) for a in job.after]
-            if any(d is not None and d not in ("ok", "skipped") for d in dep):
-                status[job.name] = "blocked"
-                pending.remove(job)
-                continue
-            if any(d is None for d in dep):
-                continue
-            os.makedirs(os.path.dirname(os.path.abspath(job.log_path)), exist_ok=True)
-            log = open(job.log_path, "a")
-            log.write(f"$ {shlex.join(job.cmd)}\n")
-            log.flush()
-            proc = subprocess.Popen(job.cmd, stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
-            running[job.name] = (proc, job, log, time.time())
-            pending.remove(job)
-            echo(f"[{time.strftime('%H:%M:%S')}] started {job.name}: {shlex.join(job.cmd)}")
-        if pending and not running and all(any(status.get(a) is None for a in j.after) for j in pending):
-            for j in pending:  # unsatisfiable dependencies (a typo): never hang
-                status[j.name] = "blocked"
-            pending = []
-        time.sleep(poll_s if running else 0)
-    return status
+
+def make_executor(args, echo: Callable[[str], None] = print):
+    """A Ray executor when Ray is importable (and not ``--sequential``), else the sequential one."""
+    from haco_jax.sweep import RayExecutor, SequentialExecutor, ray_available
+
+    if args.sequential or not ray_available():
+        if not args.sequential:
+            echo("Ray is not installed (pip install -e '.[ray]'): running the jobs one after another")
+        return SequentialExecutor()
+    if args.parallel is not None and args.parallel < 1:
+        raise SystemExit("--parallel must be >= 1")
+    cpus = None if args.parallel is None or args.address else max(1, int(round(args.parallel * args.cpus_per_trial)))
+    return RayExecutor(args.address, cpus, args.cpus_per_trial)
+
+
+def run_jobs(jobs: Sequence[Job], executor, echo: Callable[[str], None] = print, poll_s: float = 2.0) -> dict:
+    """Run the not-yet-done jobs on ``executor`` (:func:`make_executor`), respecting ``after``; one
+    progress line per job event. Returns ``{name: "skipped" | "ok" | "failed (...)" | "blocked"}``."""
+    from haco_jax.sweep import run_trials
+
+    return run_trials(jobs, executor, echo=echo, poll_s=poll_s)
 
 
 # ------------------------------------------------------------------------------ commands
@@ -330,7 +299,7 @@ def train_job(
     """``haco train`` of run ``<root>/runs/<name>`` (``--resume`` when an interrupted run is there)."""
     run_dir = os.path.join(root, "runs", name)
     eval_flags = [] if final_eval_episodes is None else ["--run.final_eval_episodes", str(final_eval_episodes)]
-    if os.path.exists(os.path.join(run_dir, "metrics.csv")) and not finished(os.path.join(run_dir, "summary.json")):
+    if resumable(run_dir):
         cmd = [PY, "-m", "haco_jax.cli", "train", "--resume", repo_path(run_dir)]
     else:
         cmd = [
@@ -349,7 +318,7 @@ def train_job(
             *eval_flags,
             *flags,
         ]
-    return Job(name, cmd, os.path.join(run_dir, "summary.json"), os.path.join(run_dir + ".log"))
+    return make_job(name, cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log", run_dir=repo_path(run_dir))
 
 
 def haco_job(
@@ -391,7 +360,7 @@ def demos_job(path: str, steps: int, log_dir: str) -> Job:
         repo_path(path),
         "--no-progress",
     ]
-    return Job("demos", cmd, path, os.path.join(log_dir, "demos.log"))
+    return make_job("demos", cmd, path, os.path.join(log_dir, "demos.log"))
 
 
 def bc_job(
@@ -420,7 +389,7 @@ def bc_job(
         *eval_flags,
         *flags,
     ]
-    return Job(f"bc-s{seed}", cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log", after)
+    return make_job(f"bc-s{seed}", cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log", after)
 
 
 def split_flags(text: Optional[str]) -> list:
@@ -474,7 +443,7 @@ def log_invocation(
 
 def run_and_log(
     jobs: Sequence[Job],
-    parallel: int,
+    args,
     out: str,
     script: str,
     argv: Optional[Sequence[str]],
@@ -482,10 +451,15 @@ def run_and_log(
     notes: Sequence[str] = (),
 ) -> Optional[dict]:
     """Run ``jobs`` (unless ``table_only``), report the ones that did not finish on stderr, and
-    append the invocation to ``<out>/commands.md``. Returns the ``run_jobs`` status, or None."""
+    append the invocation to ``<out>/commands.md``. ``args``: the script's :func:`add_runner_args`
+    options. Returns the ``run_jobs`` status, or None."""
     status = None
     if not table_only:
-        status = run_jobs(jobs, parallel)
+        executor = make_executor(args)
+        try:
+            status = run_jobs(jobs, executor)
+        finally:
+            executor.close()
         failed = {k: v for k, v in status.items() if v not in ("ok", "skipped")}
         if failed:
             print(f"some runs did not finish: {failed}", file=sys.stderr)

@@ -2,7 +2,8 @@
 
     SDL_VIDEODRIVER=offscreen JAX_PLATFORMS=cpu python experiments/main.py \
         [--seeds 3] [--steps 30000] [--sac-steps 200000] [--only haco,sac,bc,expert] \
-        [--parallel 1] [--out results/main] [--tiny] [--extra "--haco.batch_size 256"]
+        [--parallel N] [--cpus-per-trial C] [--address RAY_ADDR | --sequential] [--out results/main] [--tiny] \
+        [--extra "--haco.batch_size 256"]
 
 Rows (mean ± std over seeds, population std):
 
@@ -18,7 +19,12 @@ Rows (mean ± std over seeds, population std):
 
 The paper's numbers are printed under ours. Every run goes to ``<out>/runs/<name>/`` and is
 skipped when its ``summary.json`` exists (interrupted HACO runs are resumed), so the script can
-be rerun or run piecemeal (``--only``). ``--table-only`` just rebuilds the table. Writes
+be rerun or run piecemeal (``--only``). The runs are Ray tasks (``haco_jax.sweep``) when Ray is
+installed (``pip install -e '.[ray]'``): a local Ray with ``--parallel`` runs at once (default: one per
+core), or the cluster at ``--address``; a run whose worker dies is retried and resumes. Without Ray
+(or with ``--sequential``) they run one after another. Each run prints one progress line when it
+starts, every 10% of its env steps (with elapsed time and ETA) and when it ends; BC waits for the
+demos. ``--table-only`` just rebuilds the table. Writes
 ``<out>/table.md``, ``<out>/table.json`` and ``<out>/commands.md``.
 """
 
@@ -48,7 +54,7 @@ def parse_args(argv=None):
     p.add_argument("--eval-episodes", type=int, default=50, help="final test scenes per run")
     p.add_argument("--il-steps", type=int, default=50_000, help="HG-DAgger / IWR env steps (paper: 50K)")
     p.add_argument("--only", default=",".join(DEFAULT_ONLY), help=f"comma-separated subset of {METHODS}")
-    p.add_argument("--parallel", type=int, default=1, help="runs at once (subprocesses)")
+    common.add_runner_args(p)
     p.add_argument("--out", default="results/main")
     p.add_argument("--extra", default="", help="extra flags for every `haco train` (one quoted string)")
     p.add_argument("--sac-extra", default="", help="extra flags for every SAC-RS run")
@@ -156,7 +162,7 @@ def main(argv=None) -> int:
         s = common.run_expert(os.path.join(args.out, "runs", "expert"), 2 if args.tiny else args.eval_episodes)
         print(f"expert: success {s['test']['success_rate']:.2f}, cost {s['test']['mean_cost']:.2f}")
         notes.append(f"ran: the expert row in-process (`{args.out}/runs/expert`)")
-    common.run_and_log(jobs, args.parallel, args.out, "experiments/main.py", argv, args.table_only, notes)
+    common.run_and_log(jobs, args, args.out, "experiments/main.py", argv, args.table_only, notes)
     md = common.write_table(
         args.out, build_rows(args, seeds), common.TABLE1_COLUMNS, "Table 1: SafeDriving, simulated human", FOOTER
     )

@@ -1,4 +1,8 @@
-"""``haco`` command line: ``train``, ``eval``, ``drive``, ``plot``.
+"""``haco`` command line: ``train``, ``eval``, ``drive``, ``sweep``, ``plot``.
+
+``haco sweep SPEC`` runs a grid of ``haco train`` trials (methods x variants x seeds, a JSON / TOML
+spec: :mod:`haco_jax.sweep.spec`) as Ray tasks (``pip install -e '.[ray]'``; ``--address`` joins a
+cluster, else a local Ray starts), skipping finished trials and resuming interrupted ones.
 
 ``haco eval --checkpoint RUN_OR_STEP`` evaluates a checkpoint of a ``haco train`` run; ``haco eval
 --policy FILE`` a committed policy (``<run>/policy.msgpack``, written by every training run: HACO,
@@ -39,6 +43,7 @@ from haco_jax.flags import (  # noqa: F401 (the public flag API, re-exported)
     section_changes,
     section_classes,
 )
+from haco_jax.sweep.command import add_sweep_parser, cmd_sweep
 
 
 # ---------------------------------------------------------------------------------- commands
@@ -172,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
         show_defaults=False,
         titles={"env": "env config (EnvConfig; default: the run's settings)"},
     )
+    add_sweep_parser(command)
     plot = command("plot", "write curves.png of a run")
     plot.add_argument("run_dir", help="a run folder (with metrics.csv)")
     return parser
@@ -207,6 +213,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     f"haco drive needs a display for its window, and {reason} "
                     "(run it in a desktop session; haco train drives with the simulated human)"
                 )
+        if args.command == "sweep":  # the trials are subprocesses: no JAX here
+            return cmd_sweep(args)
         configure_dispatch()
         if args.command == "train":
             return cmd_train(args)

@@ -1,4 +1,4 @@
-"""experiments/common.py aggregation and job pool; main.py / ablations.py / figures.py smoke."""
+"""experiments/common.py aggregation and job running; main.py / ablations.py / figures.py smoke."""
 
 import csv
 import json
@@ -81,19 +81,27 @@ def test_run_jobs_skip_dependencies_and_failures(tmp_path):
     skip = tmp_path / "skip.done"
     skip.write_text("")
     jobs = [
-        common.Job(
+        common.make_job(
             "b",
             [py, "-c", f"import os; assert os.path.exists({str(done_a)!r}); open({str(done_b)!r}, 'w')"],
             str(done_b),
             str(tmp_path / "b.log"),
             after=("a",),
         ),
-        common.Job("a", [py, "-c", f"open({str(done_a)!r}, 'w')"], str(done_a), str(tmp_path / "a.log")),
-        common.Job("skip", [py, "-c", "raise SystemExit(1)"], str(skip), str(tmp_path / "s.log")),
-        common.Job("bad", [py, "-c", "raise SystemExit(3)"], str(tmp_path / "never"), str(tmp_path / "bad.log")),
-        common.Job("after-bad", [py, "-c", "pass"], str(tmp_path / "never2"), str(tmp_path / "ab.log"), after=("bad",)),
+        common.make_job("a", [py, "-c", f"open({str(done_a)!r}, 'w')"], str(done_a), str(tmp_path / "a.log")),
+        common.make_job("skip", [py, "-c", "raise SystemExit(1)"], str(skip), str(tmp_path / "s.log")),
+        common.make_job("bad", [py, "-c", "raise SystemExit(3)"], str(tmp_path / "never"), str(tmp_path / "bad.log")),
+        common.make_job(
+            "after-bad", [py, "-c", "pass"], str(tmp_path / "never2"), str(tmp_path / "ab.log"), after=("bad",)
+        ),
     ]
-    status = common.run_jobs(jobs, parallel=2, poll_s=0.05, echo=lambda _: None)
+    from haco_jax.sweep import SequentialExecutor
+
+    executor = SequentialExecutor()  # the fallback without Ray; the Ray executor: tests/test_sweep.py
+    try:
+        status = common.run_jobs(jobs, executor, poll_s=0.05, echo=lambda _: None)
+    finally:
+        executor.close()
     assert status["a"] == "ok" and status["b"] == "ok" and status["skip"] == "skipped"
     assert status["bad"].startswith("failed (rc 3") and status["after-bad"] == "blocked"
     common.log_invocation(str(tmp_path / "commands.md"), "experiments/x.py", ["--seeds", "2"], jobs, status)
