@@ -238,8 +238,9 @@ Job = Trial
 
 
 def make_job(name: str, cmd: list, done_path: str, log_path: str, after: tuple = (), run_dir=None) -> Job:
-    """A :class:`Job` run from the repository (``cwd`` = :data:`REPO`)."""
-    return Job(name, cmd, done_path, log_path, tuple(after), run_dir, None, REPO)
+    """A :class:`Job` run from the repository (``cwd`` = :data:`REPO`); ``done_path`` and
+    ``log_path`` are relative to this process's working directory, ``run_dir`` to :data:`REPO`."""
+    return Job(name, cmd, os.path.abspath(done_path), os.path.abspath(log_path), tuple(after), run_dir, None, REPO)
 
 
 def add_runner_args(p) -> None:
@@ -455,11 +456,12 @@ def run_and_log(
     options. Returns the ``run_jobs`` status, or None."""
     status = None
     if not table_only:
-        executor = make_executor(args)
+        executor = make_executor(args) if any(not j.done() for j in jobs) else None  # no Ray for nothing
         try:
             status = run_jobs(jobs, executor)
         finally:
-            executor.close()
+            if executor is not None:
+                executor.close()
         failed = {k: v for k, v in status.items() if v not in ("ok", "skipped")}
         if failed:
             print(f"some runs did not finish: {failed}", file=sys.stderr)

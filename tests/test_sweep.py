@@ -29,9 +29,9 @@ sys.path.insert(0, os.path.join(REPO, "experiments"))
 
 import common  # noqa: E402
 
-# The tiny HACO flags of the experiment smoke tests, 300 steps in episodes of at most 100 steps
+# The tiny HACO flags of the experiment smoke tests, 200 steps in episodes of at most 50 steps
 # (so metrics.csv has rows), a checkpoint every 100 steps, no periodic evaluation.
-TINY = [*common.TINY_HACO, "--run.total_steps", "300", "--env.horizon", "100", "--run.checkpoint_every", "100"]
+TINY = [*common.TINY_HACO, "--run.total_steps", "200", "--env.horizon", "50", "--run.checkpoint_every", "100"]
 TINY += ["--run.eval_every", "0", "--run.final_eval_episodes", "1"]
 ENV = {**os.environ, "JAX_PLATFORMS": "cpu", "SDL_VIDEODRIVER": "offscreen", "SDL_AUDIODRIVER": "dummy"}
 
@@ -227,9 +227,9 @@ def test_two_trial_sweep_on_local_ray_with_progress_lines(killed_sweep):
     assert "sweep done: 2 ran, 0 skipped, 0 did not finish" in out
     for name in ("haco-killed-s0", "haco-intact-s0"):
         summary = json.loads((killed_sweep["root"] / name / "summary.json").read_text())
-        assert summary["env_steps"] == 300 and not summary["interrupted"]
-        assert f"{name}: started (pid " in out and f"{name}: ok at 300 env steps in " in out
-        assert re.search(rf"{name}: \d+/300 env steps \(\d+%\), elapsed \S+, ETA \S+\n", out), out
+        assert summary["env_steps"] == 200 and not summary["interrupted"]
+        assert f"{name}: started (pid " in out and f"{name}: ok at 200 env steps in " in out
+        assert re.search(rf"{name}: \d+/200 env steps \(\d+%\), elapsed \S+, ETA \S+\n", out), out
     assert "\r" not in out  # progress lines, no bars
 
 
@@ -240,7 +240,7 @@ def test_a_killed_worker_is_retried_and_resumes_to_the_same_metrics(killed_sweep
     commands = [line for line in (root / "haco-killed-s0.log").read_text().splitlines() if line.startswith("$ ")]
     assert len(commands) == 2 and "--resume" in commands[1] and "--resume" not in commands[0]
     killed, intact = root / "haco-killed-s0", root / "haco-intact-s0"
-    assert len(metrics_rows(killed)) >= 3
+    assert len(metrics_rows(killed)) >= 4
     assert metrics_rows(killed) == metrics_rows(intact)
     assert eval_record(killed) == eval_record(intact)
 

@@ -105,7 +105,14 @@ class TrialProgress:
             pass
         return "--resume" in last
 
-    def finished(self, state: str, wall_s: Optional[float] = None) -> None:
-        steps = steps_done(self.trial.path(self.trial.run_dir)) if self.trial.run_dir else None
+    def finished(self, state: str) -> None:
+        steps = None
+        if self.trial.run_dir is not None:
+            run_dir = self.trial.path(self.trial.run_dir)
+            try:
+                with open(os.path.join(run_dir, "summary.json")) as f:
+                    steps = int(json.load(f)["env_steps"])
+            except (OSError, ValueError, KeyError, TypeError):
+                steps = steps_done(run_dir)
         at = f" at {steps:,} env steps" if steps is not None else ""
         self.echo(f"[{stamp()}] {self.trial.name}: {state}{at} in {duration(time.time() - self.began)}")

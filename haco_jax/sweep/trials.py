@@ -50,7 +50,8 @@ class Trial:
         after: names of trials that must finish (ok or skipped) first.
         run_dir: the ``haco train`` run folder (None for other commands): resume, progress, lock.
         total_steps: env steps of the run (progress lines), when known.
-        cwd: working directory of the subprocess (relative paths in ``cmd`` are relative to it).
+        cwd: working directory of the subprocess; every relative path here (``cmd``, ``done_path``,
+            ``log_path``, ``run_dir``) is relative to it (a Ray worker runs elsewhere).
     """
 
     name: str
@@ -63,7 +64,7 @@ class Trial:
     cwd: Optional[str] = None
 
     def done(self) -> bool:
-        return finished(self.done_path)
+        return finished(self._path(self.done_path))
 
     def command(self) -> list:
         """The command to run now: ``--resume`` of an interrupted run, else :attr:`cmd`."""
