@@ -1,7 +1,7 @@
 """``haco`` command line: ``train``, ``eval``, ``drive``, ``sweep``, ``plot``.
 
 ``haco sweep SPEC`` runs a grid of ``haco train`` trials (methods x variants x seeds, a JSON / TOML
-spec: :mod:`haco_jax.sweep.spec`) as Ray tasks (``pip install -e '.[ray]'``; ``--address`` joins a
+spec, see ``haco_jax/sweep/spec.py``) as Ray tasks (``pip install -e '.[ray]'``; ``--address`` joins a
 cluster, else a local Ray starts), skipping finished trials and resuming interrupted ones.
 
 ``haco eval --checkpoint RUN_OR_STEP`` evaluates a checkpoint of a ``haco train`` run; ``haco eval

@@ -19,9 +19,9 @@ def add_sweep_parser(command) -> argparse.ArgumentParser:
         "haco sweep [-h] SPEC [--address ADDR] [--num-cpus N] [--cpus-per-trial C] [--sequential] [--dry-run]",
     )
     p.add_argument("spec", metavar="SPEC", help="the sweep spec (.json or .toml; see haco_jax/sweep/spec.py)")
-    p.add_argument("--address", help="join this Ray cluster (default: start a local Ray on this machine)")
-    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: this machine's cores)")
-    p.add_argument("--cpus-per-trial", type=float, default=None, help="Ray CPUs per trial (default: the spec's, 1)")
+    p.add_argument("--address", metavar="ADDR", help="join this Ray cluster (default: start a local Ray here)")
+    p.add_argument("--num-cpus", type=int, metavar="N", help="CPUs of the local Ray (default: this machine's cores)")
+    p.add_argument("--cpus-per-trial", type=float, metavar="C", help="Ray CPUs per trial (default: the spec's, 1)")
     p.add_argument("--sequential", action="store_true", help="no Ray: run the trials one after another here")
     p.add_argument("--dry-run", action="store_true", help="print each trial's state and command; run nothing")
     return p
