@@ -68,6 +68,54 @@ PAPER_TABLE1 = {
         "test_cost": (1.00, 0.45),
         "test_success": (0.01, 0.03),
     },
+    "PPO-RS": {
+        "train_violations": (24340.0, 3560.0),
+        "env_steps": (1_000_000, None),
+        "takeover_steps": None,
+        "test_return": (335.39, 12.41),
+        "test_cost": (3.41, 1.11),
+        "test_success": (0.69, 0.08),
+    },
+    "SAC-Lag": {
+        "train_violations": (1840.0, 490.0),
+        "env_steps": (1_000_000, None),
+        "takeover_steps": None,
+        "test_return": (351.96, 101.88),
+        "test_cost": (0.72, 0.49),
+        "test_success": (0.73, 0.29),
+    },
+    "PPO-Lag": {
+        "train_violations": (11640.0, 4160.0),
+        "env_steps": (1_000_000, None),
+        "takeover_steps": None,
+        "test_return": (299.99, 49.46),
+        "test_cost": (1.18, 0.83),
+        "test_success": (0.51, 0.17),
+    },
+    "CPO": {
+        "train_violations": (4360.0, 2220.0),
+        "env_steps": (1_000_000, None),
+        "takeover_steps": None,
+        "test_return": (194.06, 108.86),
+        "test_cost": (1.71, 1.02),
+        "test_success": (0.21, 0.29),
+    },
+    "CQL": {
+        "train_violations": None,
+        "env_steps": (36_000, None),
+        "takeover_steps": None,
+        "test_return": (156.4, 31.94),
+        "test_cost": (6.82, 5.1),
+        "test_success": (0.11, 0.07),
+    },
+    "GAIL": {
+        "train_violations": (3700.0, 2430.0),
+        "env_steps": (36_000, None),
+        "takeover_steps": None,
+        "test_return": (136.08, 18.73),
+        "test_cost": (4.42, 1.89),
+        "test_success": (0.13, 0.03),
+    },
     "HG-DAgger": {
         "train_violations": (38.35, None),
         "env_steps": (50_000, None),
@@ -287,6 +335,12 @@ TINY_IL = {
     m: [f"--{m.replace('-', '_')}.hidden_sizes", "16,16", f"--{m.replace('-', '_')}.batch_size", "16", *TINY_RUN]
     for m in ("hg-dagger", "iwr")
 }
+TINY_ON_POLICY = ["hidden_sizes", "16,16", "rollout_length", "50", "minibatch_size", "25", "epochs", "2"]
+TINY_NO_HUMAN = {
+    m: [f"--{m.replace('-', '_')}.{k}" if i % 2 == 0 else k for i, k in enumerate(TINY_ON_POLICY)] + TINY_RUN
+    for m in ("ppo-rs", "ppo-lag", "cpo")
+}
+TINY_NO_HUMAN["sac-lag"] = [*(f.replace("--sac.", "--sac_lag.") for f in TINY_SAC)]
 TINY_BC = ["--bc.hidden_sizes", "16,16", "--eval-episodes", "2", "--no-progress"]
 
 

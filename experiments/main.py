@@ -16,6 +16,9 @@ Rows (mean ± std over seeds, population std):
   on all 50 test scenes.
 * **HG-DAgger**, **IWR**: ``haco train --method hg-dagger|iwr`` per seed with the same simulated
   human, ``--il-steps`` env steps (the paper: 50K); not in the default ``--only``.
+* **PPO-RS**, **SAC-Lag**, **PPO-Lag**, **CPO**: ``haco train --method ppo-rs|sac-lag|ppo-lag|cpo``
+  per seed without a human, ``--ppo-steps`` (PPO family, paper 1M) or ``--sac-steps`` env steps,
+  reported at ``--steps`` and at the end, as SAC-RS; not in the default ``--only``.
 
 The paper's numbers are printed under ours. Every run goes to ``<out>/runs/<name>/`` and is
 skipped when its ``summary.json`` exists (interrupted HACO runs are resumed), so the script can
@@ -38,7 +41,15 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402
 
-METHODS = ("expert", "sac", "bc", "haco", "hg-dagger", "iwr")
+# The RL and safe-RL baselines without a human (issue 13): method -> (Table 1 label, the
+# argparse attribute of its env-step budget, env steps between periodic evaluations).
+NO_HUMAN = {
+    "ppo-rs": ("PPO-RS", "ppo_steps", 20_000),
+    "sac-lag": ("SAC-Lag", "sac_steps", 5_000),
+    "ppo-lag": ("PPO-Lag", "ppo_steps", 20_000),
+    "cpo": ("CPO", "ppo_steps", 20_000),
+}
+METHODS = ("expert", "sac", "bc", "haco", "hg-dagger", "iwr", *NO_HUMAN)
 DEFAULT_ONLY = ("expert", "sac", "bc", "haco")
 
 
@@ -47,7 +58,8 @@ def parse_args(argv=None):
     p.add_argument("--seeds", type=int, default=3, help="number of seeds (seed-start .. seed-start+N-1)")
     p.add_argument("--seed-start", type=int, default=0)
     p.add_argument("--steps", type=int, default=30_000, help="HACO env steps (and SAC-RS report step)")
-    p.add_argument("--sac-steps", type=int, default=200_000)
+    p.add_argument("--sac-steps", type=int, default=200_000, help="SAC-RS / SAC-Lag env steps")
+    p.add_argument("--ppo-steps", type=int, default=1_000_000, help="PPO-RS / PPO-Lag / CPO env steps (paper: 1M)")
     p.add_argument("--bc-steps", type=int, default=200_000, help="BC gradient steps (paper: 200K)")
     p.add_argument("--demo-steps", type=int, default=36_000)
     p.add_argument("--demos", default=common.DEFAULT_DEMOS, help="expert demo buffer (.npz); collected if missing")
@@ -91,6 +103,20 @@ def build_jobs(args, seeds) -> list:
             jobs += [
                 common.train_job(args.out, f"{method}-s{s}", s, args.il_steps, flags, eval_episodes) for s in seeds
             ]
+    for method, (_, budget, eval_every) in NO_HUMAN.items():
+        if method in args.only:
+            flags = [
+                "--method",
+                method,
+                "--run.eval_every",
+                str(eval_every),
+                "--run.report_at",
+                str(args.steps),
+                *(common.TINY_NO_HUMAN[method] if args.tiny else []),
+                *common.split_flags(args.extra),
+            ]
+            steps = getattr(args, budget)
+            jobs += [common.train_job(args.out, f"{method}-s{s}", s, steps, flags, eval_episodes) for s in seeds]
     if "bc" in args.only:
         demos = common.demos_job(args.demos, args.demo_steps, os.path.join(args.out, "runs"))
         jobs.append(demos)
@@ -124,6 +150,13 @@ def build_rows(args, seeds) -> list:
     rows.append(common.Row("SAC-RS", "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
     rows.append(common.Row("SAC-RS", "ours", common.aggregate(sac), len(sac), "end of training"))
     rows.append(common.paper_row("SAC-RS", common.PAPER_TABLE1))
+    for method, (label, _, _) in NO_HUMAN.items():
+        found = summaries(args.out, method, seeds)
+        if found:
+            at = [v for v in (common.sac_report_view(s, args.steps) for s in found) if v is not None]
+            rows.append(common.Row(label, "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
+            rows.append(common.Row(label, "ours", common.aggregate(found), len(found), "end of training"))
+            rows.append(common.paper_row(label, common.PAPER_TABLE1))
     bc = summaries(args.out, "bc", seeds)
     rows.append(common.Row("BC", "ours", common.aggregate(bc), len(bc)))
     rows.append(common.paper_row("BC", common.PAPER_TABLE1))
