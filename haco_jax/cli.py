@@ -13,6 +13,9 @@ comma-separated values (``--haco.hidden_sizes 64,64``), booleans ``true/false``,
 ``haco <command> --help`` gives each flag a line from its config class's docstring, its allowed
 values and its default.
 
+``haco eval ... --video DIR`` also writes one MP4 / GIF per episode with a HUD; ``haco plot
+--q-map RUN`` draws what HACO's proxy Q and Q_int learned over the action square.
+
 ``haco drive`` opens a window, so it needs a display: without one it stops with an error line.
 """
 
@@ -97,6 +100,12 @@ def cmd_train(args, realtime_device: Optional[str] = None) -> int:
 
 
 def cmd_plot(args) -> int:
+    if args.q_map is not None:
+        from haco_jax.qmap import cmd_q_map
+
+        return cmd_q_map(args)
+    if args.run_dir is None:
+        raise CLIError("haco plot needs a RUN_DIR or --q-map RUN_OR_STEP")
     from haco_jax.plotting import plot_run
 
     try:
@@ -166,15 +175,66 @@ def build_parser() -> argparse.ArgumentParser:
         "--scene-seeds", type=scene_seeds, metavar="S1,S2,...", help="explicit scene seeds instead of the split's 50"
     )
     ev.add_argument("--out", help="metrics JSON path (default: beside the checkpoint's run / the policy file)")
+    add_video_flags(ev)
     add_config_flags(
         ev,
         {"env": section_classes()["env"]},
         show_defaults=False,
         titles={"env": "env config (EnvConfig; default: the run's settings)"},
     )
-    plot = command("plot", "write curves.png of a run")
-    plot.add_argument("run_dir", help="a run folder (with metrics.csv)")
+    plot = command(
+        "plot",
+        "write curves.png of a run, or the proxy-Q map of a HACO checkpoint",
+        "haco plot [-h] RUN_DIR | --q-map RUN_OR_STEP [--out FILE] [--states K] [--scene-seed S] [--grid N]",
+    )
+    plot.add_argument("run_dir", nargs="?", help="a run folder (with metrics.csv): writes its curves.png")
+    add_q_map_flags(plot)
     return parser
+
+
+def add_video_flags(ev: argparse.ArgumentParser) -> None:
+    """``haco eval``'s ``--video*`` flags (:mod:`haco_jax.video`)."""
+    from haco_jax.video import FORMATS
+
+    ev.add_argument("--video", metavar="DIR", help="write one video per evaluated episode into DIR, with a HUD")
+    ev.add_argument(
+        "--video-fps",
+        type=float,
+        default=None,
+        metavar="FPS",
+        help="playback frames per second (default: real time, the policy rate / --video-every)",
+    )
+    ev.add_argument("--video-every", type=int, default=1, metavar="N", help="keep every N-th step's frame (default 1)")
+    ev.add_argument("--video-width", type=int, default=400, metavar="PX", help="frame width in pixels (default 400)")
+    ev.add_argument(
+        "--video-format",
+        choices=FORMATS,
+        default="auto",
+        help="mp4 (needs imageio-ffmpeg), gif, or auto: mp4 where imageio-ffmpeg is installed (default)",
+    )
+    ev.add_argument(
+        "--video-episodes", type=int, default=None, metavar="N", help="record only the first N episodes (default: all)"
+    )
+
+
+def add_q_map_flags(plot: argparse.ArgumentParser) -> None:
+    """``haco plot``'s ``--q-map`` flags (:mod:`haco_jax.qmap`)."""
+    plot.add_argument(
+        "--q-map",
+        metavar="RUN_OR_STEP",
+        help="a HACO run folder with a checkpoint (or <run>/checkpoints/<step>): draw min proxy Q and "
+        "Q_int over the action square for states of one test episode",
+    )
+    plot.add_argument("--out", help="the Q-map image (default: <run>/qmap.png)")
+    plot.add_argument("--states", type=int, default=4, metavar="K", help="states of the episode to draw (default 4)")
+    plot.add_argument(
+        "--scene-seed",
+        type=int,
+        default=None,
+        metavar="S",
+        help="the test scene seed (default: the test split's first)",
+    )
+    plot.add_argument("--grid", type=int, default=41, metavar="N", help="N x N actions per map (default 41)")
 
 
 def configure_dispatch() -> None:

@@ -61,8 +61,35 @@ def _eval_env_config(args, env_config):
         raise CLIError(str(err)) from None
 
 
-def _run_eval(args, state, env, extra: dict, default_out: str) -> int:
-    """Evaluate the deterministic policy of ``state`` on ``env``; write and print the metrics."""
+def _video_env(args, env, prefix: str):
+    """``env`` wrapped in a :class:`~haco_jax.video.VideoRecorder` when ``--video DIR`` is given."""
+    if not getattr(args, "video", None):
+        return env
+    from haco_jax.video import VideoRecorder, VideoSettings
+
+    try:
+        settings = VideoSettings(
+            directory=args.video,
+            fps=args.video_fps,
+            every=args.video_every,
+            width=args.video_width,
+            fmt=args.video_format,
+            episodes=args.video_episodes,
+            prefix=prefix,
+        )
+    except ValueError as err:
+        raise CLIError(str(err)) from None
+    return VideoRecorder(env, settings)
+
+
+def render_mode(args) -> Optional[str]:
+    """The eval env's render mode: frames only when ``--video`` records them."""
+    return "rgb_array" if getattr(args, "video", None) else None
+
+
+def _run_eval(args, state, env, extra: dict, default_out: str, prefix: str = "") -> int:
+    """Evaluate the deterministic policy of ``state`` on ``env``; write and print the metrics
+    (and with ``--video DIR`` one video per episode, file names starting with ``prefix``)."""
     from haco_jax.evaluate import evaluate, haco_policy
 
     episodes = (
@@ -76,7 +103,10 @@ def _run_eval(args, state, env, extra: dict, default_out: str) -> int:
             f"e.g. --env.lidar_beams)"
         )
     env_config = env.unwrapped.env_config
+    env = _video_env(args, env, prefix)
     result = evaluate(haco_policy(state), env, episodes)
+    if getattr(env, "paths", None) is not None:
+        result["videos"] = list(env.paths)
     result.update(
         {
             "split": args.split,
@@ -90,6 +120,8 @@ def _run_eval(args, state, env, extra: dict, default_out: str) -> int:
         json.dump(result, f, indent=2)
     print(json.dumps({k: result[k] for k in EVAL_PRINT_KEYS}, indent=2))
     print(f"wrote {out}")
+    for path in result.get("videos", []):
+        print(f"wrote {path}")
     return 0
 
 
@@ -97,35 +129,47 @@ def _eval_tag(args) -> str:
     return args.split if args.scene_seeds is None else "seeds"
 
 
-def cmd_eval(args) -> int:
-    if args.policy is not None:
-        return cmd_eval_policy(args)
+def restore_checkpoint(path: str, env) -> tuple[Any, Any, str, int]:
+    """``(config, state, run_dir, step)`` of a run folder (its newest intact checkpoint), its
+    checkpoints folder or one ``<run>/checkpoints/<step>``, for ``env``'s observation and action
+    sizes (one-line :class:`CLIError` s)."""
     from haco_jax.checkpoint import Checkpointer, CheckpointError
-    from haco_jax.envs import make_env
     from haco_jax.learners import make_learner
 
-    run_dir, step = _checkpoint_location(args.checkpoint)
+    run_dir, step = _checkpoint_location(path)
     config = load_run_config(run_dir)
-    env = make_env(_eval_env_config(args, config.env))
     template = make_learner(config).create(int(env.observation_space.shape[0]), int(env.action_space.shape[0]), seed=0)
     ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), writer=False)
     try:
-        try:
-            if step is None:
-                step, state, _, _ = ckpt.restore_latest(template)
-            else:
-                state, _, _ = ckpt.restore(template, step)
-        except (FileNotFoundError, CheckpointError) as err:
-            raise CLIError(str(err)) from None
+        if step is None:
+            step, state, _, _ = ckpt.restore_latest(template)
+        else:
+            state, _, _ = ckpt.restore(template, step)
+    except (FileNotFoundError, CheckpointError) as err:
+        raise CLIError(str(err)) from None
+    finally:
+        ckpt.close()
+    return config, state, run_dir, step
+
+
+def cmd_eval(args) -> int:
+    if args.policy is not None:
+        return cmd_eval_policy(args)
+    from haco_jax.envs import make_env
+
+    run_dir, _ = _checkpoint_location(args.checkpoint)
+    env = make_env(_eval_env_config(args, load_run_config(run_dir).env), render_mode=render_mode(args))
+    try:
+        _, state, run_dir, step = restore_checkpoint(args.checkpoint, env)
         return _run_eval(
             args,
             state,
             env,
             {"checkpoint_step": step, "run_dir": run_dir},
             os.path.join(run_dir, f"eval_step{step}_{_eval_tag(args)}.json"),
+            f"{os.path.basename(run_dir)}_",
         )
     finally:
-        ckpt.close()
         env.close()
 
 
@@ -147,7 +191,7 @@ def cmd_eval_policy(args) -> int:
             env_config = EnvConfig(**{k: v for k, v in stored.items() if k in known})
         except (ValueError, TypeError) as err:
             raise CLIError(f"{args.policy}: its env settings are invalid: {err}") from None
-    env = make_env(_eval_env_config(args, env_config))
+    env = make_env(_eval_env_config(args, env_config), render_mode=render_mode(args))
     path = os.path.abspath(args.policy)
     stem = os.path.splitext(os.path.basename(path))[0]
     try:
@@ -157,6 +201,7 @@ def cmd_eval_policy(args) -> int:
             env,
             {"policy": path, "method": policy.meta.get("method")},
             os.path.join(os.path.dirname(path), f"eval_{stem}_{_eval_tag(args)}.json"),
+            f"{os.path.basename(os.path.dirname(path))}_",
         )
     finally:
         env.close()

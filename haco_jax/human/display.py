@@ -11,14 +11,16 @@ gate (e.g. watching the simulated human), call :meth:`DrivingWindow.process_even
 to keep the window responsive; it returns True when the window was closed.
 
 Headless: works with ``SDL_VIDEODRIVER=offscreen``; :attr:`DrivingWindow.surface` holds the
-drawn pixels.
+drawn pixels. ``DrivingWindow(offscreen=True)`` draws into a plain surface without opening a
+display (the HUD of ``haco eval --video``, :mod:`haco_jax.video`); :meth:`DrivingWindow.pixels`
+reads it.
 """
 
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import Mapping, Optional, Tuple
+from typing import Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -49,6 +51,7 @@ class HudState:
     paused: bool = False
     status_message: str = ""
     extra: Mapping[str, object] = field(default_factory=dict)
+    left_lines: Optional[Sequence[str]] = None  # replaces the takeover / cost lines (e.g. an evaluation's)
 
     @classmethod
     def from_gate(cls, gate, takeover: Optional[bool] = None, **kw) -> "HudState":
@@ -78,6 +81,7 @@ class DrivingWindow:
         title: window caption (kept: highway-env's viewer, created on the env's first render,
             renames the window "Highway-env", and :meth:`render` sets it back).
         font_size: HUD font size.
+        offscreen: draw into a plain ``pygame.Surface`` (no display, no window, no flip).
     """
 
     BORDER = 4
@@ -88,15 +92,20 @@ class DrivingWindow:
         hud_height: int = 120,
         title: str = "haco-jax: human-AI copilot",
         font_size: int = 22,
+        offscreen: bool = False,
     ) -> None:
-        pygame.display.init()
         pygame.font.init()
         self.frame_size = (int(frame_size[0]), int(frame_size[1]))
         self.hud_height = int(hud_height)
         self.size = (self.frame_size[0], self.frame_size[1] + self.hud_height)
-        self.screen = pygame.display.set_mode(self.size)
+        self.offscreen = bool(offscreen)
         self.title = title
-        pygame.display.set_caption(title)
+        if self.offscreen:
+            self.screen = pygame.Surface(self.size)
+        else:
+            pygame.display.init()
+            self.screen = pygame.display.set_mode(self.size)
+            pygame.display.set_caption(title)
         self.font = pygame.font.Font(None, font_size)
         self.big_font = pygame.font.Font(None, font_size * 2)
         self.closed = False
@@ -124,7 +133,7 @@ class DrivingWindow:
             arr = np.clip(arr, 0, 255).astype(np.uint8)
         surf = pygame.surfarray.make_surface(np.ascontiguousarray(np.transpose(arr[..., :3], (1, 0, 2))))
         if surf.get_size() != (fw, fh):
-            surf = pygame.transform.scale(surf, (fw, fh))
+            surf = pygame.transform.smoothscale(surf, (fw, fh))
         self.screen.blit(surf, (0, 0))
 
     def _text(self, s: str, pos, color=TEXT_COLOR, font=None) -> None:
@@ -143,11 +152,15 @@ class DrivingWindow:
         pygame.draw.rect(self.screen, ctrl, (x0, y0, 16, 16))
         self._text("HUMAN in control (takeover)" if hud.takeover else "AGENT in control", (x0 + 24, y0), ctrl)
         col2 = fw // 2
-        lines_left = [
-            f"takeover rate: {100 * hud.takeover_rate:5.1f}%   episode: {100 * hud.episode_takeover_rate:5.1f}%",
-            f"intervention cost: episode {hud.episode_cost:.2f}   total {hud.total_cost:.2f}",
-            f"safety violations: {hud.safety_violations:g}",
-        ]
+        lines_left = (
+            list(hud.left_lines)
+            if hud.left_lines is not None
+            else [
+                f"takeover rate: {100 * hud.takeover_rate:5.1f}%   episode: {100 * hud.episode_takeover_rate:5.1f}%",
+                f"intervention cost: episode {hud.episode_cost:.2f}   total {hud.total_cost:.2f}",
+                f"safety violations: {hud.safety_violations:g}",
+            ]
+        )
         lines_right = [f"step {hud.step}   episode {hud.episode}", f"successes: {hud.successes}"]
         lines_right += [f"{k}: {v}" for k, v in hud.extra.items()]
         for i, s in enumerate(lines_left):
@@ -169,6 +182,8 @@ class DrivingWindow:
             if hud.status_message:
                 msg = self.font.render(hud.status_message, True, WARN_COLOR)
                 self.screen.blit(msg, (fw // 2 - msg.get_width() // 2, by + banner.get_height() + 10))
+        if self.offscreen:
+            return
         if pygame.display.get_caption()[:1] != (self.title,):  # highway-env's viewer sets "Highway-env"
             pygame.display.set_caption(self.title)
         pygame.display.flip()
@@ -181,7 +196,7 @@ class DrivingWindow:
         return self.closed
 
     def close(self) -> None:
-        if pygame.display.get_init():
+        if not self.offscreen and pygame.display.get_init():
             pygame.display.quit()
         self.closed = True
 
