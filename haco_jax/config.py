@@ -50,6 +50,10 @@ class RunConfig:
         render: show the driving window (real-time mode always renders).
         progress: show a progress bar.
         tensorboard: write TensorBoard event files.
+        tb_update_every: updates between per-update diagnostics in TensorBoard (``update/*``: Q
+            values, Q_int and its TD target, alpha, the batch's takeover fraction, gradient norms;
+            ``update_int_q/*``: Q_int vs its Monte-Carlo target on the episodes since the last
+            write); 0 = off. Metrics leave the device only at this rate.
         report_at: env steps at which to evaluate on ``final_eval_episodes`` test scenes and
             record the training counters (``eval.json`` / ``summary.json`` "reports"), e.g. SAC-RS
             at HACO's 30K budget in a 200K run; a step at or beyond the end is the final eval.
@@ -69,6 +73,7 @@ class RunConfig:
     render: bool = False
     progress: bool = True
     tensorboard: bool = True
+    tb_update_every: int = 1_000
     report_at: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
@@ -81,6 +86,7 @@ class RunConfig:
         _check_range(self, "final_eval_episodes", 0, 100_000)
         _check_range(self, "checkpoint_every", 0, 1 << 40)
         _check_range(self, "keep_checkpoints", 1, 1000)
+        _check_range(self, "tb_update_every", 0, 1 << 40)
         _check_range(self, "policy_hz", 0.1, 1000.0)
         object.__setattr__(self, "report_at", tuple(sorted(int(s) for s in self.report_at)))
         if any(s < 1 for s in self.report_at):

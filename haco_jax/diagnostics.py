@@ -15,15 +15,18 @@ Caveats of the comparison (it is a diagnostic, not an unbiased test):
   bootstraps; episodes cut by a truncation therefore count fewer future costs (their number
   is reported).
 
-Pure functions (NumPy; the critic apply runs op by op, un-jitted, on a few thousand rows):
+Pure functions (NumPy; the critic apply is one jitted call on the rows zero-padded to a power of
+two, so that the varying row counts of successive calls compile a few programs, not one per call):
 :func:`discounted_future_cost`, :func:`takeover_starts`, :func:`recent_episode_indices` and
 :func:`intervention_q_diagnostics`.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Mapping, Optional
 
+import jax
 import numpy as np
 
 #: Most buffer rows :func:`recent_episode_indices` looks at (the newest ones).
@@ -134,7 +137,6 @@ def intervention_q_diagnostics(state: Any, rows: Mapping[str, Any]) -> dict:
         ``mc_int_cost_<part>`` (mean of :func:`discounted_future_cost` with the config's gamma),
         all in intervention-cost units.
     """
-    from haco_jax import train_state as ts
     from haco_jax.losses import aggregate_members
 
     config = state.config
@@ -151,9 +153,8 @@ def intervention_q_diagnostics(state: Any, rows: Mapping[str, Any]) -> dict:
         "q_int_aggregation": config.q_int_aggregation,
     }
     if n:
-        _, critic, _ = ts.networks(config, state.act_dim)
         action = np.asarray(rows["agent_action"], np.float32).reshape(n, state.act_dim)
-        q = critic.apply(state.int_q.params, obs, action)  # (M, N)
+        q = _critic_values(config, state.act_dim, state.int_q.params, obs, action)  # (M, N)
         agg = np.asarray(aggregate_members(q, config.q_int_aggregation), np.float64)
         q = np.asarray(q, np.float64)
     else:
@@ -166,6 +167,23 @@ def intervention_q_diagnostics(state: Any, rows: Mapping[str, Any]) -> dict:
         out[f"q_int_{part}_agg"] = _mean(agg[mask])
         out[f"mc_int_cost_{part}"] = _mean(mc[mask])
     return out
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted_critic(config: Any, act_dim: int):
+    from haco_jax import train_state as ts
+
+    return jax.jit(ts.networks(config, act_dim)[1].apply)
+
+
+def _critic_values(config: Any, act_dim: int, params: Any, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """``(M, N)`` critic ensemble values at ``(obs (N, O), action (N, A))``: one jitted call on the
+    rows zero-padded to ``max(64, 2^ceil(log2 N))`` (padding rows dropped; rows are independent)."""
+    n = obs.shape[0]
+    size = max(64, 1 << (n - 1).bit_length())
+    pad = ((0, size - n), (0, 0))
+    q = _jitted_critic(config, act_dim)(params, np.pad(obs, pad), np.pad(action, pad))
+    return np.asarray(q)[:, :n]
 
 
 __all__ = [

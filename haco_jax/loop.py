@@ -28,6 +28,7 @@ import jax
 import numpy as np
 
 from haco_jax import resume as resume_lib
+from haco_jax import tb_updates
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import ExperimentConfig
 from haco_jax.eval_log import EvalLog
@@ -131,8 +132,11 @@ class Trainer:
         return row, terminated, truncated, info, decision
 
     def train_after_step(self) -> None:
+        before = self.counters.updates
         self.state, done = self.schedule.after_step(self.state, self.counters.env_steps)
         self.counters.updates += done
+        if done:
+            tb_updates.log_updates(self, before)  # run.tb_update_every
 
     def sync_update_metrics(self) -> None:
         self.last_update_metrics = self.schedule.last_metrics() or self.last_update_metrics
