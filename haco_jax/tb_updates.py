@@ -14,7 +14,8 @@ trainer's last update metrics are pulled from the device once and written at ste
   on the complete training episodes that ended since the previous write (their count is
   ``update_int_q/int_diag_episodes``), where any exists; methods without diagnostics write none.
 
-Between writes nothing is read back, so the training loop's dispatch is unchanged.
+Between writes nothing is read back, so the training loop's dispatch is unchanged. Simulated
+mode only: the real-time mode's learner thread (:mod:`haco_jax.realtime`) writes none.
 """
 
 from __future__ import annotations

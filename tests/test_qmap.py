@@ -99,3 +99,27 @@ def test_parameters_of_an_earlier_checkpoint_layout(tmp_path):
         ckpt.save(str(tmp_path / "8" / "state"), raw)
     with pytest.raises(ValueError, match="proxy_q"):
         qmap.parameters_from_state_item(template, str(tmp_path / "8"))
+
+
+def test_cli_q_map_errors_are_one_line(tmp_path, capsys):
+    import json
+
+    from haco_jax.cli import main
+    from haco_jax.config import ExperimentConfig
+
+    sac = tmp_path / "sac"
+    sac.mkdir()
+    (sac / "config.json").write_text(json.dumps(ExperimentConfig.for_method("sac-rs").to_dict()))
+    haco = tmp_path / "haco"
+    (haco / "checkpoints").mkdir(parents=True)
+    (haco / "config.json").write_text(json.dumps(ExperimentConfig().to_dict()))
+    for argv, message in (
+        (["plot"], "RUN_DIR or --q-map"),
+        (["plot", "--q-map", str(sac)], "sac-rs run"),
+        (["plot", "--q-map", str(tmp_path / "nothing")], "neither a run folder"),
+        (["plot", "--q-map", str(haco), "--states", "0"], "--states"),
+        (["plot", "--q-map", str(haco)], "checkpoint"),
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert message in err and "\n" not in err, (argv, err)
