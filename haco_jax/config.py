@@ -19,9 +19,11 @@ from haco_jax.learner_config import (  # noqa: F401 (re-exported)
     MATMUL_DTYPES,
     TD_LOSSES,
     BCConfig,
+    CQLConfig,
     HACOConfig,
     ILConfig,
     SACConfig,
+    SACLagConfig,
     detect_matmul_dtype,
     resolve_matmul_dtype,
     to_dict,
@@ -95,7 +97,8 @@ def _lazy_env_gate():
 
 
 # method -> (the ExperimentConfig section holding its config, whether a human gate drives it)
-METHODS = {"haco": ("haco", True), "sac-rs": ("sac", False), "hg-dagger": ("hg_dagger", True), "iwr": ("iwr", True)}
+METHODS = {"haco": ("haco", True), "sac-rs": ("sac", False), "hg-dagger": ("hg_dagger", True), "iwr": ("iwr", True),
+           "sac-lag": ("sac_lag", False), "cql": ("cql", False)}  # fmt: skip
 
 
 def _hg_dagger_config() -> ILConfig:
@@ -112,11 +115,13 @@ class ExperimentConfig:
     and loop settings.
 
     ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
-    its settings come from (``haco``, ``sac``, ``hg_dagger`` or ``iwr``); the other learner sections are recorded but
-    unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
-    non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
-    ``"train"``; the trainer evaluates on the test split). Methods without a human
-    (``sac-rs``) need ``gate.kind="none"`` (the agent drives alone); :meth:`for_method` sets it.
+    its settings come from (``haco``, ``sac``, ``hg_dagger``, ``iwr``, ``sac_lag`` or ``cql``); the
+    other learner sections are recorded but unused. A run seeds its simulated human with
+    ``run.seed`` (``gate.seed`` holds it; another non-zero ``gate.seed`` is refused) and trains on
+    the train split (``env.split`` must be ``"train"``; the trainer evaluates on the test split).
+    Methods without a human (``sac-rs``, ``sac-lag``, ``cql``) need ``gate.kind="none"`` (the
+    agent drives alone); :meth:`for_method` sets it. The selected section's ``check_selected()``
+    (where it has one, e.g. CQL's demo path) runs too.
     """
 
     haco: HACOConfig = dataclasses.field(default_factory=HACOConfig)
@@ -127,6 +132,8 @@ class ExperimentConfig:
     sac: SACConfig = dataclasses.field(default_factory=SACConfig)
     hg_dagger: ILConfig = dataclasses.field(default_factory=_hg_dagger_config)
     iwr: ILConfig = dataclasses.field(default_factory=_iwr_config)
+    sac_lag: SACLagConfig = dataclasses.field(default_factory=SACLagConfig)
+    cql: CQLConfig = dataclasses.field(default_factory=CQLConfig)
 
     def __post_init__(self) -> None:
         EnvConfig, GateConfig = _lazy_env_gate()
@@ -153,6 +160,7 @@ class ExperimentConfig:
             )
         if self.needs_human and self.gate.kind == "none":
             raise ValueError(f"method {self.method!r} needs a human gate: gate.kind 'none' leaves it no demonstrations")
+        getattr(self.learner, "check_selected", lambda: None)()  # the selected section's own run checks
 
     @property
     def needs_human(self) -> bool:
@@ -181,6 +189,7 @@ class ExperimentConfig:
         """``{section: config class}`` of every section (the ``--<section>.<field>`` flags)."""
         EnvConfig, GateConfig = _lazy_env_gate()
         return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig,
+                "sac_lag": SACLagConfig, "cql": CQLConfig,
                 "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
 
     @classmethod

@@ -16,12 +16,14 @@ from typing import Any, Mapping, Optional
 
 from haco_jax.flag_help import field_help, flag_metavar
 
-SECTIONS = ("haco", "sac", "hg_dagger", "iwr", "env", "gate", "run")
+SECTIONS = ("haco", "sac", "hg_dagger", "iwr", "sac_lag", "cql", "env", "gate", "run")
 METHODS = (
     "haco",
     "sac-rs",
     "hg-dagger",
     "iwr",
+    "sac-lag",
+    "cql",
 )  # haco_jax.config.METHODS (not imported here: keeps `haco --help` fast)
 
 

@@ -13,7 +13,9 @@ A :class:`Learner` wraps one method's pure functions around its config:
 
 plus the update schedule read from its config (``batch_size``, ``learning_starts``,
 ``updates_per_step``, ``update_block``, ``takeover_fraction``), the metric columns it logs
-(:attr:`metric_keys`) and whether a human gate drives its data (:attr:`needs_human`).
+(:attr:`metric_keys`), whether a human gate drives its data (:attr:`needs_human`) and whether it
+learns offline from a demo buffer without stepping the env (:attr:`offline`, :meth:`initial_buffer`;
+the trainer's offline loop is :mod:`haco_jax.offline`).
 :func:`make_learner` picks the learner of an :class:`~haco_jax.config.ExperimentConfig`.
 """
 
@@ -25,7 +27,8 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from haco_jax import train_state as ts
-from haco_jax.baselines import hil, sac
+from haco_jax.baselines import cql, hil, sac, sac_lag
+from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import METHODS
 
 
@@ -38,6 +41,7 @@ class Learner:
     needs_human: ClassVar[bool]
     impl: ClassVar[ModuleType]
     metric_keys: ClassVar[tuple[str, ...]]
+    offline: ClassVar[bool] = False
 
     def __init__(self, config: Any):
         self.config = config
@@ -64,6 +68,10 @@ class Learner:
         from haco_jax.evaluate import haco_policy
 
         return haco_policy(state)
+
+    def initial_buffer(self, obs_dim: int, act_dim: int, total_steps: int) -> ReplayBuffer:
+        """The buffer a run starts with: empty, ``min(buffer_capacity, total_steps + 1)`` rows."""
+        return ReplayBuffer(min(self.config.buffer_capacity, total_steps + 1), obs_dim, act_dim)
 
     def diagnostics(self, state: Any, buffer, since_row: int) -> dict:
         """Extra evaluation entries from the buffer rows added since ``since_row`` (none)."""
@@ -136,6 +144,33 @@ class SACLearner(Learner):
     metric_keys = ("sac/q_loss", "sac/q", "policy/loss", "policy/log_prob", "alpha/value")
 
 
+class SACLagLearner(Learner):
+    """SAC-Lagrangian, the agent driving alone under a cost limit (:mod:`haco_jax.baselines.sac_lag`)."""
+
+    method = "sac-lag"
+    needs_human = False
+    impl = sac_lag
+    metric_keys = ("sac/q_loss", "sac/q", "cost_q/loss", "cost_q/q", "lagrange/lambda", "lagrange/violation",
+                   "policy/loss", "policy/log_prob", "alpha/value")  # fmt: skip
+
+
+class CQLLearner(Learner):
+    """CQL(H), offline on the demo buffer ``config.demos`` (:mod:`haco_jax.baselines.cql`)."""
+
+    method = "cql"
+    needs_human = False
+    impl = cql
+    offline = True
+    metric_keys = ("cql/td_loss", "cql/conservative", "cql/q_data", "cql/soft_max", "cql/bc_phase", "policy/loss",
+                   "policy/log_prob", "policy/data_nll", "alpha/value")  # fmt: skip
+
+    def initial_buffer(self, obs_dim, act_dim, total_steps):
+        """The demonstrations of ``config.demos`` (:func:`haco_jax.offline.load_demos`)."""
+        from haco_jax.offline import load_demos
+
+        return load_demos(self.config.demos, obs_dim, act_dim)
+
+
 class _ImitationLearner(Learner):
     """Human-in-the-loop imitation on the takeovers (:mod:`haco_jax.baselines.hil`): BC of the
     executed actions, weighted by ``config.takeover_only``, on batches with
@@ -163,6 +198,8 @@ LEARNERS: dict[str, type[Learner]] = {
     "sac-rs": SACLearner,
     "hg-dagger": HGDAggerLearner,
     "iwr": IWRLearner,
+    "sac-lag": SACLagLearner,
+    "cql": CQLLearner,
 }
 assert set(LEARNERS) == set(METHODS), "config.METHODS and learners.LEARNERS must name the same methods"
 

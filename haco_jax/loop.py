@@ -1,8 +1,9 @@
 """The one training loop (DESIGN §2): policy -> human gate -> env.step -> cost -> buffer -> update.
 
 :class:`Trainer` drives one run of any learner (:mod:`haco_jax.learners`: HACO, SAC-RS,
-HG-DAgger, IWR) with any gate (:mod:`haco_jax.human`; ``NullGate`` when the agent drives alone) and owns its run
-folder (:mod:`haco_jax.run_dir`: ``config.json``, ``metrics.csv``, ``eval.json``,
+HG-DAgger, IWR, SAC-Lag; CQL offline, :mod:`haco_jax.offline`) with any gate
+(:mod:`haco_jax.human`; ``NullGate`` when the agent drives alone) and owns its run folder
+(:mod:`haco_jax.run_dir`: ``config.json``, ``metrics.csv``, ``eval.json``,
 ``summary.json``, TensorBoard, ``curves.png``, ``checkpoints/<step>/``, ``policy.msgpack``).
 
 Simulated mode (default; single-threaded and deterministic): after ``learning_starts`` env
@@ -27,8 +28,8 @@ from typing import Optional
 import jax
 import numpy as np
 
+from haco_jax import offline
 from haco_jax import resume as resume_lib
-from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import ExperimentConfig
 from haco_jax.eval_log import EvalLog
 from haco_jax.learners import Learner, make_learner
@@ -78,8 +79,7 @@ class Trainer:
             self.obs_dim = int(np.prod(self.env.observation_space.shape))
             self.act_dim = int(np.prod(self.env.action_space.shape))
             self.state = self.learner.create(self.obs_dim, self.act_dim, seed=run.seed)
-            capacity = min(self.learner.config.buffer_capacity, run.total_steps + 1)
-            self.buffer = ReplayBuffer(capacity, self.obs_dim, self.act_dim)
+            self.buffer = self.learner.initial_buffer(self.obs_dim, self.act_dim, run.total_steps)
             self.schedule = UpdateScheduler(self.learner, self.buffer, run.seed)
             self.evals = EvalLog(self.run_dir)
             self.act_key = jax.random.PRNGKey(run.seed + 1)
@@ -146,13 +146,21 @@ class Trainer:
         """Count ``seconds`` of earlier sessions (a resumed run) in :meth:`wall_seconds`."""
         self._wall_offset, self._wall_start = float(seconds), time.perf_counter()
 
+    def progress_steps(self) -> int:
+        """What ``run.total_steps`` counts: env steps; offline, update ticks (updates done + owed)."""
+        if self.learner.offline:
+            return self.counters.updates + self.schedule.pending_updates
+        return self.counters.env_steps
+
     def run(self, max_steps: Optional[int] = None) -> dict:
-        """Train until ``run.total_steps`` env steps (or ``max_steps`` more in this call, which then
-        saves as an interruption would). Returns the run summary."""
+        """Train until ``run.total_steps`` env steps (gradient steps offline; or ``max_steps``
+        more in this call, which then saves as an interruption would). Returns the run summary."""
         from haco_jax.signals import graceful_shutdown, safe_progress
 
         run = self.config.run
-        stop_at = run.total_steps if max_steps is None else min(run.total_steps, self.counters.env_steps + max_steps)
+        stop_at = run.total_steps if max_steps is None else min(run.total_steps, self.progress_steps() + max_steps)
+        if self.learner.offline:
+            return offline.run_offline(self, stop_at)
         if run.realtime:
             from haco_jax.realtime import run_realtime
 
@@ -188,8 +196,8 @@ class Trainer:
             self.begin_episode()
         self.periodic()
 
-    def periodic(self) -> None:
-        run, steps = self.config.run, self.counters.env_steps
+    def periodic(self, steps: Optional[int] = None) -> None:
+        run, steps = self.config.run, self.counters.env_steps if steps is None else steps
         if run.eval_every and steps % run.eval_every == 0:
             self.evals.evaluate(self, run.eval_episodes)
         if steps in run.report_at and steps < run.total_steps and run.final_eval_episodes:
@@ -204,7 +212,7 @@ class Trainer:
         self.sync_update_metrics()
         if not interrupted and run.final_eval_episodes and self.evals.final is None:
             self.evals.evaluate(self, run.final_eval_episodes, kind="final")
-            self.evals.report_final_at(run.report_at, self.counters.env_steps, self.counters)
+            self.evals.report_final_at(run.report_at, self.progress_steps(), self.counters)
         resume_lib.save_checkpoint(self)
         meta = {"env_steps": self.counters.env_steps, "updates": self.counters.updates, "interrupted": interrupted}
         save_policy(self.run_dir.file(POLICY_FILE), self.state, self.learner.method, env_config_of(self.env), meta)
@@ -216,9 +224,10 @@ class Trainer:
 
     def summary(self, interrupted: bool = False) -> dict:
         c, evals = self.counters, self.evals
-        return run_summary(
+        summary = run_summary(
             c, self.learner.method, evals.final, evals.reports, self.wall_seconds(), interrupted, self.frame_stats
         )
+        return offline.offline_summary(self, summary) if self.learner.offline else summary
 
     def close(self) -> None:
         self.gate.close()

@@ -66,12 +66,13 @@ def save_checkpoint(trainer) -> None:
         reports=trainer.evals.reports,
         wall_s=trainer.wall_seconds(),
     )
-    arrays = trainer.buffer.state_arrays(prefix=BUFFER_PREFIX)
+    # an offline learner's buffer is its demo file, reloaded on resume
+    arrays = {} if trainer.learner.offline else trainer.buffer.state_arrays(prefix=BUFFER_PREFIX)
     if trainer.schedule.prefetched is not None:
         arrays[PREFETCH] = np.asarray(trainer.schedule.prefetched[0])
     ckpt = checkpointer(trainer)
     try:
-        ckpt.save(trainer.counters.env_steps, trainer.state, loop.to_dict(), arrays)
+        ckpt.save(trainer.progress_steps(), trainer.state, loop.to_dict(), arrays)
     finally:
         ckpt.close()
     trainer.run_dir.flush()
@@ -139,8 +140,9 @@ def resume(trainer) -> None:
     finally:
         ckpt.close()
     loop = LoopState.from_dict(meta)
-    buffer = ReplayBuffer.from_state_arrays(arrays, prefix=BUFFER_PREFIX)
-    trainer.buffer = trainer.schedule.buffer = _grown(buffer, trainer.buffer.capacity)
+    if not trainer.learner.offline:  # offline: the demo buffer the trainer loaded
+        buffer = ReplayBuffer.from_state_arrays(arrays, prefix=BUFFER_PREFIX)
+        trainer.buffer = trainer.schedule.buffer = _grown(buffer, trainer.buffer.capacity)
     trainer.counters = Counters(**loop.counters)
     record_overrides(trainer, saved)
     if PREFETCH in arrays:
@@ -154,6 +156,8 @@ def resume(trainer) -> None:
     trainer.set_elapsed(float(loop.wall_s))
     trainer.run_dir.truncate_metrics(int(loop.metrics_rows))
     trainer.evals.write()
+    if trainer.learner.offline:  # no episode to continue
+        return
     snapshot = EpisodeStart(**loop.episode) if loop.episode else None
     if snapshot is not None and snapshot.gate is not None and getattr(trainer.gate, "replayable", False):
         _replay_episode(trainer, snapshot)

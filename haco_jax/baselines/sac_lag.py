@@ -1,0 +1,191 @@
+"""SAC-Lagrangian (SAC-Lag; Ha et al. 2020, "Learning to walk in the real world with minimal
+human effort"): SAC on the env reward under a per-episode cost limit, on HACO's networks.
+
+Shapes: ``B`` batch rows, ``A`` action dim, ``M`` = 2 twin members. Per update:
+
+* reward critic (twin, target): :func:`haco_jax.baselines.sac.critic_loss` on the plain env
+  reward (``cost_penalty`` 0): ``y = r + gamma (1 - d)(min_j Qtarg_j(s', a') - alpha log pi(a'|s'))``;
+* cost critic Q_c (twin, its own target), no entropy term (:func:`cost_critic_loss`):
+  ``y_c = c + gamma (1 - d) agg_j Qctarg_j(s', a')`` with ``c`` the env cost (1 per new contact
+  event / road departure) and ``agg`` = ``config.cost_q_aggregation`` (max: pessimistic);
+* actor (:func:`actor_loss`): ``mean(alpha log pi(a|s) - min_i Q_i(s, a) + sg(lambda) agg_i Qc_i(s, a))``;
+* temperature: :func:`haco_jax.losses.temperature_loss`;
+* multiplier (:func:`multiplier_loss`): ``lambda = softplus(nu) >= 0`` descends
+  ``-lambda * sg(mean_s agg_i Qc_i(s, a ~ pi) - d_Q)``, so it grows while the policy's expected
+  discounted cost exceeds the threshold ``d_Q`` (:func:`cost_threshold`) and shrinks towards 0
+  otherwise; its own Adam (``config.lambda_lr``).
+
+All five losses are evaluated at the parameters the step starts from and differentiated in one
+``value_and_grad``. The state keeps the layout of SAC-RS's (``actor``, ``q``, ``temperature``), so
+``train_state.act``, evaluation, checkpoints and policy files work unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import flax.linen as nn
+import flax.struct as struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax.training.train_state import TrainState
+
+from haco_jax import losses
+from haco_jax.baselines.sac import critic_loss
+from haco_jax.config import SACLagConfig
+from haco_jax.train_state import TargetTrainState, critic_state, jitted_updates, networks, train_state
+
+BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated")
+
+
+def cost_threshold(cost_limit: float, gamma: float, horizon: int) -> float:
+    """The Q-space threshold ``d_Q = cost_limit * (1 - gamma^T) / ((1 - gamma) T)`` of a
+    per-episode cost limit: the discounted cost-to-go of spending the budget evenly, ``cost_limit
+    / T`` per step, over a ``T``-step episode (cost units; 0.0667 for limit 1, gamma 0.99, T 1500).
+    Chosen over a cost-rate estimate from the batch because it is a constant: the multiplier
+    compares a learned Q_c against a fixed target instead of a noisy one."""
+    return float(cost_limit * (1.0 - gamma**horizon) / ((1.0 - gamma) * horizon))
+
+
+def inverse_softplus(x: float) -> float:
+    """``nu`` with ``softplus(nu) = x`` (``x > 0``)."""
+    return float(x + np.log(-np.expm1(-x)))
+
+
+class Multiplier(nn.Module):
+    """The Lagrange multiplier: holds ``raw_lambda`` (``nu``); ``__call__() -> softplus(nu)``."""
+
+    initial_lambda: float = 1.0
+
+    @nn.compact
+    def __call__(self) -> jax.Array:
+        raw = self.param("raw_lambda", lambda _: jnp.asarray(inverse_softplus(self.initial_lambda), jnp.float32))
+        return jax.nn.softplus(raw)
+
+
+@struct.dataclass
+class SACLagState:
+    step: jax.Array  # int32 scalar: gradient updates done
+    rng: jax.Array  # PRNG key of the update's policy samples
+    actor: TrainState
+    q: TargetTrainState  # reward critic (twin)
+    cost_q: TargetTrainState  # cost critic (twin)
+    temperature: TrainState
+    multiplier: TrainState
+    config: SACLagConfig = struct.field(pytree_node=False)
+    obs_dim: int = struct.field(pytree_node=False)
+    act_dim: int = struct.field(pytree_node=False)
+
+
+def create(config: SACLagConfig, obs_dim: int, act_dim: int, seed: int) -> SACLagState:
+    """A fresh SAC-Lag state: random networks, each critic's target equal to it."""
+    actor, critic, temperature = networks(config, act_dim)
+    multiplier = Multiplier(config.initial_lambda)
+    k_actor, k_q, k_qc, k_rng = jax.random.split(jax.random.PRNGKey(seed), 4)
+    obs = jnp.zeros((1, obs_dim), jnp.float32)
+    action = jnp.zeros((1, act_dim), jnp.float32)
+    return SACLagState(
+        step=jnp.zeros((), jnp.int32),
+        rng=k_rng,
+        actor=train_state(actor, actor.init(k_actor, obs), optax.adam(config.actor_lr)),
+        q=critic_state(critic, critic.init(k_q, obs, action), optax.adam(config.critic_lr)),
+        cost_q=critic_state(critic, critic.init(k_qc, obs, action), optax.adam(config.critic_lr)),
+        temperature=train_state(temperature, temperature.init(jax.random.PRNGKey(0)), optax.adam(config.alpha_lr)),
+        multiplier=train_state(multiplier, multiplier.init(jax.random.PRNGKey(0)), optax.adam(config.lambda_lr)),
+        config=config,
+        obs_dim=int(obs_dim),
+        act_dim=int(act_dim),
+    )
+
+
+def cost_critic_loss(qc_params, qc_target_params, critic, batch, next_action, gamma: float, aggregation: str):
+    """Twin cost-critic TD loss, no entropy term: ``y_c = c + gamma (1 - d) agg_j Qctarg_j(s', a')``,
+    ``L = sum_i 0.5 mean((Qc_i(s, a_b) - y_c)^2)``. ``batch``: ``obs``/``next_obs`` (B, O),
+    ``behavior_action`` (B, A), ``env_cost``/``terminated`` (B,); ``next_action`` (B, A)
+    ``a' ~ pi(.|s')``. Returns ``(loss, metrics)``."""
+    not_done = 1.0 - batch["terminated"]
+    qc = critic.apply(qc_params, batch["obs"], batch["behavior_action"])  # (M, B)
+    qc_next = losses.aggregate_members(critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation)
+    target = losses.sg(batch["env_cost"] + gamma * not_done * qc_next)
+    loss = losses.td_regression(qc, target)
+    return loss, {"cost_q/loss": loss, "cost_q/q": jnp.mean(qc), "cost_q/target": jnp.mean(target)}
+
+
+def actor_loss(actor_params, q_params, qc_params, actor, critic, obs, noise, alpha, lam, aggregation: str):
+    """``L_pi = mean(alpha log pi(a|s) - min_i Q_i(s, a) + lambda agg_i Qc_i(s, a))``, ``a ~ pi(.|s)``
+    from ``noise`` (B, A); critics, ``alpha`` and ``lambda`` held constant. Returns ``(loss,
+    metrics)``; ``metrics["lagrange/qc_policy"]`` is ``mean_s agg_i Qc_i(s, a)`` (the multiplier's
+    input) and ``metrics["policy/log_prob"]`` the temperature loss's."""
+    action, log_prob = losses.policy_action(actor, actor_params, obs, noise)
+    q = jnp.min(critic.apply(losses.sg(q_params), obs, action), axis=0)  # (B,)
+    qc = losses.aggregate_members(critic.apply(losses.sg(qc_params), obs, action), aggregation)  # (B,)
+    loss = jnp.mean(alpha * log_prob - q + losses.sg(lam) * qc)
+    metrics = {"policy/loss": loss, "policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q)}
+    return loss, {**metrics, "lagrange/qc_policy": jnp.mean(qc)}
+
+
+def multiplier_loss(multiplier_params, qc_policy: jax.Array, threshold: float):
+    """``L_lambda = -softplus(nu) * sg(qc_policy - d_Q)`` (``qc_policy`` the scalar mean policy
+    cost value, ``threshold`` = ``d_Q``): gradient descent raises ``lambda`` while the constraint
+    is violated. Returns ``(loss, metrics)``."""
+    lam = jax.nn.softplus(multiplier_params["params"]["raw_lambda"])
+    violation = losses.sg(qc_policy - threshold)
+    loss = -lam * violation
+    return loss, {"lagrange/loss": loss, "lagrange/lambda": lam, "lagrange/violation": violation}
+
+
+def _update_step(state: SACLagState, batch: Mapping[str, jax.Array]):
+    config = state.config
+    actor, critic, _ = networks(config, state.act_dim)
+    agg = config.cost_q_aggregation
+    threshold = cost_threshold(config.cost_limit, config.gamma, config.horizon)
+    batch_size = batch["obs"].shape[0]
+    rng, k_next, k_now = jax.random.split(state.rng, 3)
+    noise_next = jax.random.normal(k_next, (batch_size, state.act_dim))
+    noise_now = jax.random.normal(k_now, (batch_size, state.act_dim))
+    alpha = jnp.exp(state.temperature.params["params"]["log_alpha"])
+    lam = jax.nn.softplus(state.multiplier.params["params"]["raw_lambda"])
+    next_action, next_log_prob = losses.policy_action(actor, state.actor.params, batch["next_obs"], noise_next)
+    next_action, next_log_prob = losses.sg(next_action), losses.sg(next_log_prob)
+
+    def total(p):
+        q_loss, metrics = critic_loss(
+            p["q"], state.q.target_params, critic, batch, next_action, next_log_prob, alpha, config.gamma, 0.0
+        )
+        qc_loss, qc_metrics = cost_critic_loss(
+            p["cost_q"], state.cost_q.target_params, critic, batch, next_action, config.gamma, agg
+        )
+        pi_loss, pi_metrics = actor_loss(
+            p["actor"], p["q"], p["cost_q"], actor, critic, batch["obs"], noise_now, alpha, lam, agg
+        )
+        a_loss, a_metrics = losses.temperature_loss(
+            p["temperature"], pi_metrics["policy/log_prob"], config.resolved_target_entropy(state.act_dim)
+        )
+        l_loss, l_metrics = multiplier_loss(p["multiplier"], pi_metrics["lagrange/qc_policy"], threshold)
+        metrics = {**metrics, **qc_metrics, **pi_metrics, **a_metrics, **l_metrics}
+        return q_loss + qc_loss + pi_loss + a_loss + l_loss, metrics
+
+    params = {
+        "actor": state.actor.params,
+        "q": state.q.params,
+        "cost_q": state.cost_q.params,
+        "temperature": state.temperature.params,
+        "multiplier": state.multiplier.params,
+    }
+    (_, metrics), grads = jax.value_and_grad(total, has_aux=True)(params)
+    return state.replace(
+        step=state.step + 1,
+        rng=rng,
+        actor=state.actor.apply_gradients(grads=grads["actor"]),
+        q=state.q.apply_gradients(grads=grads["q"]).soft_update(config.tau),
+        cost_q=state.cost_q.apply_gradients(grads=grads["cost_q"]).soft_update(config.tau),
+        temperature=state.temperature.apply_gradients(grads=grads["temperature"]),
+        multiplier=state.multiplier.apply_gradients(grads=grads["multiplier"]),
+    ), metrics
+
+
+#: ``update(state, batch)``: one jitted step (keys ``BATCH_KEYS``; extras ignored);
+#: ``update_many(state, batches)``: ``K`` steps in one ``lax.scan`` (leading ``K`` axis).
+update, update_many = jitted_updates(_update_step, BATCH_KEYS)

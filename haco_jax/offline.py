@@ -1,0 +1,80 @@
+"""The trainer's offline loop: a learner with ``offline = True`` (CQL) trains on a demo buffer
+without stepping the env, through the same :class:`~haco_jax.loop.Trainer` and run folder.
+
+* The buffer is the demo file (:func:`load_demos`, the learner's ``initial_buffer``); it is not
+  copied into checkpoints (a resume reloads it from the same path).
+* ``run.total_steps`` counts **gradient steps**: the loop ticks the update schedule
+  (:class:`~haco_jax.schedule.UpdateScheduler`, one update per tick from the first, in blocks of
+  ``update_block``) instead of env steps; ``run.eval_every``, ``run.checkpoint_every`` and
+  ``run.report_at`` are in ticks too (:meth:`Trainer.progress_steps`). As online, updates owed at
+  the end that do not fill a block are not run: pick ``total_steps`` a multiple of it.
+* ``metrics.csv`` gets one row per ``run.eval_every`` ticks and one at the end (no episodes:
+  ``env_steps`` 0, ``updates``, wall-clock and the learner's metrics); evaluation on the test
+  split is as online. ``summary.json`` reports ``env_steps`` 0, ``total_safety_violations``
+  ``null`` (no training interaction, the paper's "-"; so do its ``reports``) and ``offline``:
+  the demo path and its row count.
+"""
+
+from __future__ import annotations
+
+import os
+
+from haco_jax.buffer import ReplayBuffer
+
+
+def load_demos(path: str, obs_dim: int, act_dim: int) -> ReplayBuffer:
+    """The demo buffer at ``path`` (a :meth:`ReplayBuffer.save` ``.npz``); ``FileNotFoundError``
+    or ``ValueError`` (one line) when it is missing, empty or of other dimensions than the env."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"demo buffer {path!r} not found (make one with experiments/collect_demos.py)")
+    buffer = ReplayBuffer.load(path)
+    if (buffer.obs_dim, buffer.act_dim) != (obs_dim, act_dim) or len(buffer) == 0:
+        raise ValueError(
+            f"demo buffer {path!r} has {len(buffer)} rows of obs dim {buffer.obs_dim}, action dim "
+            f"{buffer.act_dim}; the env needs obs dim {obs_dim}, action dim {act_dim}"
+        )
+    return buffer
+
+
+def log_row(trainer) -> None:
+    """One ``metrics.csv`` row of the offline run so far."""
+    trainer.sync_update_metrics()
+    c, wall = trainer.counters, trainer.wall_seconds()
+    row = {"env_steps": 0, "updates": c.updates, "wall_s": wall, "updates_per_s": c.updates / max(wall, 1e-9)}
+    row.update(trainer.last_update_metrics)
+    trainer.run_dir.append_metrics(row)
+    trainer.run_dir.scalars("train", row, c.updates, skip=("env_steps", "updates"))
+
+
+def run_offline(trainer, stop_at: int) -> dict:
+    """Tick the update schedule until ``stop_at`` ticks, with the evaluations and checkpoints they
+    trigger; then :meth:`Trainer.finish`. Returns the run summary."""
+    from haco_jax.signals import graceful_shutdown, safe_progress
+
+    run = trainer.config.run
+    start = trainer.progress_steps()
+    bar = safe_progress(run.total_steps, run.name, run.progress, initial=start, unit="update", dynamic_ncols=True)
+    interrupted = False
+    with graceful_shutdown():
+        try:
+            while trainer.progress_steps() < stop_at:
+                tick = trainer.progress_steps() + 1
+                trainer.state, done = trainer.schedule.after_step(trainer.state, tick)
+                trainer.counters.updates += done
+                if tick == run.total_steps or (run.eval_every and tick % run.eval_every == 0):
+                    log_row(trainer)
+                trainer.periodic(tick)
+                bar.update(1)
+        except KeyboardInterrupt:  # also SIGTERM / SIGHUP (signals.RunInterrupted)
+            interrupted = True
+        finally:
+            bar.close()
+        return trainer.finish(interrupted or trainer.progress_steps() < run.total_steps)
+
+
+def offline_summary(trainer, summary: dict) -> dict:
+    """``summary`` (:func:`~haco_jax.loop_state.run_summary`) of an offline run: no training
+    violations (``None``, also in its reports) and the demo buffer it trained on."""
+    reports = {k: {**v, "total_safety_violations": None} for k, v in summary["reports"].items()}
+    offline = {"demos": trainer.learner.config.demos, "demo_rows": len(trainer.buffer)}
+    return {**summary, "total_safety_violations": None, "reports": reports, "offline": offline}
