@@ -120,8 +120,7 @@ class ExperimentConfig:
     ``run.seed`` (``gate.seed`` holds it; another non-zero ``gate.seed`` is refused) and trains on
     the train split (``env.split`` must be ``"train"``; the trainer evaluates on the test split).
     Methods without a human (``sac-rs``, ``sac-lag``, ``cql``) need ``gate.kind="none"`` (the
-    agent drives alone); :meth:`for_method` sets it. The selected section's ``check_selected()``
-    (where it has one, e.g. CQL's demo path) runs too.
+    agent drives alone); :meth:`for_method` sets it.
     """
 
     haco: HACOConfig = dataclasses.field(default_factory=HACOConfig)
@@ -160,7 +159,6 @@ class ExperimentConfig:
             )
         if self.needs_human and self.gate.kind == "none":
             raise ValueError(f"method {self.method!r} needs a human gate: gate.kind 'none' leaves it no demonstrations")
-        getattr(self.learner, "check_selected", lambda: None)()  # the selected section's own run checks
 
     @property
     def needs_human(self) -> bool:

@@ -50,7 +50,7 @@ class EvalLog:
         elif kind == "periodic":
             self.history.append(result)
         else:
-            self.reports[str(c.env_steps)] = report_entry(c, result)
+            self.reports[str(trainer.progress_steps())] = report_entry(c, result)
         self.write()
         return result
 

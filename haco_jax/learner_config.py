@@ -499,7 +499,9 @@ class CQLConfig(_SoftActorCriticChecks):
         _check_range(self, "num_sampled_actions", 1, 10_000)
 
     def check_selected(self) -> None:
-        """Raise ``ValueError`` unless this section can train a run (a demo file is named)."""
+        """Raise ``ValueError`` unless this section can train a run (a demo file is named); the
+        CQL learner calls it (:class:`haco_jax.learners.CQLLearner`), not ``__post_init__``, so
+        that flags can fill ``demos`` into the defaults."""
         if not self.demos:
             raise ValueError(
                 "method 'cql' trains offline on demonstrations: set --cql.demos PATH "

@@ -164,6 +164,14 @@ class CQLLearner(Learner):
     metric_keys = ("cql/td_loss", "cql/conservative", "cql/q_data", "cql/soft_max", "cql/bc_phase", "policy/loss",
                    "policy/log_prob", "policy/data_nll", "alpha/value")  # fmt: skip
 
+    def __init__(self, config):
+        import os
+
+        config.check_selected()  # before the trainer makes a run folder
+        if not os.path.isfile(config.demos):
+            raise FileNotFoundError(f"cql.demos {config.demos!r} is not a file (collect_demos.py makes one)")
+        super().__init__(config)
+
     def initial_buffer(self, obs_dim, act_dim, total_steps):
         """The demonstrations of ``config.demos`` (:func:`haco_jax.offline.load_demos`)."""
         from haco_jax.offline import load_demos
