@@ -2,11 +2,11 @@
 
 ``haco eval --checkpoint RUN_OR_STEP`` evaluates a checkpoint of a ``haco train`` run; ``haco eval
 --policy FILE`` a committed policy (``<run>/policy.msgpack``, written by every training run: HACO,
-SAC-RS, HG-DAgger, IWR, BC). Both run the deterministic policy without the guardian on ``--split`` (test) or
-``--scene-seeds``, with the run's env settings (``--env.<field>`` flags override them).
+SAC-RS, HG-DAgger, IWR, SAC-Lag, CQL, BC). Both run the deterministic policy without the guardian on
+``--split`` (test) or ``--scene-seeds``, with the run's env settings (``--env.<field>`` flags override them).
 
 Every config field is a flag named ``--<section>.<field>`` with section ``haco``, ``sac``,
-``hg_dagger``, ``iwr`` (the learners), ``env``, ``gate`` or ``run``, e.g. ``haco train
+``hg_dagger``, ``iwr``, ``sac_lag``, ``cql`` (the learners), ``env``, ``gate`` or ``run``, e.g. ``haco train
 --run.total_steps 2000 --haco.batch_size 256 --gate.style rare-long``. Tuples take
 comma-separated values (``--haco.hidden_sizes 64,64``), booleans ``true/false``, optional fields
 ``none``. A bad flag or value prints one error line.
