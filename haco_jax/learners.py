@@ -165,11 +165,7 @@ class CQLLearner(Learner):
                    "policy/log_prob", "policy/data_nll", "alpha/value")  # fmt: skip
 
     def __init__(self, config):
-        import os
-
-        config.check_selected()  # before the trainer makes a run folder
-        if not os.path.isfile(config.demos):
-            raise FileNotFoundError(f"cql.demos {config.demos!r} is not a file (collect_demos.py makes one)")
+        config.check_selected()  # a demo path is named (before the trainer makes a run folder)
         super().__init__(config)
 
     def initial_buffer(self, obs_dim, act_dim, total_steps):

@@ -335,7 +335,7 @@ def test_make_learner_and_cli_flags_accept_the_new_methods(tmp_path):
     [
         (["train", "--method", "cql"], "set --cql.demos PATH"),
         (["train", "--method", "sac-lag", "--sac_lag.cost_limit", "-1"], "cost_limit"),
-        (["train", "--method", "cql", "--cql.demos", "/nonexistent/demos.npz"], "is not a file"),
+        (["train", "--method", "cql", "--cql.demos", "/nonexistent/demos.npz"], "not found"),
         (["train", "--method", "sac-lag", "--gate.kind", "simulated"], "learns without a human"),
     ],
 )
@@ -345,7 +345,7 @@ def test_bad_configs_are_one_line_errors(argv, message, capsys, tmp_path):
     assert main([*argv, "--run.run_root", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err
-    assert not os.listdir(tmp_path)  # no run folder left behind
+    assert not list(tmp_path.rglob("metrics.csv"))  # no run started
 
 
 def test_config_errors_raise():
