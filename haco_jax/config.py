@@ -19,10 +19,12 @@ from haco_jax.learner_config import (  # noqa: F401 (re-exported)
     MATMUL_DTYPES,
     TD_LOSSES,
     BCConfig,
+    CQLConfig,
     HACOConfig,
     ILConfig,
     PPOConfig,
     SACConfig,
+    SACLagConfig,
     detect_matmul_dtype,
     resolve_matmul_dtype,
     to_dict,
@@ -109,6 +111,8 @@ METHODS = {
     "iwr": ("iwr", True),
     "ppo-rs": ("ppo_rs", False),
     "ppo-lag": ("ppo_lag", False),
+    "sac-lag": ("sac_lag", False),
+    "cql": ("cql", False),
 }
 
 
@@ -130,13 +134,13 @@ class ExperimentConfig:
     and loop settings.
 
     ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
-    its settings come from (``haco``, ``sac``, ``hg_dagger``, ``iwr``, ``ppo_rs`` (PPO with reward shaping) or
-    ``ppo_lag`` (PPO-Lagrangian)); the other learner sections are recorded but
+    its settings come from (``haco``, ``sac``, ``hg_dagger``, ``iwr``, ``ppo_rs`` (PPO with reward shaping),
+    ``ppo_lag`` (PPO-Lagrangian), ``sac_lag`` or ``cql``); the other learner sections are recorded but
     unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
     non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
     ``"train"``; the trainer evaluates on the test split). Methods without a human
-    (``sac-rs``, ``ppo-rs``, ``ppo-lag``) need ``gate.kind="none"`` (the agent drives alone);
-    :meth:`for_method` sets it.
+    (``sac-rs``, ``ppo-rs``, ``ppo-lag``, ``sac-lag``, ``cql``) need ``gate.kind="none"`` (the agent
+    drives alone); :meth:`for_method` sets it.
     """
 
     haco: HACOConfig = dataclasses.field(default_factory=HACOConfig)
@@ -149,6 +153,8 @@ class ExperimentConfig:
     iwr: ILConfig = dataclasses.field(default_factory=_iwr_config)
     ppo_rs: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     ppo_lag: PPOConfig = dataclasses.field(default_factory=_ppo_lag_config)
+    sac_lag: SACLagConfig = dataclasses.field(default_factory=SACLagConfig)
+    cql: CQLConfig = dataclasses.field(default_factory=CQLConfig)
 
     def __post_init__(self) -> None:
         EnvConfig, GateConfig = _lazy_env_gate()
@@ -203,7 +209,8 @@ class ExperimentConfig:
         """``{section: config class}`` of every section (the ``--<section>.<field>`` flags)."""
         EnvConfig, GateConfig = _lazy_env_gate()
         return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig, "ppo_rs": PPOConfig,
-                "ppo_lag": PPOConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
+                "ppo_lag": PPOConfig, "sac_lag": SACLagConfig, "cql": CQLConfig,
+                "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: dict) -> "ExperimentConfig":
