@@ -1,5 +1,5 @@
 """The learners' hyper-parameters: :class:`HACOConfig`, :class:`SACConfig`, :class:`BCConfig`,
-:class:`ILConfig`, :class:`PPOConfig`.
+:class:`ILConfig`, :class:`PPOConfig`, :class:`GAILConfig`.
 
 Defaults are the paper's values (appendix hyper-parameter tables) or, where the paper is silent
 or ambiguous, the authors' public release (marked *official* in ``DESIGN.md`` §3). Re-exported
@@ -20,6 +20,7 @@ COST_FNS = ("cosine", "constant")
 MATMUL_DTYPES = ("auto", "bfloat16", "float32")
 TD_LOSSES = ("mse", "huber")
 BC_LOSSES = ("mle", "mse")
+GAIL_REWARDS = ("logit", "softplus")
 #: The allowed values of every choice field, by class and field (checked in ``__post_init__``;
 #: ``haco --help`` prints them).
 CHOICES: dict[str, dict[str, tuple]] = {
@@ -33,6 +34,7 @@ CHOICES: dict[str, dict[str, tuple]] = {
     "BCConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
     "ILConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
     "PPOConfig": {"matmul_dtype": MATMUL_DTYPES},
+    "GAILConfig": {"reward": GAIL_REWARDS, "matmul_dtype": MATMUL_DTYPES},
 }
 
 
@@ -465,3 +467,92 @@ class PPOConfig:
     def buffer_capacity(self) -> int:
         """Rows the trainer's buffer holds: one rollout (an on-policy update reads no older row)."""
         return self.rollout_length
+
+
+@dataclasses.dataclass(frozen=True)
+class GAILConfig(_SoftActorCriticChecks):
+    """GAIL with an off-policy SAC generator (:mod:`haco_jax.baselines.gail`; Ho & Ermon 2016,
+    generator as in Kostrikov et al. 2018, "Discriminator-Actor-Critic").
+
+    Kept from the paper's appendix "GAIL" table: the 36K-transition data set (``demos``), the
+    SGD batch 64 (``batch_size``: 64 agent rows from the replay buffer and 64 expert rows per
+    update, for the discriminator and the generator alike), the generator learning rate 1e-4
+    (``actor_lr``/``critic_lr``/``alpha_lr``, also the paper's SAC value) and the discriminator
+    learning rate 5e-3 (``disc_lr``). Its PPO settings (sample batch 12800, 5 generator epochs,
+    2000 discriminator epochs, clip 0.2) have no counterpart in an off-policy generator: here one
+    discriminator step and one SAC step per update, every env step. The SAC fields default to
+    :class:`SACConfig`'s (the paper's "SAC" table: ``learning_starts`` 10K), except
+    ``batch_size``.
+
+    Attributes:
+        demos: path of the expert demonstrations, a ``ReplayBuffer`` ``.npz``
+            (``experiments/collect_demos.py``; its ``obs`` and ``behavior_action`` rows);
+            required for ``--method gail``.
+        gamma: discount factor of the generator.
+        tau: Polyak factor of the generator's target critics, applied after each update.
+        actor_lr, critic_lr, alpha_lr: the generator's Adam learning rates.
+        batch_size: agent rows (and as many expert rows) per gradient update.
+        learning_starts: env steps collected before the first update.
+        updates_per_step: gradient updates per env step once learning has started.
+        update_block: the trainer runs updates in blocks of this many (``update_many``); 1 = one
+            jitted ``update`` per env step.
+        target_entropy: ``None`` means ``-dim(A)``.
+        initial_alpha: initial entropy temperature.
+        hidden_sizes: hidden widths of the actor and of each critic.
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        buffer_capacity: replay buffer rows (the agent's own transitions).
+        matmul_dtype: dtype of the operands of every matrix product in the generator's networks
+            (as in :class:`HACOConfig`; float32 by default). The discriminator is float32.
+        disc_lr: the discriminator's Adam learning rate.
+        disc_hidden_sizes: hidden widths of the discriminator MLP (tanh, as in Ho & Ermon).
+        grad_penalty: weight of the discriminator's gradient penalty
+            ``(||grad_x logit(x)|| - 1)^2`` on expert-agent interpolates (DAC, after Gulrajani
+            et al. 2017: 10); 0 disables it.
+        reward: the generator's reward from the discriminator's logit ``l``:
+            ``"logit"`` = ``log D - log(1 - D)`` = ``l`` (DAC/AIRL: no sign bias, so neither a
+            survival bonus nor an incentive to end episodes) or ``"softplus"`` =
+            ``-log(1 - D)`` = ``softplus(l)`` > 0 (a survival bonus).
+    """
+
+    demos: str = ""
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-4
+    alpha_lr: float = 1e-4
+    batch_size: int = 64
+    learning_starts: int = 10_000
+    updates_per_step: int = 1
+    update_block: int = 1
+    target_entropy: Optional[float] = None
+    initial_alpha: float = 1.0
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    buffer_capacity: int = 1_000_000
+    matmul_dtype: str = "float32"
+    disc_lr: float = 5e-3
+    disc_hidden_sizes: tuple[int, ...] = (256, 256)
+    grad_penalty: float = 10.0
+    reward: str = "logit"
+
+    def __post_init__(self) -> None:
+        self._check_common()
+        if not isinstance(self.demos, str):
+            raise ValueError(f"GAILConfig.demos={self.demos!r} is invalid: expected a path")
+        _check_range(self, "update_block", 1, 10_000)
+        _check_range(self, "disc_lr", 0.0, 1.0, lo_open=True)
+        object.__setattr__(self, "disc_hidden_sizes", tuple(int(h) for h in self.disc_hidden_sizes))
+        if not self.disc_hidden_sizes or any(h < 1 for h in self.disc_hidden_sizes):
+            raise ValueError(
+                f"GAILConfig.disc_hidden_sizes={self.disc_hidden_sizes!r} is invalid: expected a non-empty tuple "
+                "of positive widths"
+            )
+        _check_range(self, "grad_penalty", 0.0, 1e6)
+        _check_choice(self, "reward", GAIL_REWARDS)
+
+    def generator_config(self) -> SACConfig:
+        """The SAC generator's config: this config's SAC fields, no reward shaping by env cost
+        (``cost_penalty`` 0: GAIL learns from the discriminator's reward alone)."""
+        names = {f.name for f in dataclasses.fields(SACConfig)} - {"cost_penalty"}
+        return SACConfig(cost_penalty=0.0, **{n: getattr(self, n) for n in names})

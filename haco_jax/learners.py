@@ -25,7 +25,7 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from haco_jax import train_state as ts
-from haco_jax.baselines import hil, ppo, sac
+from haco_jax.baselines import gail, hil, ppo, sac
 from haco_jax.config import METHODS
 
 
@@ -190,6 +190,33 @@ class PPOLagLearner(_OnPolicyLearner):
     metric_keys = PPORSLearner.metric_keys + ("cost_value/loss", "lagrange/penalty")
 
 
+class GAILLearner(Learner):
+    """GAIL with a SAC generator on expert demonstrations, no human (:mod:`haco_jax.baselines.gail`).
+    The demonstrations are read once from ``config.demos`` and held here as device arrays,
+    passed to every update: they stay out of the train state and so out of the checkpoints
+    (a resumed run reads them again)."""
+
+    method = "gail"
+    needs_human = False
+    impl = gail
+    metric_keys = ("gail/disc_loss", "gail/grad_penalty", "gail/d_expert", "gail/d_agent", "gail/reward",
+                   "sac/q_loss", "sac/q", "policy/loss", "policy/log_prob", "alpha/value")  # fmt: skip
+
+    def __init__(self, config):
+        super().__init__(config)
+        self.demos = gail.load_demos(config.demos)  # host arrays until create() checks the dims
+
+    def create(self, obs_dim, act_dim, seed):
+        self.demos = gail.device_demos(self.demos, obs_dim, act_dim, self.config.demos)
+        return super().create(obs_dim, act_dim, seed)
+
+    def update(self, state, batch):
+        return gail.update(state, batch, self.demos)
+
+    def update_many(self, state, batches):
+        return gail.update_many(state, batches, self.demos)
+
+
 LEARNERS: dict[str, type[Learner]] = {
     "haco": HACOLearner,
     "sac-rs": SACLearner,
@@ -197,6 +224,7 @@ LEARNERS: dict[str, type[Learner]] = {
     "iwr": IWRLearner,
     "ppo-rs": PPORSLearner,
     "ppo-lag": PPOLagLearner,
+    "gail": GAILLearner,
 }
 assert set(LEARNERS) == set(METHODS), "config.METHODS and learners.LEARNERS must name the same methods"
 

@@ -281,13 +281,15 @@ def act(state: HACOState, obs, key: jax.Array, deterministic: bool = False):
 
 
 def jitted_updates(step_fn, batch_keys: tuple):
-    """``(update, update_many)`` of a pure learner step ``step_fn(state, batch) -> (state,
+    """``(update, update_many)`` of a pure learner step ``step_fn(state, batch, *extra) -> (state,
     metrics)``: ``update`` runs one jitted step on a batch dict of ``(B, ...)`` arrays,
     ``update_many`` ``K`` steps in one ``lax.scan`` over ``(K, B, ...)`` arrays. Both keep only
-    ``batch_keys`` (as float32; extras are dropped, a missing key is a ``KeyError``). Used by the
-    baselines (SAC-RS, HG-DAgger/IWR); HACO's own :func:`update` also checks shapes."""
+    ``batch_keys`` (as float32; extras are dropped, a missing key is a ``KeyError``); further
+    arguments ``*extra`` (pytrees of arrays, e.g. GAIL's demonstrations) are passed unchanged to
+    every step. Used by the baselines (SAC-RS, HG-DAgger/IWR, GAIL); HACO's own :func:`update`
+    also checks shapes."""
     one = jax.jit(step_fn)
-    many = jax.jit(lambda state, batches: jax.lax.scan(step_fn, state, batches))
+    many = jax.jit(lambda state, batches, *extra: jax.lax.scan(lambda s, b: step_fn(s, b, *extra), state, batches))
 
     def select(batch):
         missing = [k for k in batch_keys if k not in batch]
@@ -295,10 +297,10 @@ def jitted_updates(step_fn, batch_keys: tuple):
             raise KeyError(f"batch is missing keys {missing}; expected {list(batch_keys)}")
         return {k: jnp.asarray(batch[k], jnp.float32) for k in batch_keys}
 
-    def update(state, batch):
-        return one(state, select(batch))
+    def update(state, batch, *extra):
+        return one(state, select(batch), *extra)
 
-    def update_many(state, batches):
-        return many(state, select(batches))
+    def update_many(state, batches, *extra):
+        return many(state, select(batches), *extra)
 
     return update, update_many

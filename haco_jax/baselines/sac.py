@@ -109,6 +109,8 @@ def _update_step(state: SACState, batch: Mapping[str, jax.Array]):
     ), metrics
 
 
+#: The traced step, also GAIL's generator step (:mod:`haco_jax.baselines.gail`).
+update_step = _update_step
 #: ``update(state, batch)``: one jitted step (keys ``BATCH_KEYS``; extras ignored);
 #: ``update_many(state, batches)``: ``K`` steps in one ``lax.scan`` (leading ``K`` axis).
 update, update_many = jitted_updates(_update_step, BATCH_KEYS)

@@ -1,0 +1,208 @@
+"""GAIL with an off-policy SAC generator, trained by the one trainer (``haco train --method gail``).
+
+Generative adversarial imitation learning (Ho & Ermon, 2016) with the off-policy generator of
+Kostrikov et al. (2018, "Discriminator-Actor-Critic", DAC), one of the GAIL variants the HACO
+paper cites. Pure imitation: the learner never reads the env reward or the env cost (the
+trainer still counts the training safety violations, as for every learner). One update, on
+``B`` agent rows of the replay buffer (:data:`BATCH_KEYS`) and ``B`` expert rows drawn on device
+from the demonstrations with the state's key:
+
+1. **discriminator** ``D(s, a) = sigmoid(l(s, a))``, an MLP on ``concat(s, a)`` (tanh hidden
+   layers, as Ho & Ermon's; plain float32 flax ``Dense`` layers, since the gradient penalty
+   differentiates through the input gradient), one Adam step on the binary cross-entropy of
+   expert pairs (label 1) against the agent's own buffer pairs (label 0),
+   ``E_E[-log D] + E_pi[-log(1 - D)] = E_E[softplus(-l)] + E_pi[softplus(l)]``, plus DAC's
+   gradient penalty ``lambda * E[(||grad_x l(x_hat)||_2 - 1)^2]`` on the interpolates
+   ``x_hat = eps x_E + (1 - eps) x_pi`` of the concatenated inputs, ``eps ~ U(0, 1)`` per row
+   (Gulrajani et al. 2017; ``GAILConfig.grad_penalty``, 10);
+2. **generator**: one SAC-RS step (:func:`haco_jax.baselines.sac.update_step`, unchanged) on
+   the learned reward of the batch's pairs, from the discriminator just updated (step 1),
+   ``r = log D - log(1 - D) = l`` (``GAILConfig.reward="logit"``, DAC's and AIRL's form;
+   ``"softplus"``: ``-log(1 - D) = softplus(l)``), with ``cost_penalty`` 0 and a stop-gradient.
+
+Choices and deviations (README, "Using it"): the paper's GAIL used a PPO generator (sample
+batch 12800, 5 generator epochs, 2000 discriminator epochs, clip 0.2), which has no
+counterpart here: one discriminator step per SAC step, every env step after
+``learning_starts``. The agent pairs of the discriminator come from the whole replay buffer,
+not only from the current policy, without DAC's importance weights (as DAC's own experiments).
+Absorbing states (DAC's fix for the reward bias at episode ends) are not modelled: a terminal
+step masks the bootstrap as in SAC-RS.
+
+The demonstrations (:func:`load_demos`, a ``ReplayBuffer`` ``.npz``: its ``obs`` and
+``behavior_action``) are not in the train state: the learner (:class:`haco_jax.learners.
+GAILLearner`) holds them as device arrays and passes them to every jitted update, so
+checkpoints keep SAC-RS's size (the 36K demos would add 38 MB to each) and a resumed run reads
+them again from ``GAILConfig.demos``. The state has HACO's actor layout (``actor``, ``config``,
+``obs_dim``, ``act_dim``), so ``train_state.act``, evaluation and policy files work unchanged.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from typing import Mapping, Sequence
+
+import flax.linen as nn
+import flax.struct as struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax.training.train_state import TrainState
+
+from haco_jax import losses
+from haco_jax.baselines import sac
+from haco_jax.config import GAILConfig
+from haco_jax.train_state import jitted_updates, train_state
+
+BATCH_KEYS = ("obs", "behavior_action", "next_obs", "terminated")
+GP_EPS = 1e-12  # inside the square root of the penalty's norm (finite gradient at 0)
+
+
+class Discriminator(nn.Module):
+    """``l(s, a)``: ``obs (B, O)``, ``action (B, A)`` -> logits ``(B,)`` (``D = sigmoid(l)`` is the
+    probability that the pair is the expert's); tanh hidden layers, float32."""
+
+    hidden_sizes: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        x = jnp.concatenate([obs, action], axis=-1)
+        for width in self.hidden_sizes:
+            x = jnp.tanh(nn.Dense(width)(x))
+        return nn.Dense(1)(x)[..., 0]
+
+
+@struct.dataclass
+class GAILState:
+    generator: sac.SACState  # the SAC generator (actor, twin critic with target, temperature)
+    discriminator: TrainState
+    rng: jax.Array  # PRNG key of the expert minibatches and the penalty's interpolation weights
+    config: GAILConfig = struct.field(pytree_node=False)
+    obs_dim: int = struct.field(pytree_node=False)
+    act_dim: int = struct.field(pytree_node=False)
+
+    @property
+    def actor(self) -> TrainState:
+        return self.generator.actor
+
+    @property
+    def step(self) -> jax.Array:
+        return self.generator.step
+
+
+@functools.lru_cache(maxsize=None)
+def discriminator_module(config: GAILConfig) -> Discriminator:
+    return Discriminator(config.disc_hidden_sizes)
+
+
+def create(config: GAILConfig, obs_dim: int, act_dim: int, seed: int) -> GAILState:
+    """A fresh state: SAC-RS's generator of ``seed`` and a random discriminator."""
+    k_disc, k_rng = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1))
+    module = discriminator_module(config)
+    params = module.init(k_disc, jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, act_dim), jnp.float32))
+    return GAILState(
+        generator=sac.create(config.generator_config(), obs_dim, act_dim, seed),
+        discriminator=train_state(module, params, optax.adam(config.disc_lr)),
+        rng=k_rng,
+        config=config,
+        obs_dim=int(obs_dim),
+        act_dim=int(act_dim),
+    )
+
+
+def discriminator_loss(params, module: Discriminator, expert: Mapping, agent: Mapping, mix: jax.Array, gp: float):
+    """BCE of expert (label 1) vs agent (label 0) pairs plus ``gp`` times the gradient penalty.
+
+    ``expert`` and ``agent``: dicts of ``obs (B, O)`` and ``action (B, A)``; ``mix (B, 1)`` in
+    [0, 1], the interpolation weights of the penalty (pre-drawn). Returns ``(loss, metrics)``.
+    """
+    logit_e = module.apply(params, expert["obs"], expert["action"])
+    logit_a = module.apply(params, agent["obs"], agent["action"])
+    bce = jnp.mean(jax.nn.softplus(-logit_e)) + jnp.mean(jax.nn.softplus(logit_a))
+    penalty = jnp.zeros(())
+    if gp > 0.0:
+        obs = mix * expert["obs"] + (1.0 - mix) * agent["obs"]
+        action = mix * expert["action"] + (1.0 - mix) * agent["action"]
+        # rows are independent, so the gradient of the sum is each row's input gradient
+        g_obs, g_act = jax.grad(lambda o, a: jnp.sum(module.apply(params, o, a)), argnums=(0, 1))(obs, action)
+        norm = jnp.sqrt(jnp.sum(g_obs**2, axis=-1) + jnp.sum(g_act**2, axis=-1) + GP_EPS)
+        penalty = jnp.mean((norm - 1.0) ** 2)
+    loss = bce + gp * penalty
+    return loss, {
+        "gail/disc_loss": bce,
+        "gail/grad_penalty": penalty,
+        "gail/d_expert": jnp.mean(jax.nn.sigmoid(logit_e)),
+        "gail/d_agent": jnp.mean(jax.nn.sigmoid(logit_a)),
+    }
+
+
+def learned_reward(logits: jax.Array, kind: str) -> jax.Array:
+    """The generator's reward from discriminator logits ``(B,)``: ``"logit"`` ``log D - log(1 - D)
+    = l``; ``"softplus"`` ``-log(1 - D) = softplus(l)``."""
+    return logits if kind == "logit" else jax.nn.softplus(logits)
+
+
+def discriminator_step(disc: TrainState, module, expert: Mapping, agent: Mapping, mix: jax.Array, gp: float):
+    """One Adam step of the discriminator on :func:`discriminator_loss`; ``(disc, metrics)``."""
+    (_, metrics), grads = jax.value_and_grad(discriminator_loss, has_aux=True)(
+        disc.params, module, expert, agent, mix, gp
+    )
+    return disc.apply_gradients(grads=grads), metrics
+
+
+def _update_step(state: GAILState, batch: Mapping[str, jax.Array], demos: Mapping[str, jax.Array]):
+    config = state.config
+    module = discriminator_module(config)
+    batch_size = batch["obs"].shape[0]
+    rng, k_idx, k_mix = jax.random.split(state.rng, 3)
+    idx = jax.random.randint(k_idx, (batch_size,), 0, demos["obs"].shape[0])
+    expert = {"obs": demos["obs"][idx], "action": demos["action"][idx]}
+    agent = {"obs": batch["obs"], "action": batch["behavior_action"]}
+    mix = jax.random.uniform(k_mix, (batch_size, 1))
+    disc, metrics = discriminator_step(state.discriminator, module, expert, agent, mix, config.grad_penalty)
+    reward = losses.sg(learned_reward(module.apply(disc.params, agent["obs"], agent["action"]), config.reward))
+    sac_batch = {**batch, "reward": reward, "env_cost": jnp.zeros_like(reward)}
+    generator, sac_metrics = sac.update_step(state.generator, sac_batch)
+    metrics = {**metrics, "gail/reward": jnp.mean(reward), **sac_metrics}
+    return state.replace(generator=generator, discriminator=disc, rng=rng), metrics
+
+
+#: ``update(state, batch, demos)``: one jitted step (keys ``BATCH_KEYS``; extras ignored; ``demos``
+#: from :func:`device_demos`); ``update_many(state, batches, demos)``: ``K`` steps in one ``lax.scan``.
+update, update_many = jitted_updates(_update_step, BATCH_KEYS)
+
+
+# ------------------------------------------------------------------------- the demonstrations
+def load_demos(path: str) -> dict[str, np.ndarray]:
+    """The expert pairs of a ``ReplayBuffer`` ``.npz``: ``{"obs": (N, O), "action": (N, A)}``
+    float32 (its ``behavior_action``, via :func:`haco_jax.baselines.bc.dataset_arrays`).
+    Raises ``ValueError`` / ``FileNotFoundError`` with a one-line message naming ``--gail.demos``."""
+    from haco_jax.baselines.bc import dataset_arrays
+
+    if not path:
+        raise ValueError(
+            "--gail.demos is required: the expert demonstrations, a ReplayBuffer .npz "
+            "(experiments/collect_demos.py writes runs/demos/expert_36k.npz)"
+        )
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"--gail.demos {path}: no such file")
+    try:
+        obs, action = dataset_arrays(path)
+    except Exception as err:  # noqa: BLE001 -- zip / npz / missing-field errors of a wrong file
+        raise ValueError(f"--gail.demos {path}: not a ReplayBuffer .npz ({err})") from None
+    if len(obs) == 0:
+        raise ValueError(f"--gail.demos {path}: holds no transitions")
+    return {"obs": obs, "action": action}
+
+
+def device_demos(demos: Mapping[str, np.ndarray], obs_dim: int, act_dim: int, path: str = "") -> dict:
+    """``demos`` as device arrays after checking them against the env's dimensions (one-line
+    ``ValueError`` on another observation or action dimension)."""
+    got = (demos["obs"].shape[1], demos["action"].shape[1])
+    if got != (obs_dim, act_dim):
+        raise ValueError(
+            f"--gail.demos {path}: demonstrations have obs dim {got[0]} and action dim {got[1]}, "
+            f"the env has {obs_dim} and {act_dim}"
+        )
+    return {k: jnp.asarray(v, jnp.float32) for k, v in demos.items()}
