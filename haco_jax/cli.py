@@ -2,12 +2,12 @@
 
 ``haco eval --checkpoint RUN_OR_STEP`` evaluates a checkpoint of a ``haco train`` run; ``haco eval
 --policy FILE`` a committed policy (``<run>/policy.msgpack``, written by every training run: HACO,
-SAC-RS, HG-DAgger, IWR, BC). Both run the deterministic policy without the guardian on ``--split`` (test) or
+SAC-RS, HG-DAgger, IWR, PPO, GAIL, BC). Both run the deterministic policy without the guardian on ``--split`` (test) or
 ``--scene-seeds``, with the run's env settings (``--env.<field>`` flags override them).
 
 Every config field is a flag named ``--<section>.<field>`` with section ``haco``, ``sac``,
-``hg_dagger``, ``iwr``, ``ppo_rs``, ``ppo_lag`` (the learners), ``env``, ``gate`` or ``run``, e.g. ``haco train
---run.total_steps 2000 --haco.batch_size 256 --gate.style rare-long``. Tuples take
+``hg_dagger``, ``iwr``, ``ppo_rs``, ``ppo_lag``, ``gail`` (the learners), ``env``, ``gate`` or ``run``, e.g.
+``haco train --run.total_steps 2000 --haco.batch_size 256 --gate.style rare-long``. Tuples take
 comma-separated values (``--haco.hidden_sizes 64,64``), booleans ``true/false``, optional fields
 ``none``. A bad flag or value prints one error line.
 ``haco <command> --help`` gives each flag a line from its config class's docstring, its allowed

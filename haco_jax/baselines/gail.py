@@ -96,6 +96,12 @@ def discriminator_module(config: GAILConfig) -> Discriminator:
     return Discriminator(config.disc_hidden_sizes)
 
 
+@functools.lru_cache(maxsize=None)
+def discriminator_optimizer(config: GAILConfig) -> optax.GradientTransformation:
+    """Adam at ``disc_lr``; cached, so the states of equal configs share compiled updates."""
+    return optax.adam(config.disc_lr)
+
+
 def create(config: GAILConfig, obs_dim: int, act_dim: int, seed: int) -> GAILState:
     """A fresh state: SAC-RS's generator of ``seed`` and a random discriminator."""
     k_disc, k_rng = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1))
@@ -103,7 +109,7 @@ def create(config: GAILConfig, obs_dim: int, act_dim: int, seed: int) -> GAILSta
     params = module.init(k_disc, jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, act_dim), jnp.float32))
     return GAILState(
         generator=sac.create(config.generator_config(), obs_dim, act_dim, seed),
-        discriminator=train_state(module, params, optax.adam(config.disc_lr)),
+        discriminator=train_state(module, params, discriminator_optimizer(config)),
         rng=k_rng,
         config=config,
         obs_dim=int(obs_dim),

@@ -14,12 +14,11 @@ from typing import Mapping
 import flax.struct as struct
 import jax
 import jax.numpy as jnp
-import optax
 from flax.training.train_state import TrainState
 
 from haco_jax import losses
 from haco_jax.config import SACConfig
-from haco_jax.train_state import TargetTrainState, critic_state, jitted_updates, networks, train_state
+from haco_jax.train_state import TargetTrainState, critic_state, jitted_updates, networks, optimizers, train_state
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated")
 
@@ -39,15 +38,16 @@ class SACState:
 def create(config: SACConfig, obs_dim: int, act_dim: int, seed: int) -> SACState:
     """A fresh SAC-RS state: random networks, the critic's target equal to it."""
     actor, critic, temperature = networks(config, act_dim)
+    actor_opt, critic_opt, alpha_opt = optimizers(config)  # plain Adam each; cached, so equal configs share jits
     k_actor, k_q, k_rng = jax.random.split(jax.random.PRNGKey(seed), 3)
     obs = jnp.zeros((1, obs_dim), jnp.float32)
     action = jnp.zeros((1, act_dim), jnp.float32)
     return SACState(
         step=jnp.zeros((), jnp.int32),
         rng=k_rng,
-        actor=train_state(actor, actor.init(k_actor, obs), optax.adam(config.actor_lr)),
-        q=critic_state(critic, critic.init(k_q, obs, action), optax.adam(config.critic_lr)),
-        temperature=train_state(temperature, temperature.init(jax.random.PRNGKey(0)), optax.adam(config.alpha_lr)),
+        actor=train_state(actor, actor.init(k_actor, obs), actor_opt),
+        q=critic_state(critic, critic.init(k_q, obs, action), critic_opt),
+        temperature=train_state(temperature, temperature.init(jax.random.PRNGKey(0)), alpha_opt),
         config=config,
         obs_dim=int(obs_dim),
         act_dim=int(act_dim),
