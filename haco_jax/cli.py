@@ -6,11 +6,11 @@ cluster, else a local Ray starts), skipping finished trials and resuming interru
 
 ``haco eval --checkpoint RUN_OR_STEP`` evaluates a checkpoint of a ``haco train`` run; ``haco eval
 --policy FILE`` a committed policy (``<run>/policy.msgpack``, written by every training run: HACO,
-SAC-RS, HG-DAgger, IWR, SAC-Lag, CQL, BC). Both run the deterministic policy without the guardian on
+SAC-RS, HG-DAgger, IWR, PPO, SAC-Lag, CQL, GAIL, BC). Both run the deterministic policy without the guardian on
 ``--split`` (test) or ``--scene-seeds``, with the run's env settings (``--env.<field>`` flags override them).
 
 Every config field is a flag named ``--<section>.<field>`` with section ``haco``, ``sac``,
-``hg_dagger``, ``iwr``, ``ppo_rs``, ``ppo_lag``, ``sac_lag``, ``cql`` (the learners), ``env``, ``gate``
+``hg_dagger``, ``iwr``, ``ppo_rs``, ``ppo_lag``, ``sac_lag``, ``cql``, ``gail`` (the learners), ``env``, ``gate``
 or ``run``, e.g. ``haco train --run.total_steps 2000 --haco.batch_size 256 --gate.style rare-long``. Tuples take
 comma-separated values (``--haco.hidden_sizes 64,64``), booleans ``true/false``, optional fields
 ``none``. A bad flag or value prints one error line.
@@ -140,7 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="the learner: haco (default); sac-rs (SAC with reward shaping, no human; its "
         "settings are the --sac.* flags and it needs --gate.kind none, the default for it); "
         "hg-dagger or iwr (human-in-the-loop imitation of the takeovers; --hg_dagger.* / --iwr.* flags); "
-        "ppo-rs or ppo-lag (on-policy PPO with reward shaping / PPO-Lagrangian, no human; --ppo_rs.* / --ppo_lag.*)",
+        "ppo-rs or ppo-lag (on-policy PPO with reward shaping / PPO-Lagrangian, no human; --ppo_rs.* / --ppo_lag.*); "
+        "gail (GAIL with a SAC generator on expert demos, no human; --gail.* flags, --gail.demos required)",
     )
     add_config_flags(train)
     drive = command(

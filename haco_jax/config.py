@@ -20,6 +20,7 @@ from haco_jax.learner_config import (  # noqa: F401 (re-exported)
     TD_LOSSES,
     BCConfig,
     CQLConfig,
+    GAILConfig,
     HACOConfig,
     ILConfig,
     PPOConfig,
@@ -113,6 +114,7 @@ METHODS = {
     "ppo-lag": ("ppo_lag", False),
     "sac-lag": ("sac_lag", False),
     "cql": ("cql", False),
+    "gail": ("gail", False),
 }
 
 
@@ -135,11 +137,11 @@ class ExperimentConfig:
 
     ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
     its settings come from (``haco``, ``sac``, ``hg_dagger``, ``iwr``, ``ppo_rs`` (PPO with reward shaping),
-    ``ppo_lag`` (PPO-Lagrangian), ``sac_lag`` or ``cql``); the other learner sections are recorded but
+    ``ppo_lag`` (PPO-Lagrangian), ``sac_lag``, ``cql`` or ``gail``); the other learner sections are recorded but
     unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
     non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
     ``"train"``; the trainer evaluates on the test split). Methods without a human
-    (``sac-rs``, ``ppo-rs``, ``ppo-lag``, ``sac-lag``, ``cql``) need ``gate.kind="none"`` (the agent
+    (``sac-rs``, ``ppo-rs``, ``ppo-lag``, ``sac-lag``, ``cql``, ``gail``) need ``gate.kind="none"`` (the agent
     drives alone); :meth:`for_method` sets it.
     """
 
@@ -155,6 +157,7 @@ class ExperimentConfig:
     ppo_lag: PPOConfig = dataclasses.field(default_factory=_ppo_lag_config)
     sac_lag: SACLagConfig = dataclasses.field(default_factory=SACLagConfig)
     cql: CQLConfig = dataclasses.field(default_factory=CQLConfig)
+    gail: GAILConfig = dataclasses.field(default_factory=GAILConfig)  # GAIL, SAC generator (--gail.demos)
 
     def __post_init__(self) -> None:
         EnvConfig, GateConfig = _lazy_env_gate()
@@ -209,7 +212,7 @@ class ExperimentConfig:
         """``{section: config class}`` of every section (the ``--<section>.<field>`` flags)."""
         EnvConfig, GateConfig = _lazy_env_gate()
         return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig, "ppo_rs": PPOConfig,
-                "ppo_lag": PPOConfig, "sac_lag": SACLagConfig, "cql": CQLConfig,
+                "ppo_lag": PPOConfig, "sac_lag": SACLagConfig, "cql": CQLConfig, "gail": GAILConfig,
                 "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
 
     @classmethod
