@@ -131,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="the learner: haco (default); sac-rs (SAC with reward shaping, no human; its "
         "settings are the --sac.* flags and it needs --gate.kind none, the default for it); "
         "hg-dagger or iwr (human-in-the-loop imitation of the takeovers; --hg_dagger.* / --iwr.* flags); "
-        "ppo-rs or ppo-lag (on-policy PPO with reward shaping / PPO-Lagrangian, no human; --ppo_rs.* / --ppo_lag.*)",
+        "ppo-rs or ppo-lag (on-policy PPO with reward shaping / PPO-Lagrangian, no human; --ppo_rs.* / --ppo_lag.*); "
+        "cpo (Constrained Policy Optimization, no human; --cpo.*)",
     )
     add_config_flags(train)
     drive = command(

@@ -19,6 +19,7 @@ from haco_jax.learner_config import (  # noqa: F401 (re-exported)
     MATMUL_DTYPES,
     TD_LOSSES,
     BCConfig,
+    CPOConfig,
     HACOConfig,
     ILConfig,
     PPOConfig,
@@ -103,6 +104,7 @@ METHODS = {
     "iwr": ("iwr", True),
     "ppo-rs": ("ppo_rs", False),
     "ppo-lag": ("ppo_lag", False),
+    "cpo": ("cpo", False),
 }
 
 
@@ -124,12 +126,12 @@ class ExperimentConfig:
     and loop settings.
 
     ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
-    its settings come from (``haco``, ``sac``, ``hg_dagger``, ``iwr``, ``ppo_rs`` (PPO with reward shaping) or
-    ``ppo_lag`` (PPO-Lagrangian)); the other learner sections are recorded but
-    unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
+    its settings come from (``haco``, ``sac``, ``hg_dagger``, ``iwr``, ``ppo_rs`` (PPO with reward shaping),
+    ``ppo_lag`` (PPO-Lagrangian) or ``cpo`` (Constrained Policy Optimization)); the other learner sections are
+    recorded but unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
     non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
     ``"train"``; the trainer evaluates on the test split). Methods without a human
-    (``sac-rs``, ``ppo-rs``, ``ppo-lag``) need ``gate.kind="none"`` (the agent drives alone);
+    (``sac-rs``, ``ppo-rs``, ``ppo-lag``, ``cpo``) need ``gate.kind="none"`` (the agent drives alone);
     :meth:`for_method` sets it.
     """
 
@@ -143,6 +145,7 @@ class ExperimentConfig:
     iwr: ILConfig = dataclasses.field(default_factory=_iwr_config)
     ppo_rs: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     ppo_lag: PPOConfig = dataclasses.field(default_factory=_ppo_lag_config)
+    cpo: CPOConfig = dataclasses.field(default_factory=CPOConfig)
 
     def __post_init__(self) -> None:
         EnvConfig, GateConfig = _lazy_env_gate()
@@ -197,7 +200,8 @@ class ExperimentConfig:
         """``{section: config class}`` of every section (the ``--<section>.<field>`` flags)."""
         EnvConfig, GateConfig = _lazy_env_gate()
         return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig, "ppo_rs": PPOConfig,
-                "ppo_lag": PPOConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
+                "ppo_lag": PPOConfig, "cpo": CPOConfig, "env": EnvConfig, "gate": GateConfig,
+                "run": RunConfig}  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: dict) -> "ExperimentConfig":

@@ -16,7 +16,7 @@ from typing import Any, Mapping, Optional
 
 from haco_jax.flag_help import field_help, flag_metavar
 
-SECTIONS = ("haco", "sac", "hg_dagger", "iwr", "ppo_rs", "ppo_lag", "env", "gate", "run")
+SECTIONS = ("haco", "sac", "hg_dagger", "iwr", "ppo_rs", "ppo_lag", "cpo", "env", "gate", "run")
 METHODS = (
     "haco",
     "sac-rs",
@@ -24,6 +24,7 @@ METHODS = (
     "iwr",
     "ppo-rs",
     "ppo-lag",
+    "cpo",
 )  # haco_jax.config.METHODS (not imported here: keeps `haco --help` fast)
 
 

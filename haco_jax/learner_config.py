@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Optional
+from typing import Any, ClassVar, Optional
 
 from haco_jax.validation import check_choice as _check_choice
 from haco_jax.validation import check_range as _check_range
@@ -467,31 +467,46 @@ class PPOConfig:
         """Rows the trainer's buffer holds: one rollout (an on-policy update reads no older row)."""
         return self.rollout_length
 
+    @property
+    def cost_critic(self) -> bool:
+        """Whether the on-policy learner fits a cost value network and passes cost advantages
+        (PPO-Lag's, :attr:`lagrangian`; CPO's always)."""
+        return self.lagrangian
+
 
 @dataclasses.dataclass(frozen=True)
 class CPOConfig:
-    """CPO (Achiam et al. 2017; :mod:`haco_jax.baselines.cpo`): the paper's appendix "CPO" table
-    plus the trust-region step's own knobs. Network as HACO's actor.
+    """CPO (Achiam et al. 2017; ``--method cpo``, :mod:`haco_jax.baselines.cpo_learner` on the
+    on-policy learner :mod:`haco_jax.baselines.on_policy`; the step :mod:`haco_jax.baselines.cpo`):
+    the paper's appendix "CPO" table plus the trust-region step's own knobs. Network as HACO's actor.
 
-    *Paper table* values: ``kl_coeff`` 0.2, ``gae_lambda`` 0.95, ``gamma`` 0.99, ``sgd_epochs``
-    20, ``train_batch_size`` 8000, ``minibatch_size`` 100, ``lr`` 5e-5, ``clip_param`` 0.2,
-    ``cost_limit`` 1. The table is PPO's layout (the authors' CPO ran on a PPO code base):
-    ``sgd_epochs``, ``minibatch_size`` and ``lr`` train the reward and cost value networks;
-    ``kl_coeff`` and ``clip_param`` have no role in the trust-region policy step (the KL bound
-    ``target_kl`` replaces both) and are kept only so that the config is the table.
+    *Paper table* values: ``kl_coeff`` 0.2, ``gae_lambda`` 0.95, ``gamma`` 0.99, ``epochs`` 20,
+    ``rollout_length`` (train batch) 8000, ``minibatch_size`` 100, ``value_lr`` (learning rate)
+    5e-5, ``clip`` 0.2, ``cost_limit`` 1. The table is PPO's layout (the authors' CPO ran on a PPO
+    code base): ``epochs``, ``minibatch_size`` and ``value_lr`` train the reward and cost value
+    networks; ``kl_coeff`` and ``clip`` have no role in the trust-region policy step (the KL bound
+    ``target_kl`` replaces both) and are kept only so that the config is the table. Field names
+    are :class:`PPOConfig`'s where the meaning is the same.
     *Standard choices* (not in the paper's table; the usual TRPO/CPO values): ``target_kl``,
     ``cg_iters``, ``cg_damping``, ``cg_residual_tol``, ``backtrack_ratio``, ``backtrack_steps``,
-    ``cost_horizon``.
+    ``cost_horizon``, ``normalize_advantages``.
+
+    The class constants (not fields, no flags) are what :mod:`~haco_jax.baselines.on_policy`
+    reads of a config and CPO fixes: ``cost_critic`` True (a cost value network and cost
+    advantages), ``lagrangian`` False (no multiplier: the constraint is in the step),
+    ``cost_penalty`` 0 (no reward shaping), ``lr`` 0 (the actor's Adam never steps: the line
+    search sets the parameters), ``kl_target`` 0 (no adaptive KL coefficient).
 
     Attributes:
         gamma: discount factor (GAE, the value targets; default horizon of ``cost_horizon``).
         gae_lambda: GAE lambda for both the reward and the cost advantages.
         kl_coeff: the table's KL coefficient (unused by the trust-region step).
-        clip_param: the table's clip parameter (unused by the trust-region step).
-        sgd_epochs: epochs of minibatch SGD on the value networks per rollout.
-        train_batch_size: env steps per rollout (one policy step each).
-        minibatch_size: rows per value-network SGD step.
-        lr: Adam learning rate of the value networks.
+        clip: the table's clip parameter (unused by the trust-region step).
+        epochs: epochs of minibatch SGD on the value networks per rollout.
+        rollout_length: env steps per rollout, the "train batch" (one policy step each, on exactly
+            those rows; the buffer holds only them: :attr:`buffer_capacity`).
+        minibatch_size: rows per value-network SGD step; must divide ``rollout_length``.
+        value_lr: Adam learning rate of the value networks.
         cost_limit: ``d``, the bound on the mean episode cost ``J_c``.
         target_kl: ``delta``, the trust region: the mean KL(old || new) of a step is at most this.
         cg_iters: conjugate-gradient iterations per solve (two solves per step: ``H^-1 g``, ``H^-1 b``).
@@ -500,23 +515,32 @@ class CPOConfig:
         backtrack_ratio: the line search tries the step fractions ``ratio ** j``.
         backtrack_steps: ``j = 0 .. backtrack_steps - 1``; none accepted -> no policy change.
         cost_horizon: the factor from the per-step cost surrogate ``mean(ratio * A_c)`` to episode
-            cost units: ``J_c(new) ~ J_c + cost_horizon * (L_c(new) - L_c(old))``. ``None``:
-            ``1 / (1 - gamma)`` (the factor of the paper's surrogate, for discounted costs); a learner may
-            pass the rollout's mean episode length to the step instead.
+            cost units: ``J_c(new) ~ J_c + cost_horizon * (L_c(new) - L_c(old))``. ``None``: the
+            learner (``--method cpo``) passes the rollout's mean episode length (undiscounted
+            ``J_c``, safety-starter-agents' convention); ``cpo_policy_step`` called without a
+            ``horizon`` uses ``1 / (1 - gamma)`` (:meth:`resolved_cost_horizon`).
+        normalize_advantages: standardize the reward advantages over the rollout and centre the
+            cost advantages (never scaled: they stay in cost units), as :class:`PPOConfig`.
         hidden_sizes: hidden widths of the actor MLP (and of the value networks).
         log_std_min, log_std_max: clip range of the actor's log standard deviation.
         matmul_dtype: dtype of the actor's matrix products; float32 by default (conjugate
             gradients on bf16 products are too noisy).
     """
 
+    cost_critic: ClassVar[bool] = True
+    lagrangian: ClassVar[bool] = False
+    cost_penalty: ClassVar[float] = 0.0
+    lr: ClassVar[float] = 0.0
+    kl_target: ClassVar[float] = 0.0
+
     gamma: float = 0.99
     gae_lambda: float = 0.95
     kl_coeff: float = 0.2
-    clip_param: float = 0.2
-    sgd_epochs: int = 20
-    train_batch_size: int = 8000
+    clip: float = 0.2
+    epochs: int = 20
+    rollout_length: int = 8000
     minibatch_size: int = 100
-    lr: float = 5e-5
+    value_lr: float = 5e-5
     cost_limit: float = 1.0
     target_kl: float = 0.01
     cg_iters: int = 10
@@ -525,6 +549,7 @@ class CPOConfig:
     backtrack_ratio: float = 0.8
     backtrack_steps: int = 10
     cost_horizon: Optional[float] = None
+    normalize_advantages: bool = True
     hidden_sizes: tuple[int, ...] = (256, 256)
     log_std_min: float = -20.0
     log_std_max: float = 2.0
@@ -535,11 +560,16 @@ class CPOConfig:
         _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
         _check_range(self, "gae_lambda", 0.0, 1.0)
         _check_range(self, "kl_coeff", 0.0, 1e6)
-        _check_range(self, "clip_param", 0.0, 1e6)
-        _check_range(self, "sgd_epochs", 0, 10_000)
-        _check_range(self, "train_batch_size", 1, 1 << 30)
-        _check_range(self, "minibatch_size", 1, 1 << 30)
-        _check_range(self, "lr", 0.0, 1.0, lo_open=True)
+        _check_range(self, "clip", 0.0, 1e6)
+        _check_range(self, "epochs", 1, 10_000)
+        _check_range(self, "rollout_length", 1, 1 << 24)
+        _check_range(self, "minibatch_size", 1, self.rollout_length)
+        if self.rollout_length % self.minibatch_size:
+            raise ValueError(
+                f"CPOConfig.minibatch_size={self.minibatch_size} does not divide rollout_length="
+                f"{self.rollout_length}: every SGD epoch must split the rollout into equal minibatches"
+            )
+        _check_range(self, "value_lr", 0.0, 1.0, lo_open=True)
         _check_range(self, "cost_limit", -1e12, 1e12)
         _check_range(self, "target_kl", 0.0, 1e3, lo_open=True)
         _check_range(self, "cg_iters", 1, 10_000)
@@ -548,6 +578,10 @@ class CPOConfig:
         _check_range(self, "backtrack_ratio", 0.0, 1.0, lo_open=True, hi_open=True)
         _check_range(self, "backtrack_steps", 1, 1000)
         _check_range(self, "cost_horizon", 0.0, 1e12, lo_open=True, optional=True)
+        if not isinstance(self.normalize_advantages, bool):
+            raise ValueError(
+                f"CPOConfig.normalize_advantages={self.normalize_advantages!r} is invalid: expected a bool"
+            )
         if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
             raise ValueError(
                 f"CPOConfig.hidden_sizes={self.hidden_sizes!r} is invalid: expected a non-empty tuple of "
@@ -557,6 +591,11 @@ class CPOConfig:
         _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
         _check_choice(self, "matmul_dtype", MATMUL_DTYPES)
         object.__setattr__(self, "matmul_dtype", resolve_matmul_dtype(self.matmul_dtype))
+
+    @property
+    def buffer_capacity(self) -> int:
+        """Rows the trainer's buffer holds: one rollout (an on-policy update reads no older row)."""
+        return self.rollout_length
 
     def resolved_cost_horizon(self) -> float:
         """``cost_horizon``, or ``1 / (1 - gamma)`` when it is ``None``."""

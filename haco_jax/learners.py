@@ -25,7 +25,7 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from haco_jax import train_state as ts
-from haco_jax.baselines import hil, ppo, sac
+from haco_jax.baselines import cpo_learner, hil, ppo, sac
 from haco_jax.config import METHODS
 
 
@@ -160,8 +160,9 @@ class IWRLearner(_ImitationLearner):
 
 
 class _OnPolicyLearner(Learner):
-    """On-policy PPO on HACO's actor (:mod:`haco_jax.baselines.ppo`): one update per rollout of
-    ``rollout_length`` env steps, on exactly its rows (:class:`haco_jax.schedule.OnPolicyScheduler`)."""
+    """On-policy learners on HACO's actor (PPO, :mod:`haco_jax.baselines.ppo`; CPO overrides
+    :attr:`impl`): one update per rollout of ``rollout_length`` env steps, on exactly its rows
+    (:class:`haco_jax.schedule.OnPolicyScheduler`)."""
 
     needs_human = False
     impl = ppo
@@ -190,6 +191,17 @@ class PPOLagLearner(_OnPolicyLearner):
     metric_keys = PPORSLearner.metric_keys + ("cost_value/loss", "lagrange/penalty")
 
 
+class CPOLearner(_OnPolicyLearner):
+    """CPO (Achiam et al. 2017): the on-policy learner with the trust-region step
+    (:mod:`haco_jax.baselines.cpo_learner`)."""
+
+    method = "cpo"
+    impl = cpo_learner
+    metric_keys = ("cpo/kl", "cpo/case", "cpo/accepted", "cpo/step_fraction", "cpo/nu", "cpo/lambda", "cpo/c",
+                   "value/loss", "cost_value/loss", "value/v", "rollout/episode_cost",
+                   "rollout/episode_length")  # fmt: skip
+
+
 LEARNERS: dict[str, type[Learner]] = {
     "haco": HACOLearner,
     "sac-rs": SACLearner,
@@ -197,6 +209,7 @@ LEARNERS: dict[str, type[Learner]] = {
     "iwr": IWRLearner,
     "ppo-rs": PPORSLearner,
     "ppo-lag": PPOLagLearner,
+    "cpo": CPOLearner,
 }
 assert set(LEARNERS) == set(METHODS), "config.METHODS and learners.LEARNERS must name the same methods"
 

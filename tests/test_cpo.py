@@ -30,8 +30,8 @@ def spd(rng, n, lo=1.0, hi=10.0):
 # ------------------------------------------------------------------------------ config
 def test_config_defaults_are_the_paper_table():
     config = CPOConfig()
-    table = dict(kl_coeff=0.2, gae_lambda=0.95, gamma=0.99, sgd_epochs=20, train_batch_size=8000)
-    table.update(minibatch_size=100, lr=5e-5, clip_param=0.2, cost_limit=1.0)
+    table = dict(kl_coeff=0.2, gae_lambda=0.95, gamma=0.99, epochs=20, rollout_length=8000)
+    table.update(minibatch_size=100, value_lr=5e-5, clip=0.2, cost_limit=1.0)
     assert {k: getattr(config, k) for k in table} == table
     assert config.resolved_cost_horizon() == pytest.approx(100.0)
     assert dataclasses.replace(config, cost_horizon=7).resolved_cost_horizon() == 7.0

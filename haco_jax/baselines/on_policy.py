@@ -1,4 +1,4 @@
-"""The shared part of the on-policy learners (PPO-RS, PPO-Lag; CPO's hook): state, GAE, value fits.
+"""The shared part of the on-policy learners (PPO-RS, PPO-Lag, CPO): state, GAE, value fits.
 
 One update (:func:`make_updates`) reads one rollout: the ``T = rollout_length`` buffer rows of
 the last ``T`` env steps in time order (:class:`haco_jax.schedule.OnPolicyScheduler`). Since the
@@ -6,20 +6,30 @@ parameters did not change while it was collected, everything "old" is recomputed
 at update time: the acting policy's pre-tanh Gaussian and log-probabilities of the executed
 actions, ``V(obs)`` and ``V(next_obs)``. Then:
 
-1. GAE (:func:`gae`) of the reward ``r - cost_penalty * c`` and, with ``lagrangian``, of the
-   cost ``c``: ``delta_t = x_t + gamma (1 - terminated_t) V(next_obs_t) - V(obs_t)`` and
+1. GAE (:func:`gae`) of the reward ``r - cost_penalty * c`` and, with ``cost_critic``
+   (PPO-Lag's ``lagrangian``; CPO), of the cost ``c``:
+   ``delta_t = x_t + gamma (1 - terminated_t) V(next_obs_t) - V(obs_t)`` and
    ``A_t = delta_t + gamma lambda (1 - done_t) A_{t+1}`` with ``done = terminated or
    truncated``, so a truncated episode and the rollout's last row bootstrap with
    ``V(next_obs)`` and a terminated row does not; value targets ``A + V``.
-2. The mean cost of the episodes that ended in the rollout (:func:`episode_cost_estimate`; the
-   part of an episode collected in earlier rollouts is carried in the state) and, with
-   ``lagrangian``, the multiplier step ``lambda <- max(0, lambda + lagrange_lr (J_c - cost_limit))``.
+2. The mean cost and the mean length (steps) of the episodes that ended in the rollout
+   (:func:`episode_cost_estimate`; the part of an episode collected in earlier rollouts is
+   carried in the state; a rollout where none ends keeps the last estimates, and the length is
+   the running episode's until one has ended) and, with ``lagrangian``, the multiplier step
+   ``lambda <- max(0, lambda + lagrange_lr (J_c - cost_limit))``.
 3. The policy-improvement step, a swappable pure function ``policy_step(actor, rollout,
    episode_cost, config) -> (actor, metrics)`` (:class:`Rollout`; PPO's is
    :func:`haco_jax.baselines.ppo.policy_step`).
-4. The value (and cost-value) regressions: ``epochs`` passes of Adam on minibatches of the
+4. The value (and, with ``cost_critic``, cost-value) regressions: ``epochs`` passes of Adam on minibatches of the
    squared error to the targets, the same minibatches as the policy step's.
 5. RLlib's adaptive KL coefficient from the step's ``"ppo/kl"`` metric (when it reports one).
+
+A config provides ``gamma``, ``gae_lambda``, ``rollout_length``, ``minibatch_size``, ``epochs``,
+``lr`` (actor Adam), ``value_lr``, ``kl_coeff``, ``kl_target``, ``normalize_advantages``,
+``cost_penalty``, ``cost_critic``, ``lagrangian`` (with it ``cost_limit``, ``lagrange_lr``,
+``lagrange_init``), the actor's ``hidden_sizes`` / ``log_std_min`` / ``log_std_max`` and
+``matmul_dtype`` (:class:`~haco_jax.learner_config.PPOConfig`,
+:class:`~haco_jax.learner_config.CPOConfig`).
 """
 
 from __future__ import annotations
@@ -49,11 +59,13 @@ class OnPolicyState:
     rng: jax.Array  # PRNG key of the minibatch permutations
     actor: TrainState
     value: TrainState  # V(s) of the (shaped) reward
-    cost_value: TrainState  # V_c(s) of the cost (trained only with ``lagrangian``)
+    cost_value: TrainState  # V_c(s) of the cost (trained only with ``cost_critic``)
     penalty: jax.Array  # f32 scalar: the Lagrange multiplier lambda >= 0 (stays 0 without lagrangian)
     kl_coeff: jax.Array  # f32 scalar: the adaptive KL coefficient
     episode_cost: jax.Array  # f32 scalar: the last mean episode cost estimate
     cost_carry: jax.Array  # f32 scalar: env cost of the episode still running at the last rollout's end
+    episode_length: jax.Array  # f32 scalar: the last mean episode length estimate (env steps; 0 before any)
+    length_carry: jax.Array  # f32 scalar: env steps of the episode still running at the last rollout's end
     config: Any = struct.field(pytree_node=False)
     obs_dim: int = struct.field(pytree_node=False)
     act_dim: int = struct.field(pytree_node=False)
@@ -66,10 +78,11 @@ class Rollout:
     ``obs`` (T, O); ``actions`` (T, A) the executed actions in (-1, 1); ``old_log_prob`` (T,) their
     log-probability under the acting policy (nats); ``old_mean``, ``old_log_std`` (T, A) its pre-tanh
     Gaussian; ``adv_reward`` (T,) reward GAE advantages (standardized with ``normalize_advantages``);
-    ``adv_cost`` (T,) cost advantages (centred; zeros without ``lagrangian``); ``returns`` and
-    ``cost_returns`` (T,) the value targets; ``penalty`` () the multiplier lambda after this
-    rollout's step (0 without ``lagrangian``); ``kl_coeff`` () the KL coefficient; ``key`` the PRNG
-    key of the step's randomness."""
+    ``adv_cost`` (T,) cost advantages in cost units (centred with ``normalize_advantages``, never
+    scaled; zeros without ``cost_critic``); ``returns`` and ``cost_returns`` (T,) the value
+    targets; ``penalty`` () the multiplier lambda after this rollout's step (0 without
+    ``lagrangian``); ``kl_coeff`` () the KL coefficient; ``episode_length`` () the mean episode
+    length estimate (env steps, module doc step 2); ``key`` the PRNG key of the step's randomness."""
 
     obs: jax.Array
     actions: jax.Array
@@ -82,6 +95,7 @@ class Rollout:
     cost_returns: jax.Array
     penalty: jax.Array
     kl_coeff: jax.Array
+    episode_length: jax.Array
     key: jax.Array
 
 
@@ -115,6 +129,8 @@ def create(config: Any, obs_dim: int, act_dim: int, seed: int) -> OnPolicyState:
         kl_coeff=jnp.asarray(config.kl_coeff, jnp.float32),
         episode_cost=jnp.zeros((), jnp.float32),
         cost_carry=jnp.zeros((), jnp.float32),
+        episode_length=jnp.zeros((), jnp.float32),
+        length_carry=jnp.zeros((), jnp.float32),
         config=config,
         obs_dim=int(obs_dim),
         act_dim=int(act_dim),
@@ -200,13 +216,18 @@ def _update(policy_step: PolicyStep, state: OnPolicyState, batch: Mapping[str, j
     returns = adv_r + v
     ended_cost, ended, carry = episode_cost_estimate(cost, done, state.cost_carry)
     episode_cost = jnp.where(ended > 0, ended_cost / jnp.maximum(ended, 1.0), state.episode_cost)
-    if config.lagrangian:
+    ended_length, _, length_carry = episode_cost_estimate(jnp.ones_like(cost), done, state.length_carry)
+    previous_length = jnp.where(state.episode_length > 0, state.episode_length, length_carry)
+    episode_length = jnp.where(ended > 0, ended_length / jnp.maximum(ended, 1.0), previous_length)
+    if config.cost_critic:
         vc, vc_next = values(state.cost_value)
         adv_c = gae(cost, vc, vc_next, terminated, done, config.gamma, config.gae_lambda)
         cost_returns = adv_c + vc
-        penalty = jnp.maximum(0.0, state.penalty + config.lagrange_lr * (episode_cost - config.cost_limit))
     else:
         adv_c = cost_returns = jnp.zeros_like(adv_r)
+    if config.lagrangian:
+        penalty = jnp.maximum(0.0, state.penalty + config.lagrange_lr * (episode_cost - config.cost_limit))
+    else:
         penalty = state.penalty
     if config.normalize_advantages:
         adv_r = (adv_r - jnp.mean(adv_r)) / (jnp.std(adv_r) + 1e-8)
@@ -217,21 +238,25 @@ def _update(policy_step: PolicyStep, state: OnPolicyState, batch: Mapping[str, j
     rollout = Rollout(
         obs=obs, actions=actions, old_log_prob=tanh_gaussian_log_prob(mean, log_std, actions),
         old_mean=mean, old_log_std=log_std, adv_reward=adv_r, adv_cost=adv_c, returns=returns,
-        cost_returns=cost_returns, penalty=penalty, kl_coeff=state.kl_coeff, key=key,
+        cost_returns=cost_returns, penalty=penalty, kl_coeff=state.kl_coeff, episode_length=episode_length, key=key,
     )  # fmt: skip
     actor, metrics = policy_step(state.actor, rollout, episode_cost, config)
     indices = minibatch_indices(key, obs.shape[0], config.minibatch_size, config.epochs)
     value, v_loss = fit_value(state.value, obs, returns, indices)
-    metrics = {**metrics, "value/loss": v_loss, "value/v": jnp.mean(v), "rollout/episode_cost": episode_cost}
+    metrics = {**metrics, "value/loss": v_loss, "value/v": jnp.mean(v), "rollout/episode_cost": episode_cost,
+               "rollout/episode_length": episode_length}  # fmt: skip
     cost_value = state.cost_value
-    if config.lagrangian:
+    if config.cost_critic:
         cost_value, c_loss = fit_value(cost_value, obs, cost_returns, indices)
-        metrics.update({"cost_value/loss": c_loss, "lagrange/penalty": penalty})
+        metrics["cost_value/loss"] = c_loss
+    if config.lagrangian:
+        metrics["lagrange/penalty"] = penalty
     kl_coeff = adapt_kl(state.kl_coeff, metrics["ppo/kl"], config.kl_target) if "ppo/kl" in metrics else state.kl_coeff
     metrics["ppo/kl_coeff"] = state.kl_coeff
     return state.replace(
         step=state.step + 1, rng=rng, actor=actor, value=value, cost_value=cost_value, penalty=penalty,
-        kl_coeff=kl_coeff, episode_cost=episode_cost, cost_carry=carry,
+        kl_coeff=kl_coeff, episode_cost=episode_cost, cost_carry=carry, episode_length=episode_length,
+        length_carry=length_carry,
     ), metrics  # fmt: skip
 
 

@@ -25,11 +25,13 @@ learner (GAE, the episode-cost estimate, the multiplier, the value and cost-valu
 
 ``rollout`` holds ``obs (T, O)``, ``actions (T, A)``, ``old_log_prob (T,)``, ``old_mean`` /
 ``old_log_std (T, A)`` (the acting policy's pre-tanh Gaussian), ``adv_reward (T,)`` (standardized),
-``adv_cost (T,)`` (centred), ``returns`` / ``cost_returns (T,)``, ``penalty`` (lambda), ``kl_coeff``
-and a PRNG ``key``; ``episode_cost`` is the rollout's mean episode cost; ``config`` the learner's
-config (static). It is traced inside the update's ``jit``. A metric ``"ppo/kl"`` (mean
-KL(old || new)) drives the adaptive KL coefficient. A CPO learner is
-``update, update_many = on_policy.make_updates(cpo_step)`` with ``create = on_policy.create``.
+``adv_cost (T,)`` (centred), ``returns`` / ``cost_returns (T,)``, ``penalty`` (lambda), ``kl_coeff``,
+``episode_length`` (the mean episode length, steps) and a PRNG ``key``; ``episode_cost`` is the
+rollout's mean episode cost; ``config`` the learner's config (static). It is traced inside the
+update's ``jit``. A metric ``"ppo/kl"`` (mean KL(old || new)) drives the adaptive KL coefficient.
+The CPO learner
+(:mod:`haco_jax.baselines.cpo_learner`) is ``update, update_many = on_policy.make_updates(policy_step)``
+with its own step and ``create = on_policy.create``.
 """
 
 from __future__ import annotations
