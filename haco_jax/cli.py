@@ -137,11 +137,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--method",
         choices=tuple(METHODS),
         default=None,
-        help="the learner: haco (default); sac-rs (SAC with reward shaping, no human; its "
-        "settings are the --sac.* flags and it needs --gate.kind none, the default for it); "
-        "hg-dagger or iwr (human-in-the-loop imitation of the takeovers; --hg_dagger.* / --iwr.* flags); "
-        "ppo-rs or ppo-lag (on-policy PPO with reward shaping / PPO-Lagrangian, no human; --ppo_rs.* / --ppo_lag.*); "
-        "gail (GAIL with a SAC generator on expert demos, no human; --gail.* flags, --gail.demos required)",
+        help="the learner: haco (default); with the simulated human: hg-dagger, iwr (imitation of the "
+        "takeovers); without a human (gate none, its default): sac-rs, ppo-rs (reward shaping), sac-lag, ppo-lag "
+        "(Lagrangian), cpo (Constrained Policy Optimization), gail (--gail.demos required); offline on demos: cql "
+        "(--cql.demos required). Each method's settings are the flags of its section (--sac.*, --ppo_rs.*, ...)",
     )
     add_config_flags(train)
     drive = command(

@@ -19,6 +19,7 @@ from haco_jax.learner_config import (  # noqa: F401 (re-exported)
     MATMUL_DTYPES,
     TD_LOSSES,
     BCConfig,
+    CPOConfig,
     CQLConfig,
     GAILConfig,
     HACOConfig,
@@ -115,6 +116,7 @@ METHODS = {
     "sac-lag": ("sac_lag", False),
     "cql": ("cql", False),
     "gail": ("gail", False),
+    "cpo": ("cpo", False),
 }
 
 
@@ -137,11 +139,12 @@ class ExperimentConfig:
 
     ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
     its settings come from (``haco``, ``sac``, ``hg_dagger``, ``iwr``, ``ppo_rs`` (PPO with reward shaping),
-    ``ppo_lag`` (PPO-Lagrangian), ``sac_lag``, ``cql`` or ``gail``); the other learner sections are recorded but
+    ``ppo_lag`` (PPO-Lagrangian), ``cpo`` (Constrained Policy Optimization),
+    ``sac_lag``, ``cql`` or ``gail``); the other learner sections are recorded but
     unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
     non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
     ``"train"``; the trainer evaluates on the test split). Methods without a human
-    (``sac-rs``, ``ppo-rs``, ``ppo-lag``, ``sac-lag``, ``cql``, ``gail``) need ``gate.kind="none"`` (the agent
+    (``sac-rs``, ``ppo-rs``, ``ppo-lag``, ``cpo``, ``sac-lag``, ``cql``, ``gail``) need ``gate.kind="none"`` (the agent
     drives alone); :meth:`for_method` sets it.
     """
 
@@ -155,6 +158,7 @@ class ExperimentConfig:
     iwr: ILConfig = dataclasses.field(default_factory=_iwr_config)
     ppo_rs: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     ppo_lag: PPOConfig = dataclasses.field(default_factory=_ppo_lag_config)
+    cpo: CPOConfig = dataclasses.field(default_factory=CPOConfig)
     sac_lag: SACLagConfig = dataclasses.field(default_factory=SACLagConfig)
     cql: CQLConfig = dataclasses.field(default_factory=CQLConfig)
     gail: GAILConfig = dataclasses.field(default_factory=GAILConfig)  # GAIL, SAC generator (--gail.demos)
@@ -212,7 +216,7 @@ class ExperimentConfig:
         """``{section: config class}`` of every section (the ``--<section>.<field>`` flags)."""
         EnvConfig, GateConfig = _lazy_env_gate()
         return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig, "ppo_rs": PPOConfig,
-                "ppo_lag": PPOConfig, "sac_lag": SACLagConfig, "cql": CQLConfig, "gail": GAILConfig,
+                "ppo_lag": PPOConfig, "cpo": CPOConfig, "sac_lag": SACLagConfig, "cql": CQLConfig, "gail": GAILConfig,
                 "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
 
     @classmethod

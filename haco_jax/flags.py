@@ -16,7 +16,8 @@ from typing import Any, Mapping, Optional
 
 from haco_jax.flag_help import field_help, flag_metavar
 
-SECTIONS = ("haco", "sac", "hg_dagger", "iwr", "ppo_rs", "ppo_lag", "sac_lag", "cql", "gail", "env", "gate", "run")
+SECTIONS = ("haco", "sac", "hg_dagger", "iwr", "ppo_rs", "ppo_lag", "cpo", "sac_lag", "cql", "gail", "env", "gate",
+            "run")  # fmt: skip
 METHODS = (
     "haco",
     "sac-rs",
@@ -24,6 +25,7 @@ METHODS = (
     "iwr",
     "ppo-rs",
     "ppo-lag",
+    "cpo",
     "sac-lag",
     "cql",
     "gail",
