@@ -341,6 +341,12 @@ TINY_NO_HUMAN = {
     for m in ("ppo-rs", "ppo-lag", "cpo")
 }
 TINY_NO_HUMAN["sac-lag"] = [*(f.replace("--sac.", "--sac_lag.") for f in TINY_SAC)]
+TINY_DEMO_LEARNERS = {
+    "gail": ["--gail.hidden_sizes", "16,16", "--gail.disc_hidden_sizes", "16,16", "--gail.batch_size", "16",
+             "--gail.learning_starts", "50", *TINY_RUN],
+    "cql": ["--cql.hidden_sizes", "16,16", "--cql.batch_size", "16", "--cql.bc_iterations", "50",
+            "--cql.num_sampled_actions", "2", *TINY_RUN],
+}  # fmt: skip
 TINY_BC = ["--bc.hidden_sizes", "16,16", "--eval-episodes", "2", "--no-progress"]
 
 
@@ -349,9 +355,16 @@ def haco_run_dir(root: str, variant: str, seed: int) -> str:
 
 
 def train_job(
-    root: str, name: str, seed: int, steps: int, flags: Sequence[str] = (), final_eval_episodes: Optional[int] = None
+    root: str,
+    name: str,
+    seed: int,
+    steps: int,
+    flags: Sequence[str] = (),
+    final_eval_episodes: Optional[int] = None,
+    after: tuple = (),
 ) -> Job:
-    """``haco train`` of run ``<root>/runs/<name>`` (``--resume`` when an interrupted run is there)."""
+    """``haco train`` of run ``<root>/runs/<name>`` (``--resume`` when an interrupted run is there),
+    started after the jobs named in ``after``."""
     run_dir = os.path.join(root, "runs", name)
     eval_flags = [] if final_eval_episodes is None else ["--run.final_eval_episodes", str(final_eval_episodes)]
     if resumable(run_dir):
@@ -373,7 +386,8 @@ def train_job(
             *eval_flags,
             *flags,
         ]
-    return make_job(name, cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log", run_dir=repo_path(run_dir))
+    summary = os.path.join(run_dir, "summary.json")
+    return make_job(name, cmd, summary, run_dir + ".log", after=after, run_dir=repo_path(run_dir))
 
 
 def haco_job(

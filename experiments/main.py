@@ -19,6 +19,9 @@ Rows (mean ± std over seeds, population std):
 * **PPO-RS**, **SAC-Lag**, **PPO-Lag**, **CPO**: ``haco train --method ppo-rs|sac-lag|ppo-lag|cpo``
   per seed without a human, ``--ppo-steps`` (PPO family, paper 1M) or ``--sac-steps`` env steps,
   reported at ``--steps`` and at the end, as SAC-RS; not in the default ``--only``.
+* **GAIL** (``--gail-steps`` env steps, reported at ``--steps`` and at the end) and **CQL**
+  (offline, ``--cql-steps`` gradient steps) on the expert demos (``--demos``), after them; not in
+  the default ``--only``.
 
 The paper's numbers are printed under ours. Every run goes to ``<out>/runs/<name>/`` and is
 skipped when its ``summary.json`` exists (interrupted HACO runs are resumed), so the script can
@@ -49,7 +52,14 @@ NO_HUMAN = {
     "ppo-lag": ("PPO-Lag", "ppo_steps", 20_000),
     "cpo": ("CPO", "ppo_steps", 20_000),
 }
-METHODS = ("expert", "sac", "bc", "haco", "hg-dagger", "iwr", *NO_HUMAN)
+# The methods trained on the expert demonstrations in the one trainer (they wait for the demos):
+# method -> (Table 1 label, the argparse attribute of its budget, steps between periodic evaluations).
+# GAIL interacts (env steps, reported at --steps as SAC-RS); CQL is offline (gradient steps).
+ON_DEMOS = {
+    "gail": ("GAIL", "gail_steps", 5_000),
+    "cql": ("CQL", "cql_steps", 10_000),
+}
+METHODS = ("expert", "sac", "bc", "haco", "hg-dagger", "iwr", *NO_HUMAN, *ON_DEMOS)
 DEFAULT_ONLY = ("expert", "sac", "bc", "haco")
 
 
@@ -62,6 +72,10 @@ def parse_args(argv=None):
     p.add_argument("--ppo-steps", type=int, default=1_000_000, help="PPO-RS / PPO-Lag / CPO env steps (paper: 1M)")
     p.add_argument("--bc-steps", type=int, default=200_000, help="BC gradient steps (paper: 200K)")
     p.add_argument("--demo-steps", type=int, default=36_000)
+    p.add_argument("--gail-steps", type=int, default=200_000, help="GAIL env steps (its generator's interaction)")
+    p.add_argument(
+        "--cql-steps", type=int, default=300_000, help="CQL gradient steps (the first 200K: the paper's BC warm-up)"
+    )
     p.add_argument("--demos", default=common.DEFAULT_DEMOS, help="expert demo buffer (.npz); collected if missing")
     p.add_argument("--eval-episodes", type=int, default=50, help="final test scenes per run")
     p.add_argument("--il-steps", type=int, default=50_000, help="HG-DAgger / IWR env steps (paper: 50K)")
@@ -117,9 +131,28 @@ def build_jobs(args, seeds) -> list:
             ]
             steps = getattr(args, budget)
             jobs += [common.train_job(args.out, f"{method}-s{s}", s, steps, flags, eval_episodes) for s in seeds]
+    if any(m in args.only for m in ("bc", *ON_DEMOS)):
+        jobs.append(common.demos_job(args.demos, args.demo_steps, os.path.join(args.out, "runs")))
+    for method, (_, budget, eval_every) in ON_DEMOS.items():
+        if method in args.only:
+            report = ["--run.report_at", str(args.steps)] if method == "gail" else []
+            flags = [
+                "--method",
+                method,
+                f"--{method}.demos",
+                common.repo_path(args.demos),
+                "--run.eval_every",
+                str(eval_every),
+                *report,
+                *(common.TINY_DEMO_LEARNERS[method] if args.tiny else []),
+                *common.split_flags(args.extra),
+            ]
+            steps = getattr(args, budget)
+            jobs += [
+                common.train_job(args.out, f"{method}-s{s}", s, steps, flags, eval_episodes, after=("demos",))
+                for s in seeds
+            ]
     if "bc" in args.only:
-        demos = common.demos_job(args.demos, args.demo_steps, os.path.join(args.out, "runs"))
-        jobs.append(demos)
         jobs += [
             common.bc_job(args.out, s, args.demos, args.bc_steps, bc_flags, eval_episodes, after=("demos",))
             for s in seeds
@@ -157,9 +190,20 @@ def build_rows(args, seeds) -> list:
             rows.append(common.Row(label, "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
             rows.append(common.Row(label, "ours", common.aggregate(found), len(found), "end of training"))
             rows.append(common.paper_row(label, common.PAPER_TABLE1))
+    # an offline run's training data is its demonstration rows (it takes no env step)
+    cql = [{**s, "env_steps": (s.get("offline") or {}).get("demo_rows", 0)} for s in summaries(args.out, "cql", seeds)]
+    if cql:
+        rows.append(common.Row("CQL", "ours", common.aggregate(cql), len(cql), "offline"))
+        rows.append(common.paper_row("CQL", common.PAPER_TABLE1))
     bc = summaries(args.out, "bc", seeds)
     rows.append(common.Row("BC", "ours", common.aggregate(bc), len(bc)))
     rows.append(common.paper_row("BC", common.PAPER_TABLE1))
+    gail = summaries(args.out, "gail", seeds)
+    if gail:
+        at = [v for v in (common.sac_report_view(s, args.steps) for s in gail) if v is not None]
+        rows.append(common.Row("GAIL", "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
+        rows.append(common.Row("GAIL", "ours", common.aggregate(gail), len(gail), "end of training"))
+        rows.append(common.paper_row("GAIL", common.PAPER_TABLE1))
     for method, label in (("hg-dagger", "HG-DAgger"), ("iwr", "IWR")):
         found = summaries(args.out, method, seeds)
         if found:
@@ -172,7 +216,7 @@ def build_rows(args, seeds) -> list:
 
 
 FOOTER = """\
-Training data usage: env steps of the run (BC: demonstration transitions). Human takeover
+Training data usage: env steps of the run (BC, CQL: demonstration transitions). Human takeover
 steps: env steps in which the (simulated) human overrode the agent. Test columns: the
 deterministic policy alone on the 50 test scenes (return, episode safety cost, success =
 arrival, safe success = arrival with zero episode cost). A collision costs 1 per contact event

@@ -252,3 +252,59 @@ def test_main_iwr_tiny_smoke(tmp_path):
     md = (out / "table.md").read_text()
     assert [line for line in md.splitlines() if line.startswith("| IWR | ours")]
     assert [line for line in md.splitlines() if line.startswith("| IWR | paper")]
+
+
+def test_main_builds_every_table1_baseline_job(tmp_path):
+    """The six baselines of issue 13: one `haco train --method M` job per seed with its own budget,
+    reported at --steps where it interacts; GAIL and CQL read the demos and wait for them."""
+    import main as main_script
+
+    out = str(tmp_path / "main")
+    demos = str(tmp_path / "demos.npz")
+    argv = ["--seeds", "2", "--only", "ppo-rs,sac-lag,ppo-lag,cpo,gail,cql", "--out", out, "--demos", demos]
+    argv += [
+        "--steps",
+        "300",
+        "--ppo-steps",
+        "4000",
+        "--sac-steps",
+        "2000",
+        "--gail-steps",
+        "1000",
+        "--cql-steps",
+        "500",
+    ]
+    args = main_script.parse_args(argv)
+    jobs = {job.name: job for job in main_script.build_jobs(args, [0, 1])}
+    budgets = {"ppo-rs": 4000, "sac-lag": 2000, "ppo-lag": 4000, "cpo": 4000, "gail": 1000, "cql": 500}
+    assert set(jobs) == {"demos"} | {f"{m}-s{s}" for m in budgets for s in (0, 1)}
+    for method, steps in budgets.items():
+        cmd = jobs[f"{method}-s1"].cmd
+        flag = lambda name, cmd=cmd: cmd[cmd.index(name) + 1]
+        assert flag("--method") == method and flag("--run.total_steps") == str(steps) and flag("--run.seed") == "1"
+        if method == "cql":  # offline: gradient steps, no env-step report
+            assert "--run.report_at" not in cmd
+        else:
+            assert flag("--run.report_at") == "300"
+        demo_flag = f"--{method}.demos"
+        assert (demo_flag in cmd) == (method in ("gail", "cql"))
+        assert jobs[f"{method}-s1"].after == (("demos",) if method in ("gail", "cql") else ())
+        if method in ("gail", "cql"):
+            assert os.path.abspath(flag(demo_flag)) == os.path.abspath(demos)
+
+
+def test_main_table_rows_of_offline_and_no_human_baselines(tmp_path):
+    """CQL's training data is its demo rows; the no-human rows are read at --steps and at the end."""
+    import main as main_script
+
+    runs = tmp_path / "main" / "runs"
+    cql = {**_fake_summary(None, 0, 0, 150.0, 2.0, 0.2), "offline": {"demos": "d.npz", "demo_rows": 36000}}
+    cpo = {**_fake_summary(40, 1000, 0, 200.0, 1.0, 0.5), "reports": {"300": _fake_summary(12, 300, 0, 90.0, 3.0, 0.1)}}
+    for name, summary in (("cql-s0", cql), ("cpo-s0", cpo)):
+        (runs / name).mkdir(parents=True)
+        (runs / name / "summary.json").write_text(json.dumps(summary))
+    args = main_script.parse_args(["--seeds", "1", "--steps", "300", "--out", str(tmp_path / "main")])
+    rows = {(r.method, r.note): r for r in main_script.build_rows(args, [0]) if r.source == "ours"}
+    assert rows[("CQL", "offline")].stats["env_steps"]["mean"] == 36000
+    assert rows[("CPO", "at 300 steps")].stats["test_success"]["mean"] == pytest.approx(0.1)
+    assert rows[("CPO", "end of training")].stats["test_success"]["mean"] == pytest.approx(0.5)
