@@ -1,0 +1,91 @@
+"""What every learner config shares: the allowed values of the choice fields, the matmul-dtype
+helpers, :func:`to_dict`, the width and matmul-dtype checks and the checks of the soft-actor-critic family
+(:class:`SoftActorCriticChecks`). Re-exported by :mod:`haco_jax.learner_config`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+from haco_jax.validation import check_choice as _check_choice
+from haco_jax.validation import check_range as _check_range
+from haco_jax.validation import invalid as _invalid
+
+AGGREGATIONS = ("min", "max")
+COST_FNS = ("cosine", "constant")
+MATMUL_DTYPES = ("auto", "bfloat16", "float32")
+TD_LOSSES = ("mse", "huber")
+BC_LOSSES = ("mle", "mse")
+GAIL_REWARDS = ("logit", "softplus")
+
+
+@functools.lru_cache(maxsize=None)
+def detect_matmul_dtype() -> str:
+    """The fastest accurate-enough product dtype here: ``"bfloat16"`` on a GPU/TPU or on a CPU
+    with bf16 matrix units (AMX-BF16 or AVX512-BF16 in ``/proc/cpuinfo``), else ``"float32"``.
+
+    Detected once per process (it imports jax to ask for the default backend).
+    """
+    import jax
+
+    if jax.default_backend() in ("gpu", "cuda", "rocm", "tpu"):
+        return "bfloat16"
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = set(f.read().split())
+    except OSError:
+        return "float32"
+    return "bfloat16" if {"amx_bf16", "avx512_bf16"} & flags else "float32"
+
+
+def resolve_matmul_dtype(value: str) -> str:
+    """``"auto"`` -> :func:`detect_matmul_dtype`; a concrete dtype name is returned as is."""
+    return detect_matmul_dtype() if value == "auto" else value
+
+
+def check_widths(config: Any, name: str) -> None:
+    """Raise ``ValueError`` naming ``name`` unless ``getattr(config, name)`` (hidden-layer widths)
+    is a non-empty tuple of positive ints."""
+    widths = getattr(config, name)
+    if not widths or any(h < 1 for h in widths):
+        raise _invalid(config, name, widths, "a non-empty tuple of positive widths")
+
+
+def check_matmul_dtype(config: Any) -> None:
+    """Check ``config.matmul_dtype`` (one of :data:`MATMUL_DTYPES`) and resolve ``"auto"`` in place
+    (:func:`resolve_matmul_dtype`: the config then holds the concrete dtype)."""
+    _check_choice(config, "matmul_dtype", MATMUL_DTYPES)
+    object.__setattr__(config, "matmul_dtype", resolve_matmul_dtype(config.matmul_dtype))
+
+
+def to_dict(config: Any) -> dict:
+    """A JSON-ready dict of a (possibly nested) config dataclass."""
+    return dataclasses.asdict(config)
+
+
+class SoftActorCriticChecks:
+    """Validation and helpers shared by the configs of the SAC-family learners."""
+
+    def _check_common(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
+        _check_range(self, "tau", 0.0, 1.0, lo_open=True)
+        for name in ("actor_lr", "critic_lr", "alpha_lr"):
+            _check_range(self, name, 0.0, 1.0, lo_open=True)
+        _check_range(self, "batch_size", 1, 1 << 20)
+        _check_range(self, "learning_starts", 0, 1 << 40)
+        _check_range(self, "updates_per_step", 0, 1000)
+        if self.target_entropy is not None:
+            _check_range(self, "target_entropy", -1e6, 1e6)
+        _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
+        check_widths(self, "hidden_sizes")
+        _check_range(self, "log_std_min", -100.0, 100.0)
+        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        _check_range(self, "buffer_capacity", 1, 1 << 40)
+        check_matmul_dtype(self)
+
+    def resolved_target_entropy(self, act_dim: int) -> float:
+        """The target entropy actually used: ``-act_dim`` unless set explicitly."""
+        return -float(act_dim) if self.target_entropy is None else float(self.target_entropy)

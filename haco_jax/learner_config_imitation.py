@@ -1,0 +1,226 @@
+"""The imitation learners' hyper-parameters: :class:`BCConfig` (offline BC), :class:`ILConfig`
+(HG-DAgger, IWR) and :class:`GAILConfig` (GAIL with a SAC generator); the paper's appendix
+"BC", "HG-DAgger", "IWR" and "GAIL" tables. Re-exported by :mod:`haco_jax.learner_config`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+from haco_jax.learner_config_common import (
+    BC_LOSSES,
+    GAIL_REWARDS,
+    MATMUL_DTYPES,
+    SoftActorCriticChecks,
+    check_matmul_dtype,
+    check_widths,
+)
+from haco_jax.learner_config_sac import SACConfig
+from haco_jax.validation import check_choice as _check_choice
+from haco_jax.validation import check_range as _check_range
+
+#: The allowed values of this module's choice fields, by class and field (checked in
+#: ``__post_init__``; ``haco --help`` prints them: :func:`haco_jax.validation.field_choices`).
+CHOICES: dict[str, dict[str, tuple]] = {
+    "BCConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
+    "ILConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
+    "GAILConfig": {"reward": GAIL_REWARDS, "matmul_dtype": MATMUL_DTYPES},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class BCConfig:
+    """BC hyper-parameters (paper appendix "BC" table; network as HACO's actor).
+
+    ``initial_alpha`` is unused by BC; it is there so that ``train_state.networks`` (which
+    :func:`haco_jax.train_state.act` calls) can build the modules from this config.
+
+    Attributes:
+        lr: Adam learning rate.
+        batch_size: demonstration rows per gradient step.
+        steps: gradient steps (the paper: 200K).
+        loss: ``"mle"`` (negative log-likelihood of the expert action under the tanh-Gaussian)
+            or ``"mse"`` (squared error of the mode ``tanh(mu)``); see :mod:`haco_jax.baselines.bc`.
+        hidden_sizes: hidden widths of the actor MLP.
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        initial_alpha: unused by BC (it lets ``train_state.networks`` build the modules).
+        scan_block: gradient steps per jitted ``lax.scan`` call.
+        matmul_dtype: dtype of the operands of every matrix product in the actor (as in
+            :class:`HACOConfig`; float32 by default).
+    """
+
+    lr: float = 1e-4
+    batch_size: int = 32
+    steps: int = 200_000
+    loss: str = "mle"
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    initial_alpha: float = 1.0
+    scan_block: int = 1000
+    matmul_dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        if not (0.0 < self.lr < 1.0):
+            raise ValueError(f"BCConfig.lr={self.lr!r} is invalid: expected a number in (0, 1)")
+        if self.batch_size < 1 or self.steps < 0 or self.scan_block < 1:
+            raise ValueError("BCConfig.batch_size and scan_block must be >= 1, steps >= 0")
+        _check_choice(self, "loss", BC_LOSSES)
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError("BCConfig.hidden_sizes must be a non-empty tuple of positive widths")
+        check_matmul_dtype(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class ILConfig:
+    """Human-in-the-loop imitation: HG-DAgger and IWR (:mod:`haco_jax.baselines.hil`; paper
+    appendix "HG-DAgger" / "IWR" tables: SGD batch 256, learning rate 4e-4; network as HACO's
+    actor).
+
+    The defaults are HG-DAgger's (the ``hg_dagger`` section of
+    :class:`~haco_jax.config.ExperimentConfig`); its ``iwr`` section has
+    ``takeover_fraction=0.5`` and ``takeover_only=False``. ``initial_alpha`` is unused; it is
+    there so that ``train_state.networks`` can build the modules from this config.
+
+    Attributes:
+        lr: Adam learning rate.
+        batch_size: rows per gradient update.
+        learning_starts: env steps collected before the first update.
+        updates_per_step: gradient updates per env step once learning has started.
+        update_block: the trainer runs updates in blocks of this many (``update_many``); 1 = one
+            jitted ``update`` per env step.
+        hidden_sizes: hidden widths of the actor MLP.
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        initial_alpha: unused (it lets ``train_state.networks`` build the modules).
+        loss: ``"mle"`` (negative log-likelihood of the executed action under the tanh-Gaussian)
+            or ``"mse"`` (squared error of the mode), as in :class:`BCConfig`.
+        takeover_fraction: share of each batch drawn from the takeover rows (the rest from the
+            agent's rows; all from one side while the other is empty). HG-DAgger 1.0; IWR 0.5,
+            its re-weighting of the data distribution towards the interventions.
+        takeover_only: weight the loss by the takeover flag, so only the human's actions are
+            imitated and a batch without takeover rows gives zero gradient (HG-DAgger: True);
+            False imitates every executed action, the agent's accepted ones too (IWR).
+        buffer_capacity: replay buffer rows.
+        matmul_dtype: dtype of the operands of every matrix product in the actor (as in
+            :class:`HACOConfig`; float32 by default).
+    """
+
+    lr: float = 4e-4
+    batch_size: int = 256
+    learning_starts: int = 100
+    updates_per_step: int = 1
+    update_block: int = 25
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    initial_alpha: float = 1.0
+    loss: str = "mle"
+    takeover_fraction: float = 1.0
+    takeover_only: bool = True
+    buffer_capacity: int = 1_000_000
+    matmul_dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        _check_range(self, "lr", 0.0, 1.0, lo_open=True)
+        _check_range(self, "batch_size", 1, 1 << 20)
+        _check_range(self, "learning_starts", 0, 1 << 40)
+        _check_range(self, "updates_per_step", 0, 1000)
+        _check_range(self, "update_block", 1, 10_000)
+        check_widths(self, "hidden_sizes")
+        _check_range(self, "log_std_min", -100.0, 100.0)
+        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
+        _check_choice(self, "loss", BC_LOSSES)
+        _check_range(self, "takeover_fraction", 0.0, 1.0)
+        if not isinstance(self.takeover_only, bool):
+            raise ValueError(f"ILConfig.takeover_only={self.takeover_only!r} is invalid: expected a bool")
+        _check_range(self, "buffer_capacity", 1, 1 << 40)
+        check_matmul_dtype(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class GAILConfig(SoftActorCriticChecks):
+    """GAIL with an off-policy SAC generator (:mod:`haco_jax.baselines.gail`; Ho & Ermon 2016,
+    generator as in Kostrikov et al. 2018, "Discriminator-Actor-Critic").
+
+    Kept from the paper's appendix "GAIL" table: the 36K-transition data set (``demos``), the
+    SGD batch 64 (``batch_size``: 64 agent rows from the replay buffer and 64 expert rows per
+    update, for the discriminator and the generator alike), the generator learning rate 1e-4
+    (``actor_lr``/``critic_lr``/``alpha_lr``, also the paper's SAC value) and the discriminator
+    learning rate 5e-3 (``disc_lr``). Its PPO settings (sample batch 12800, 5 generator epochs,
+    2000 discriminator epochs, clip 0.2) have no counterpart in an off-policy generator: here one
+    discriminator step and one SAC step per update, every env step. The SAC fields default to
+    :class:`SACConfig`'s (the paper's "SAC" table: ``learning_starts`` 10K), except
+    ``batch_size``.
+
+    Attributes:
+        demos: path of the expert demonstrations, a ``ReplayBuffer`` ``.npz``
+            (``experiments/collect_demos.py``; its ``obs`` and ``behavior_action`` rows);
+            required for ``--method gail``.
+        gamma: discount factor of the generator.
+        tau: Polyak factor of the generator's target critics, applied after each update.
+        actor_lr, critic_lr, alpha_lr: the generator's Adam learning rates.
+        batch_size: agent rows (and as many expert rows) per gradient update.
+        learning_starts: env steps collected before the first update.
+        updates_per_step: gradient updates per env step once learning has started.
+        update_block: the trainer runs updates in blocks of this many (``update_many``); 1 = one
+            jitted ``update`` per env step.
+        target_entropy: ``None`` means ``-dim(A)``.
+        initial_alpha: initial entropy temperature.
+        hidden_sizes: hidden widths of the actor and of each critic.
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        buffer_capacity: replay buffer rows (the agent's own transitions).
+        matmul_dtype: dtype of the operands of every matrix product in the generator's networks
+            (as in :class:`HACOConfig`; float32 by default). The discriminator is float32.
+        disc_lr: the discriminator's Adam learning rate.
+        disc_hidden_sizes: hidden widths of the discriminator MLP (tanh, as in Ho & Ermon).
+        grad_penalty: weight of the discriminator's gradient penalty
+            ``(||grad_x logit(x)|| - 1)^2`` on expert-agent interpolates (DAC, after Gulrajani
+            et al. 2017: 10); 0 disables it.
+        reward: the generator's reward from the discriminator's logit ``l``:
+            ``"logit"`` = ``log D - log(1 - D)`` = ``l`` (DAC/AIRL: no sign bias, so neither a
+            survival bonus nor an incentive to end episodes) or ``"softplus"`` =
+            ``-log(1 - D)`` = ``softplus(l)`` > 0 (a survival bonus).
+    """
+
+    demos: str = ""
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-4
+    alpha_lr: float = 1e-4
+    batch_size: int = 64
+    learning_starts: int = 10_000
+    updates_per_step: int = 1
+    update_block: int = 1
+    target_entropy: Optional[float] = None
+    initial_alpha: float = 1.0
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    buffer_capacity: int = 1_000_000
+    matmul_dtype: str = "float32"
+    disc_lr: float = 5e-3
+    disc_hidden_sizes: tuple[int, ...] = (256, 256)
+    grad_penalty: float = 10.0
+    reward: str = "logit"
+
+    def __post_init__(self) -> None:
+        self._check_common()
+        if not isinstance(self.demos, str):
+            raise ValueError(f"GAILConfig.demos={self.demos!r} is invalid: expected a path")
+        _check_range(self, "update_block", 1, 10_000)
+        _check_range(self, "disc_lr", 0.0, 1.0, lo_open=True)
+        object.__setattr__(self, "disc_hidden_sizes", tuple(int(h) for h in self.disc_hidden_sizes))
+        check_widths(self, "disc_hidden_sizes")
+        _check_range(self, "grad_penalty", 0.0, 1e6)
+        _check_choice(self, "reward", GAIL_REWARDS)
+
+    def generator_config(self) -> SACConfig:
+        """The SAC generator's config: this config's SAC fields, no reward shaping by env cost
+        (``cost_penalty`` 0: GAIL learns from the discriminator's reward alone)."""
+        names = {f.name for f in dataclasses.fields(SACConfig)} - {"cost_penalty"}
+        return SACConfig(cost_penalty=0.0, **{n: getattr(self, n) for n in names})
