@@ -12,7 +12,8 @@ jitted ``update_many`` (a ``lax.scan``) every ``K`` env steps. The ``K`` batches
 drawn right after the previous block is dispatched, so they miss the last ``K`` env steps'
 transitions, and the policy acts with parameters at most ``K - 1`` env steps old. On-policy
 learners (PPO-RS, PPO-Lag) update once every rollout on exactly its rows
-(:class:`~haco_jax.schedule.OnPolicyScheduler`).
+(:class:`~haco_jax.schedule.OnPolicyScheduler`). The driver of this mode (progress bar, signals,
+finish) is :mod:`haco_jax.simulated`.
 
 Resume (``Trainer(..., resume=True)``, :mod:`haco_jax.resume`) continues from the newest intact
 checkpoint and reproduces exactly the metrics an uninterrupted run would have. Real-time mode
@@ -30,7 +31,7 @@ from typing import Optional
 import jax
 import numpy as np
 
-from haco_jax import offline, tb_updates
+from haco_jax import offline, simulated, tb_updates
 from haco_jax import resume as resume_lib
 from haco_jax.config import ExperimentConfig
 from haco_jax.eval_log import EvalLog
@@ -160,8 +161,6 @@ class Trainer:
     def run(self, max_steps: Optional[int] = None) -> dict:
         """Train until ``run.total_steps`` env steps (gradient steps offline; or ``max_steps``
         more in this call, which then saves as an interruption would). Returns the run summary."""
-        from haco_jax.signals import graceful_shutdown, safe_progress
-
         run = self.config.run
         stop_at = run.total_steps if max_steps is None else min(run.total_steps, self.progress_steps() + max_steps)
         if self.learner.offline:
@@ -170,24 +169,7 @@ class Trainer:
             from haco_jax.realtime import run_realtime
 
             return run_realtime(self, stop_at)
-        bar = safe_progress(
-            run.total_steps, run.name, run.progress, initial=self.counters.env_steps, unit="step", dynamic_ncols=True
-        )
-        interrupted = False
-        with graceful_shutdown():
-            try:
-                if self.obs is None:
-                    self.begin_episode()
-                while self.counters.env_steps < stop_at and not self.gate.quit_requested:
-                    self.step_once()
-                    bar.update(1)
-                    if self.counters.env_steps % 50 == 0:
-                        bar.set_postfix(progress_postfix(self), refresh=False)
-            except KeyboardInterrupt:  # also SIGTERM / SIGHUP (signals.RunInterrupted)
-                interrupted = True
-            finally:
-                bar.close()
-            return self.finish(interrupted or self.counters.env_steps < run.total_steps)
+        return simulated.run_simulated(self, stop_at)
 
     def step_once(self) -> None:
         """One env step of the simulated loop, with the updates and evaluations it triggers."""
@@ -281,14 +263,4 @@ def buffer_row(obs, agent_action, executed, decision, next_obs, terminated, trun
         "takeover": float(decision.takeover), "intervention_cost": decision.cost, "next_obs": next_obs,
         "terminated": float(terminated), "truncated": float(truncated), "reward": float(reward),
         "env_cost": env_cost,
-    }  # fmt: skip
-
-
-def progress_postfix(trainer: Trainer) -> dict:
-    """The progress bar's live numbers."""
-    c = trainer.counters
-    return {
-        "takeover": f"{c.takeover_rate:.2f}", "viol": f"{c.safety_violations:.0f}",
-        "test_success": f"{trainer.evals.last_success():.2f}", "ep": c.episodes,
-        "upd/s": f"{c.updates / max(trainer.wall_seconds(), 1e-9):.1f}",
     }  # fmt: skip

@@ -48,28 +48,21 @@ def log_row(trainer) -> None:
 
 def run_offline(trainer, stop_at: int) -> dict:
     """Tick the update schedule until ``stop_at`` ticks, with the evaluations and checkpoints they
-    trigger; then :meth:`Trainer.finish`. Returns the run summary."""
-    from haco_jax.signals import graceful_shutdown, safe_progress
+    trigger; then :meth:`Trainer.finish` (the frame :func:`haco_jax.simulated.drive_to_end`).
+    Returns the run summary."""
+    from haco_jax.simulated import drive_to_end
 
     run = trainer.config.run
-    start = trainer.progress_steps()
-    bar = safe_progress(run.total_steps, run.name, run.progress, initial=start, unit="update", dynamic_ncols=True)
-    interrupted = False
-    with graceful_shutdown():
-        try:
-            while trainer.progress_steps() < stop_at:
-                tick = trainer.progress_steps() + 1
-                trainer.state, done = trainer.schedule.after_step(trainer.state, tick)
-                trainer.counters.updates += done
-                if tick == run.total_steps or (run.eval_every and tick % run.eval_every == 0):
-                    log_row(trainer)
-                trainer.periodic(tick)
-                bar.update(1)
-        except KeyboardInterrupt:  # also SIGTERM / SIGHUP (signals.RunInterrupted)
-            interrupted = True
-        finally:
-            bar.close()
-        return trainer.finish(interrupted or trainer.progress_steps() < run.total_steps)
+
+    def tick() -> None:
+        step = trainer.progress_steps() + 1
+        trainer.state, done = trainer.schedule.after_step(trainer.state, step)
+        trainer.counters.updates += done
+        if step == run.total_steps or (run.eval_every and step % run.eval_every == 0):
+            log_row(trainer)
+        trainer.periodic(step)
+
+    return drive_to_end(trainer, tick, more=lambda: trainer.progress_steps() < stop_at, unit="update")
 
 
 def offline_summary(trainer, summary: dict) -> dict:
