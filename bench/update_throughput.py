@@ -64,7 +64,7 @@ def separate_losses_step(state, batch):
     its own actions, so the state projection of ``s`` is computed per loss): the unfused
     reference for :func:`haco_jax.losses.haco_objective`."""
     from haco_jax import losses
-    from haco_jax.train_state import networks
+    from haco_jax.train_state import apply_all_gradients, networks, trainable
 
     config = state.config
     actor, critic, _ = networks(config, state.act_dim)
@@ -90,21 +90,10 @@ def separate_losses_step(state, batch):
         )
         return lq + lc + lp + la, m
 
-    params = {
-        "actor": state.actor.params,
-        "proxy_q": state.proxy_q.params,
-        "int_q": state.int_q.params,
-        "temperature": state.temperature.params,
-    }
-    (_, metrics), g = jax.value_and_grad(total, has_aux=True)(params)
-    return state.replace(
-        step=state.step + 1,
-        rng=rng,
-        actor=state.actor.apply_gradients(grads=g["actor"]),
-        proxy_q=state.proxy_q.apply_gradients(grads=g["proxy_q"]).soft_update(config.tau),
-        int_q=state.int_q.apply_gradients(grads=g["int_q"]).soft_update(config.tau),
-        temperature=state.temperature.apply_gradients(grads=g["temperature"]),
-    ), metrics
+    (_, metrics), g = jax.value_and_grad(total, has_aux=True)(
+        trainable(state, ("actor", "proxy_q", "int_q", "temperature"))
+    )
+    return apply_all_gradients(state, g, config.tau, rng=rng), metrics
 
 
 _separate_jit = jax.jit(separate_losses_step)

@@ -155,6 +155,21 @@ def critic_state(critic, params: Params, tx: optax.GradientTransformation) -> Ta
     )
 
 
+def trainable(state: Any, names: tuple) -> dict:
+    """``{name: state.<name>.params}``: the parameters one ``value_and_grad`` differentiates."""
+    return {name: getattr(state, name).params for name in names}
+
+
+def apply_all_gradients(state: Any, grads: Mapping[str, Params], tau: float, **changes: Any) -> Any:
+    """``state`` one update on: ``step + 1``, each sub-state named in ``grads`` stepped by its
+    optimizer (a :class:`TargetTrainState` then Polyak-averages its target with ``tau``), and the
+    other fields in ``changes`` (e.g. the next ``rng``) replaced."""
+    for name, grad in grads.items():
+        sub = getattr(state, name).apply_gradients(grads=grad)
+        changes[name] = sub.soft_update(tau) if isinstance(sub, TargetTrainState) else sub
+    return state.replace(step=state.step + 1, **changes)
+
+
 def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACOState, dict]:
     """One HACO gradient step (traced; see :func:`update`)."""
     config = state.config

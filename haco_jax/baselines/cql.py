@@ -29,27 +29,21 @@ import flax.struct as struct
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
-from flax.training.train_state import TrainState
 
 from haco_jax import losses
+from haco_jax.baselines import sac
 from haco_jax.baselines.bc import bc_row_losses
 from haco_jax.config import CQLConfig
-from haco_jax.train_state import TargetTrainState, critic_state, jitted_updates, networks, train_state
+from haco_jax.train_state import apply_all_gradients, jitted_updates, networks, trainable
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "next_obs", "terminated")
 
 
 @struct.dataclass
-class CQLState:
-    step: jax.Array  # int32 scalar: gradient updates done
-    rng: jax.Array  # PRNG key of the update's samples
-    actor: TrainState
-    q: TargetTrainState
-    temperature: TrainState
+class CQLState(sac.SACState):
+    """SAC-RS's state (``step``, ``rng``, ``actor``, ``q``, ``temperature``) with a CQL config."""
+
     config: CQLConfig = struct.field(pytree_node=False)
-    obs_dim: int = struct.field(pytree_node=False)
-    act_dim: int = struct.field(pytree_node=False)
 
 
 @struct.dataclass
@@ -79,20 +73,7 @@ class CQLSamples:
 
 def create(config: CQLConfig, obs_dim: int, act_dim: int, seed: int) -> CQLState:
     """A fresh CQL state: random networks, the critic's target equal to it."""
-    actor, critic, temperature = networks(config, act_dim)
-    k_actor, k_q, k_rng = jax.random.split(jax.random.PRNGKey(seed), 3)
-    obs = jnp.zeros((1, obs_dim), jnp.float32)
-    action = jnp.zeros((1, act_dim), jnp.float32)
-    return CQLState(
-        step=jnp.zeros((), jnp.int32),
-        rng=k_rng,
-        actor=train_state(actor, actor.init(k_actor, obs), optax.adam(config.actor_lr)),
-        q=critic_state(critic, critic.init(k_q, obs, action), optax.adam(config.critic_lr)),
-        temperature=train_state(temperature, temperature.init(jax.random.PRNGKey(0)), optax.adam(config.alpha_lr)),
-        config=config,
-        obs_dim=int(obs_dim),
-        act_dim=int(act_dim),
-    )
+    return sac.new_state(CQLState, config, obs_dim, act_dim, seed)
 
 
 def conservative_term(q_data, q_sampled, log_density, beta: float, min_q_weight: float):
@@ -162,16 +143,9 @@ def _update_step(state: CQLState, batch: Mapping[str, jax.Array]):
         )
         return q_loss + pi_loss + a_loss, {**metrics, **pi_metrics, **a_metrics}
 
-    params = {"actor": state.actor.params, "q": state.q.params, "temperature": state.temperature.params}
-    (_, metrics), grads = jax.value_and_grad(total, has_aux=True)(params)
+    (_, metrics), grads = jax.value_and_grad(total, has_aux=True)(trainable(state, sac.TRAINABLE))
     metrics["cql/bc_phase"] = bc_phase.astype(jnp.float32)
-    return state.replace(
-        step=state.step + 1,
-        rng=rng,
-        actor=state.actor.apply_gradients(grads=grads["actor"]),
-        q=state.q.apply_gradients(grads=grads["q"]).soft_update(config.tau),
-        temperature=state.temperature.apply_gradients(grads=grads["temperature"]),
-    ), metrics
+    return apply_all_gradients(state, grads, config.tau, rng=rng), metrics
 
 
 #: ``update(state, batch)``: one jitted step (keys ``BATCH_KEYS``; extras ignored);

@@ -18,9 +18,19 @@ from flax.training.train_state import TrainState
 
 from haco_jax import losses
 from haco_jax.config import SACConfig
-from haco_jax.train_state import TargetTrainState, critic_state, jitted_updates, networks, optimizers, train_state
+from haco_jax.train_state import (
+    TargetTrainState,
+    apply_all_gradients,
+    critic_state,
+    jitted_updates,
+    networks,
+    optimizers,
+    train_state,
+    trainable,
+)
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated")
+TRAINABLE = ("actor", "q", "temperature")  # the sub-states one update steps (also CQL's)
 
 
 @struct.dataclass
@@ -37,20 +47,40 @@ class SACState:
 
 def create(config: SACConfig, obs_dim: int, act_dim: int, seed: int) -> SACState:
     """A fresh SAC-RS state: random networks, the critic's target equal to it."""
-    actor, critic, temperature = networks(config, act_dim)
-    actor_opt, critic_opt, alpha_opt = optimizers(config)  # plain Adam each; cached, so equal configs share jits
+    return new_state(SACState, config, obs_dim, act_dim, seed)
+
+
+def new_state(cls: type, config, obs_dim: int, act_dim: int, seed: int):
+    """A fresh ``cls`` (:class:`SACState` or a subclass with another config type, e.g. CQL's):
+    random networks from ``seed``, the critic's target equal to it."""
     k_actor, k_q, k_rng = jax.random.split(jax.random.PRNGKey(seed), 3)
-    obs = jnp.zeros((1, obs_dim), jnp.float32)
-    action = jnp.zeros((1, act_dim), jnp.float32)
-    return SACState(
+    actor, (q,), temperature = init_networks(config, obs_dim, act_dim, k_actor, (k_q,))
+    return cls(
         step=jnp.zeros((), jnp.int32),
         rng=k_rng,
-        actor=train_state(actor, actor.init(k_actor, obs), actor_opt),
-        q=critic_state(critic, critic.init(k_q, obs, action), critic_opt),
-        temperature=train_state(temperature, temperature.init(jax.random.PRNGKey(0)), alpha_opt),
+        actor=actor,
+        q=q,
+        temperature=temperature,
         config=config,
         obs_dim=int(obs_dim),
         act_dim=int(act_dim),
+    )
+
+
+def init_networks(config, obs_dim: int, act_dim: int, k_actor: jax.Array, critic_keys: tuple):
+    """The fresh ``(actor, critics, temperature)`` train states of a SAC-family config (SAC-RS,
+    SAC-Lag, CQL): the actor initialised from ``k_actor``, one twin critic (its target equal to it)
+    per key of ``critic_keys`` (a list), the temperature at ``initial_alpha``; the optimizers of
+    :func:`haco_jax.train_state.optimizers` (plain Adam at the config's learning rates; cached, so
+    equal configs share jits)."""
+    actor, critic, temperature = networks(config, act_dim)
+    actor_opt, critic_opt, alpha_opt = optimizers(config)
+    obs = jnp.zeros((1, obs_dim), jnp.float32)
+    action = jnp.zeros((1, act_dim), jnp.float32)
+    return (
+        train_state(actor, actor.init(k_actor, obs), actor_opt),
+        [critic_state(critic, critic.init(k, obs, action), critic_opt) for k in critic_keys],
+        train_state(temperature, temperature.init(jax.random.PRNGKey(0)), alpha_opt),
     )
 
 
@@ -67,20 +97,27 @@ def critic_loss(
     return loss, {"sac/q_loss": loss, "sac/q": jnp.mean(q)}
 
 
-def _update_step(state: SACState, batch: Mapping[str, jax.Array]):
-    config = state.config
-    actor, critic, _ = networks(config, state.act_dim)
+def policy_samples(state, actor, batch: Mapping[str, jax.Array]):
+    """The pre-drawn randomness and constants of one SAC-family step from ``state.rng``: returns
+    ``(next rng, noise_now (B, A) for the actor's a ~ pi(.|s), alpha = exp(log_alpha), next_action
+    (B, A) a' ~ pi(.|s'), next_log_prob (B,))``, the last two stop-gradient (the TD target's)."""
     batch_size = batch["obs"].shape[0]
     rng, k_next, k_now = jax.random.split(state.rng, 3)
     noise_next = jax.random.normal(k_next, (batch_size, state.act_dim))
     noise_now = jax.random.normal(k_now, (batch_size, state.act_dim))
     alpha = jnp.exp(state.temperature.params["params"]["log_alpha"])
     next_action, next_log_prob = losses.policy_action(actor, state.actor.params, batch["next_obs"], noise_next)
-    next_action, next_log_prob = losses.sg(next_action), losses.sg(next_log_prob)
+    return rng, noise_now, alpha, losses.sg(next_action), losses.sg(next_log_prob)
 
-    def total(trainable):
+
+def _update_step(state: SACState, batch: Mapping[str, jax.Array]):
+    config = state.config
+    actor, critic, _ = networks(config, state.act_dim)
+    rng, noise_now, alpha, next_action, next_log_prob = policy_samples(state, actor, batch)
+
+    def total(p):
         q_loss, metrics = critic_loss(
-            trainable["q"],
+            p["q"],
             state.q.target_params,
             critic,
             batch,
@@ -91,22 +128,15 @@ def _update_step(state: SACState, batch: Mapping[str, jax.Array]):
             config.cost_penalty,
         )
         pi_loss, pi_metrics = losses.policy_loss(
-            trainable["actor"], trainable["q"], None, actor, critic, batch["obs"], noise_now, alpha, "min"
+            p["actor"], p["q"], None, actor, critic, batch["obs"], noise_now, alpha, "min"
         )
         a_loss, a_metrics = losses.temperature_loss(
-            trainable["temperature"], pi_metrics["policy/log_prob"], config.resolved_target_entropy(state.act_dim)
+            p["temperature"], pi_metrics["policy/log_prob"], config.resolved_target_entropy(state.act_dim)
         )
         return q_loss + pi_loss + a_loss, {**metrics, **pi_metrics, **a_metrics}
 
-    trainable = {"actor": state.actor.params, "q": state.q.params, "temperature": state.temperature.params}
-    (_, metrics), grads = jax.value_and_grad(total, has_aux=True)(trainable)
-    return state.replace(
-        step=state.step + 1,
-        rng=rng,
-        actor=state.actor.apply_gradients(grads=grads["actor"]),
-        q=state.q.apply_gradients(grads=grads["q"]).soft_update(config.tau),
-        temperature=state.temperature.apply_gradients(grads=grads["temperature"]),
-    ), metrics
+    (_, metrics), grads = jax.value_and_grad(total, has_aux=True)(trainable(state, TRAINABLE))
+    return apply_all_gradients(state, grads, config.tau, rng=rng), metrics
 
 
 #: The traced step, also GAIL's generator step (:mod:`haco_jax.baselines.gail`).

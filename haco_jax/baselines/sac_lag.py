@@ -33,11 +33,12 @@ import optax
 from flax.training.train_state import TrainState
 
 from haco_jax import losses
-from haco_jax.baselines.sac import critic_loss
+from haco_jax.baselines.sac import critic_loss, init_networks, policy_samples
 from haco_jax.config import SACLagConfig
-from haco_jax.train_state import TargetTrainState, critic_state, jitted_updates, networks, train_state
+from haco_jax.train_state import TargetTrainState, apply_all_gradients, jitted_updates, networks, train_state, trainable
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated")
+TRAINABLE = ("actor", "q", "cost_q", "temperature", "multiplier")  # the sub-states one update steps
 
 
 def cost_threshold(cost_limit: float, gamma: float, horizon: int) -> float:
@@ -81,18 +82,16 @@ class SACLagState:
 
 def create(config: SACLagConfig, obs_dim: int, act_dim: int, seed: int) -> SACLagState:
     """A fresh SAC-Lag state: random networks, each critic's target equal to it."""
-    actor, critic, temperature = networks(config, act_dim)
     multiplier = Multiplier(config.initial_lambda)
     k_actor, k_q, k_qc, k_rng = jax.random.split(jax.random.PRNGKey(seed), 4)
-    obs = jnp.zeros((1, obs_dim), jnp.float32)
-    action = jnp.zeros((1, act_dim), jnp.float32)
+    actor, (q, cost_q), temperature = init_networks(config, obs_dim, act_dim, k_actor, (k_q, k_qc))
     return SACLagState(
         step=jnp.zeros((), jnp.int32),
         rng=k_rng,
-        actor=train_state(actor, actor.init(k_actor, obs), optax.adam(config.actor_lr)),
-        q=critic_state(critic, critic.init(k_q, obs, action), optax.adam(config.critic_lr)),
-        cost_q=critic_state(critic, critic.init(k_qc, obs, action), optax.adam(config.critic_lr)),
-        temperature=train_state(temperature, temperature.init(jax.random.PRNGKey(0)), optax.adam(config.alpha_lr)),
+        actor=actor,
+        q=q,
+        cost_q=cost_q,
+        temperature=temperature,
         multiplier=train_state(multiplier, multiplier.init(jax.random.PRNGKey(0)), optax.adam(config.lambda_lr)),
         config=config,
         obs_dim=int(obs_dim),
@@ -141,14 +140,8 @@ def _update_step(state: SACLagState, batch: Mapping[str, jax.Array]):
     actor, critic, _ = networks(config, state.act_dim)
     agg = config.cost_q_aggregation
     threshold = cost_threshold(config.cost_limit, config.gamma, config.horizon)
-    batch_size = batch["obs"].shape[0]
-    rng, k_next, k_now = jax.random.split(state.rng, 3)
-    noise_next = jax.random.normal(k_next, (batch_size, state.act_dim))
-    noise_now = jax.random.normal(k_now, (batch_size, state.act_dim))
-    alpha = jnp.exp(state.temperature.params["params"]["log_alpha"])
+    rng, noise_now, alpha, next_action, next_log_prob = policy_samples(state, actor, batch)
     lam = jax.nn.softplus(state.multiplier.params["params"]["raw_lambda"])
-    next_action, next_log_prob = losses.policy_action(actor, state.actor.params, batch["next_obs"], noise_next)
-    next_action, next_log_prob = losses.sg(next_action), losses.sg(next_log_prob)
 
     def total(p):
         q_loss, metrics = critic_loss(
@@ -167,23 +160,8 @@ def _update_step(state: SACLagState, batch: Mapping[str, jax.Array]):
         metrics = {**metrics, **qc_metrics, **pi_metrics, **a_metrics, **l_metrics}
         return q_loss + qc_loss + pi_loss + a_loss + l_loss, metrics
 
-    params = {
-        "actor": state.actor.params,
-        "q": state.q.params,
-        "cost_q": state.cost_q.params,
-        "temperature": state.temperature.params,
-        "multiplier": state.multiplier.params,
-    }
-    (_, metrics), grads = jax.value_and_grad(total, has_aux=True)(params)
-    return state.replace(
-        step=state.step + 1,
-        rng=rng,
-        actor=state.actor.apply_gradients(grads=grads["actor"]),
-        q=state.q.apply_gradients(grads=grads["q"]).soft_update(config.tau),
-        cost_q=state.cost_q.apply_gradients(grads=grads["cost_q"]).soft_update(config.tau),
-        temperature=state.temperature.apply_gradients(grads=grads["temperature"]),
-        multiplier=state.multiplier.apply_gradients(grads=grads["multiplier"]),
-    ), metrics
+    (_, metrics), grads = jax.value_and_grad(total, has_aux=True)(trainable(state, TRAINABLE))
+    return apply_all_gradients(state, grads, config.tau, rng=rng), metrics
 
 
 #: ``update(state, batch)``: one jitted step (keys ``BATCH_KEYS``; extras ignored);
