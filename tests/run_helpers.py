@@ -40,3 +40,58 @@ def eval_record(run_dir):
         ev = json.load(f)
     ev.pop("wall_s")
     return ev
+
+
+def run_with_update_spy(t, env, run_dir, method):
+    """Run the on-policy trainer ``t`` (rollout length 20, 40 env steps on ``env``, a
+    ``tests.test_ppo.RecordingEnv``) with its learner's ``update`` spied, and check that it updates
+    exactly at the two rollout boundaries on that rollout's rows, without a human gate, and writes
+    the run folder ``run_dir`` of ``method``. Returns the run's summary."""
+    calls = []
+    update = t.learner.update
+
+    def spy(state, batch):
+        calls.append((t.counters.env_steps, np.asarray(batch["obs"]).copy()))
+        return update(state, batch)
+
+    t.learner.update = spy
+    try:
+        assert t.buffer.capacity == 20 and type(t.gate).__name__ == "NullGate"
+        summary = t.run()
+    finally:
+        t.close()
+    assert [step for step, _ in calls] == [20, 40] and summary["updates"] == 2
+    obs = np.asarray(env.step_obs)
+    np.testing.assert_array_equal(calls[0][1], obs[:20])
+    np.testing.assert_array_equal(calls[1][1], obs[20:40])
+    for name in ("config.json", "metrics.csv", "eval.json", "summary.json", "policy.msgpack"):
+        assert (run_dir / name).exists(), name
+    assert summary["method"] == method and summary["env_steps"] == 40
+    return summary
+
+
+def full_and_resumed(make, root, name, stop=33):
+    """An uninterrupted run ``make(root / "a")`` and one of ``make(root / "b")`` stopped after
+    ``stop`` env steps (mid-episode, mid-rollout: ``make`` checkpoints there) then resumed with
+    ``make(root / "b", resume=True)``; ``make(path, resume=False)`` returns a Trainer. Checks that
+    both run folders (``<root>/{a,b}/<name>``) have the same metrics rows and eval record; returns
+    the (full, resumed) trainers, closed."""
+    full = make(root / "a")
+    try:
+        full.run()
+    finally:
+        full.close()
+    part = make(root / "b")
+    try:
+        part.run(max_steps=stop)
+    finally:
+        part.close()
+    resumed = make(root / "b", resume=True)
+    try:
+        resumed.run()
+    finally:
+        resumed.close()
+    a, b = root / "a" / name, root / "b" / name
+    assert metrics_rows(str(a)) == metrics_rows(str(b))
+    assert eval_record(str(a)) == eval_record(str(b))
+    return full, resumed

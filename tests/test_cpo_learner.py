@@ -16,7 +16,7 @@ from haco_jax import cli
 from haco_jax.baselines import cpo, cpo_learner, on_policy
 from haco_jax.config import CPOConfig, ExperimentConfig, RunConfig
 from haco_jax.learners import CPOLearner, make_learner
-from tests.run_helpers import eval_record, metrics_rows
+from tests.run_helpers import full_and_resumed, metrics_rows, run_with_update_spy
 from tests.test_baselines import _check_policy_file
 from tests.test_ppo import RecordingEnv, gae_reference, rows, trainer
 
@@ -137,27 +137,8 @@ def cpo_config(root, total_steps=40, checkpoint_every=0):
 def test_cpo_trainer_updates_on_rollout_boundaries(tmp_path):
     env = RecordingEnv(7)
     t = trainer(cpo_config(tmp_path), env=env)
-    calls = []
-    update = t.learner.update
-
-    def spy(state, batch):
-        calls.append((t.counters.env_steps, np.asarray(batch["obs"]).copy()))
-        return update(state, batch)
-
-    t.learner.update = spy
-    try:
-        assert t.buffer.capacity == 20 and type(t.gate).__name__ == "NullGate"
-        summary = t.run()
-    finally:
-        t.close()
-    assert [step for step, _ in calls] == [20, 40] and summary["updates"] == 2
-    obs = np.asarray(env.step_obs)
-    np.testing.assert_array_equal(calls[0][1], obs[:20])
-    np.testing.assert_array_equal(calls[1][1], obs[20:40])
     run_dir = tmp_path / "cpo"
-    for name in ("config.json", "metrics.csv", "eval.json", "summary.json", "policy.msgpack"):
-        assert (run_dir / name).exists(), name
-    assert summary["method"] == "cpo" and summary["env_steps"] == 40
+    run_with_update_spy(t, env, run_dir, "cpo")
     _check_policy_file(run_dir / "policy.msgpack", t.state, "cpo")
     last = metrics_rows(str(run_dir))[-1]
     assert last["cpo/kl"] != "" and float(last["cpo/kl"]) <= 0.01 * (1 + 1e-5)
@@ -167,24 +148,10 @@ def test_cpo_trainer_updates_on_rollout_boundaries(tmp_path):
 
 @pytest.mark.slow
 def test_cpo_resume_matches_an_uninterrupted_run(tmp_path):
-    full = trainer(cpo_config(tmp_path / "a", total_steps=50, checkpoint_every=10))
-    try:
-        full.run()
-    finally:
-        full.close()
-    part = trainer(cpo_config(tmp_path / "b", total_steps=50, checkpoint_every=10))
-    try:
-        part.run(max_steps=33)  # mid-episode, mid-rollout: checkpoint at 33
-    finally:
-        part.close()
-    resumed = trainer(cpo_config(tmp_path / "b", total_steps=50, checkpoint_every=10), resume=True)
-    try:
-        resumed.run()
-    finally:
-        resumed.close()
-    a, b = tmp_path / "a" / "cpo", tmp_path / "b" / "cpo"
-    assert metrics_rows(str(a)) == metrics_rows(str(b))
-    assert eval_record(str(a)) == eval_record(str(b))
+    def make(root, resume=False):
+        return trainer(cpo_config(root, total_steps=50, checkpoint_every=10), resume=resume)
+
+    full, resumed = full_and_resumed(make, tmp_path, "cpo")
     chex.assert_trees_all_close(jax.device_get(full.state.actor.params), jax.device_get(resumed.state.actor.params))
     chex.assert_trees_all_close(jax.device_get(full.state.cost_value.params),
                                 jax.device_get(resumed.state.cost_value.params))  # fmt: skip

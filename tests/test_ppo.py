@@ -14,7 +14,7 @@ from haco_jax import cli
 from haco_jax.baselines import on_policy, ppo
 from haco_jax.config import ExperimentConfig, PPOConfig, RunConfig
 from haco_jax.loop import Trainer
-from tests.run_helpers import eval_record, metrics_rows
+from tests.run_helpers import full_and_resumed, metrics_rows, run_with_update_spy
 from tests.test_baselines import _check_policy_file
 from tests.tiny_env import TinyDriveEnv
 
@@ -216,27 +216,8 @@ def trainer(cfg, resume=False, env=None):
 def test_ppo_trainer_updates_on_rollout_boundaries_with_the_rollouts_rows(tmp_path, method):
     env = RecordingEnv(7)
     t = trainer(ppo_config(method, tmp_path), env=env)
-    calls = []
-    update = t.learner.update
-
-    def spy(state, batch):
-        calls.append((t.counters.env_steps, np.asarray(batch["obs"]).copy()))
-        return update(state, batch)
-
-    t.learner.update = spy
-    try:
-        assert t.buffer.capacity == 20 and type(t.gate).__name__ == "NullGate"
-        summary = t.run()
-    finally:
-        t.close()
-    assert [step for step, _ in calls] == [20, 40] and summary["updates"] == 2
-    obs = np.asarray(env.step_obs)
-    np.testing.assert_array_equal(calls[0][1], obs[:20])
-    np.testing.assert_array_equal(calls[1][1], obs[20:40])
     run_dir = tmp_path / method
-    for name in ("config.json", "metrics.csv", "eval.json", "summary.json", "policy.msgpack"):
-        assert (run_dir / name).exists(), name
-    assert summary["method"] == method and summary["env_steps"] == 40
+    run_with_update_spy(t, env, run_dir, method)
     _check_policy_file(run_dir / "policy.msgpack", t.state, method)
     rows_ = metrics_rows(str(run_dir))
     assert "ppo/kl" in rows_[-1] and rows_[-1]["ppo/kl"] != ""
@@ -246,24 +227,10 @@ def test_ppo_trainer_updates_on_rollout_boundaries_with_the_rollouts_rows(tmp_pa
 
 @pytest.mark.slow
 def test_ppo_lag_resume_matches_an_uninterrupted_run(tmp_path):
-    full = trainer(ppo_config("ppo-lag", tmp_path / "a", total_steps=50, checkpoint_every=10))
-    try:
-        full.run()
-    finally:
-        full.close()
-    part = trainer(ppo_config("ppo-lag", tmp_path / "b", total_steps=50, checkpoint_every=10))
-    try:
-        part.run(max_steps=33)  # mid-episode, mid-rollout: checkpoint at 33
-    finally:
-        part.close()
-    resumed = trainer(ppo_config("ppo-lag", tmp_path / "b", total_steps=50, checkpoint_every=10), resume=True)
-    try:
-        resumed.run()
-    finally:
-        resumed.close()
-    a, b = tmp_path / "a" / "ppo-lag", tmp_path / "b" / "ppo-lag"
-    assert metrics_rows(str(a)) == metrics_rows(str(b))
-    assert eval_record(str(a)) == eval_record(str(b))
+    def make(root, resume=False):
+        return trainer(ppo_config("ppo-lag", root, total_steps=50, checkpoint_every=10), resume=resume)
+
+    full, resumed = full_and_resumed(make, tmp_path, "ppo-lag")
     chex.assert_trees_all_close(jax.device_get(full.state.actor.params), jax.device_get(resumed.state.actor.params))
     assert float(full.state.penalty) == float(resumed.state.penalty)
 
