@@ -53,6 +53,40 @@ def check_widths(config: Any, name: str) -> None:
         raise _invalid(config, name, widths, "a non-empty tuple of positive widths")
 
 
+def coerce_widths(config: Any, name: str = "hidden_sizes") -> None:
+    """Store ``getattr(config, name)`` (hidden-layer widths, any iterable) as a tuple of ints, in
+    place (the config is frozen)."""
+    object.__setattr__(config, name, tuple(int(h) for h in getattr(config, name)))
+
+
+def check_actor(config: Any) -> None:
+    """The tanh-Gaussian actor's fields: ``hidden_sizes`` (:func:`check_widths`), ``log_std_min``
+    in ``[-100, 100]`` and ``log_std_max`` in ``(log_std_min, 100]``."""
+    check_widths(config, "hidden_sizes")
+    _check_range(config, "log_std_min", -100.0, 100.0)
+    _check_range(config, "log_std_max", config.log_std_min, 100.0, lo_open=True)
+
+
+def check_bools(config: Any, *names: str) -> None:
+    """Raise ``ValueError`` naming the first of ``names`` whose value is not a ``bool``."""
+    for name in names:
+        value = getattr(config, name)
+        if not isinstance(value, bool):
+            raise _invalid(config, name, value, "a bool")
+
+
+def check_rollout(config: Any) -> None:
+    """An on-policy config's rollout: ``rollout_length`` in ``[1, 2^24]`` env steps,
+    ``minibatch_size`` in ``[1, rollout_length]`` and dividing it (equal SGD minibatches)."""
+    _check_range(config, "rollout_length", 1, 1 << 24)
+    _check_range(config, "minibatch_size", 1, config.rollout_length)
+    if config.rollout_length % config.minibatch_size:
+        raise ValueError(
+            f"{type(config).__name__}.minibatch_size={config.minibatch_size} does not divide rollout_length="
+            f"{config.rollout_length}: every SGD epoch must split the rollout into equal minibatches"
+        )
+
+
 def check_matmul_dtype(config: Any) -> None:
     """Check ``config.matmul_dtype`` (one of :data:`MATMUL_DTYPES`) and resolve ``"auto"`` in place
     (:func:`resolve_matmul_dtype`: the config then holds the concrete dtype)."""
@@ -69,7 +103,7 @@ class SoftActorCriticChecks:
     """Validation and helpers shared by the configs of the SAC-family learners."""
 
     def _check_common(self) -> None:
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        coerce_widths(self)
         _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
         _check_range(self, "tau", 0.0, 1.0, lo_open=True)
         for name in ("actor_lr", "critic_lr", "alpha_lr"):
@@ -80,9 +114,7 @@ class SoftActorCriticChecks:
         if self.target_entropy is not None:
             _check_range(self, "target_entropy", -1e6, 1e6)
         _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
-        check_widths(self, "hidden_sizes")
-        _check_range(self, "log_std_min", -100.0, 100.0)
-        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        check_actor(self)
         _check_range(self, "buffer_capacity", 1, 1 << 40)
         check_matmul_dtype(self)
 

@@ -7,7 +7,14 @@ from __future__ import annotations
 import dataclasses
 from typing import Optional
 
-from haco_jax.learner_config_common import AGGREGATIONS, COST_FNS, MATMUL_DTYPES, TD_LOSSES, SoftActorCriticChecks
+from haco_jax.learner_config_common import (
+    AGGREGATIONS,
+    COST_FNS,
+    MATMUL_DTYPES,
+    TD_LOSSES,
+    SoftActorCriticChecks,
+    check_bools,
+)
 from haco_jax.validation import check_choice as _check_choice
 from haco_jax.validation import check_range as _check_range
 
@@ -110,8 +117,7 @@ class HACOConfig(SoftActorCriticChecks):
         _check_range(self, "cql_weight", 0.0, 1e6)
         _check_range(self, "takeover_fraction", 0.0, 1.0)
         _check_choice(self, "cost_fn", COST_FNS)
-        if not isinstance(self.use_intervention_q, bool):
-            raise ValueError(f"HACOConfig.use_intervention_q={self.use_intervention_q!r} is invalid: expected a bool")
+        check_bools(self, "use_intervention_q")
         _check_choice(self, "q_int_aggregation", AGGREGATIONS)
         if self.grad_clip_norm is not None:
             _check_range(self, "grad_clip_norm", 0.0, 1e12, lo_open=True)

@@ -13,8 +13,11 @@ from haco_jax.learner_config_common import (
     GAIL_REWARDS,
     MATMUL_DTYPES,
     SoftActorCriticChecks,
+    check_actor,
+    check_bools,
     check_matmul_dtype,
     check_widths,
+    coerce_widths,
 )
 from haco_jax.learner_config_sac import SACConfig
 from haco_jax.validation import check_choice as _check_choice
@@ -62,7 +65,7 @@ class BCConfig:
     matmul_dtype: str = "float32"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        coerce_widths(self)
         if not (0.0 < self.lr < 1.0):
             raise ValueError(f"BCConfig.lr={self.lr!r} is invalid: expected a number in (0, 1)")
         if self.batch_size < 1 or self.steps < 0 or self.scan_block < 1:
@@ -123,20 +126,17 @@ class ILConfig:
     matmul_dtype: str = "float32"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        coerce_widths(self)
         _check_range(self, "lr", 0.0, 1.0, lo_open=True)
         _check_range(self, "batch_size", 1, 1 << 20)
         _check_range(self, "learning_starts", 0, 1 << 40)
         _check_range(self, "updates_per_step", 0, 1000)
         _check_range(self, "update_block", 1, 10_000)
-        check_widths(self, "hidden_sizes")
-        _check_range(self, "log_std_min", -100.0, 100.0)
-        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        check_actor(self)
         _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
         _check_choice(self, "loss", BC_LOSSES)
         _check_range(self, "takeover_fraction", 0.0, 1.0)
-        if not isinstance(self.takeover_only, bool):
-            raise ValueError(f"ILConfig.takeover_only={self.takeover_only!r} is invalid: expected a bool")
+        check_bools(self, "takeover_only")
         _check_range(self, "buffer_capacity", 1, 1 << 40)
         check_matmul_dtype(self)
 
@@ -214,7 +214,7 @@ class GAILConfig(SoftActorCriticChecks):
             raise ValueError(f"GAILConfig.demos={self.demos!r} is invalid: expected a path")
         _check_range(self, "update_block", 1, 10_000)
         _check_range(self, "disc_lr", 0.0, 1.0, lo_open=True)
-        object.__setattr__(self, "disc_hidden_sizes", tuple(int(h) for h in self.disc_hidden_sizes))
+        coerce_widths(self, "disc_hidden_sizes")
         check_widths(self, "disc_hidden_sizes")
         _check_range(self, "grad_penalty", 0.0, 1e6)
         _check_choice(self, "reward", GAIL_REWARDS)

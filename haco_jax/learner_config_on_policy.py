@@ -8,7 +8,14 @@ from __future__ import annotations
 import dataclasses
 from typing import ClassVar, Optional
 
-from haco_jax.learner_config_common import MATMUL_DTYPES, check_matmul_dtype, check_widths
+from haco_jax.learner_config_common import (
+    MATMUL_DTYPES,
+    check_actor,
+    check_bools,
+    check_matmul_dtype,
+    check_rollout,
+    coerce_widths,
+)
 from haco_jax.validation import check_range as _check_range
 
 #: The allowed values of this module's choice fields, by class and field (checked in
@@ -83,16 +90,10 @@ class PPOConfig:
     matmul_dtype: str = "float32"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        coerce_widths(self)
         _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
         _check_range(self, "gae_lambda", 0.0, 1.0)
-        _check_range(self, "rollout_length", 1, 1 << 24)
-        _check_range(self, "minibatch_size", 1, self.rollout_length)
-        if self.rollout_length % self.minibatch_size:
-            raise ValueError(
-                f"PPOConfig.minibatch_size={self.minibatch_size} does not divide rollout_length="
-                f"{self.rollout_length}: every SGD epoch must split the rollout into equal minibatches"
-            )
+        check_rollout(self)
         _check_range(self, "epochs", 1, 10_000)
         _check_range(self, "lr", 0.0, 1.0, lo_open=True)
         _check_range(self, "value_lr", 0.0, 1.0, lo_open=True)
@@ -100,12 +101,8 @@ class PPOConfig:
         _check_range(self, "kl_coeff", 0.0, 1e6)
         _check_range(self, "kl_target", 0.0, 1e6)
         _check_range(self, "entropy_coeff", 0.0, 1e6)
-        for name in ("normalize_advantages", "lagrangian"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"PPOConfig.{name}={getattr(self, name)!r} is invalid: expected a bool")
-        check_widths(self, "hidden_sizes")
-        _check_range(self, "log_std_min", -100.0, 100.0)
-        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        check_bools(self, "normalize_advantages", "lagrangian")
+        check_actor(self)
         _check_range(self, "initial_alpha", 0.0, 1e6, lo_open=True)
         _check_range(self, "cost_penalty", 0.0, 1e6)
         _check_range(self, "cost_limit", 0.0, 1e9)
@@ -207,19 +204,13 @@ class CPOConfig:
     matmul_dtype: str = "float32"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        coerce_widths(self)
         _check_range(self, "gamma", 0.0, 1.0, hi_open=True)
         _check_range(self, "gae_lambda", 0.0, 1.0)
         _check_range(self, "kl_coeff", 0.0, 1e6)
         _check_range(self, "clip", 0.0, 1e6)
         _check_range(self, "epochs", 1, 10_000)
-        _check_range(self, "rollout_length", 1, 1 << 24)
-        _check_range(self, "minibatch_size", 1, self.rollout_length)
-        if self.rollout_length % self.minibatch_size:
-            raise ValueError(
-                f"CPOConfig.minibatch_size={self.minibatch_size} does not divide rollout_length="
-                f"{self.rollout_length}: every SGD epoch must split the rollout into equal minibatches"
-            )
+        check_rollout(self)
         _check_range(self, "value_lr", 0.0, 1.0, lo_open=True)
         _check_range(self, "cost_limit", -1e12, 1e12)
         _check_range(self, "target_kl", 0.0, 1e3, lo_open=True)
@@ -229,13 +220,8 @@ class CPOConfig:
         _check_range(self, "backtrack_ratio", 0.0, 1.0, lo_open=True, hi_open=True)
         _check_range(self, "backtrack_steps", 1, 1000)
         _check_range(self, "cost_horizon", 0.0, 1e12, lo_open=True, optional=True)
-        if not isinstance(self.normalize_advantages, bool):
-            raise ValueError(
-                f"CPOConfig.normalize_advantages={self.normalize_advantages!r} is invalid: expected a bool"
-            )
-        check_widths(self, "hidden_sizes")
-        _check_range(self, "log_std_min", -100.0, 100.0)
-        _check_range(self, "log_std_max", self.log_std_min, 100.0, lo_open=True)
+        check_bools(self, "normalize_advantages")
+        check_actor(self)
         check_matmul_dtype(self)
 
     @property
