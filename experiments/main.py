@@ -161,8 +161,17 @@ def build_jobs(args, seeds) -> list:
 
 
 def summaries(out: str, prefix: str, seeds) -> list:
+    """The finished runs' summaries."""
     found = [common.load_summary(common.haco_run_dir(out, prefix, s)) for s in seeds]
     return [s for s in found if s is not None]
+
+
+def report_views(out: str, prefix: str, seeds, step: int) -> list:
+    """Every run's report at env step ``step`` (a 50-scene evaluation with the training counters
+    at that step), also of runs interrupted after it: a report does not change when the run goes on."""
+    found = [common.read_json(os.path.join(common.haco_run_dir(out, prefix, s), "summary.json")) for s in seeds]
+    views = [common.sac_report_view(s, step) for s in found if s is not None]
+    return [v for v in views if v is not None]
 
 
 def build_rows(args, seeds) -> list:
@@ -179,14 +188,13 @@ def build_rows(args, seeds) -> list:
     )
     rows.append(common.paper_row("Expert", common.PAPER_TABLE1, "Human expert"))
     sac = summaries(args.out, "sac", seeds)
-    at = [v for v in (common.sac_report_view(s, args.steps) for s in sac) if v is not None]
+    at = report_views(args.out, "sac", seeds, args.steps)
     rows.append(common.Row("SAC-RS", "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
     rows.append(common.Row("SAC-RS", "ours", common.aggregate(sac), len(sac), "end of training"))
     rows.append(common.paper_row("SAC-RS", common.PAPER_TABLE1))
     for method, (label, _, _) in NO_HUMAN.items():
-        found = summaries(args.out, method, seeds)
-        if found:
-            at = [v for v in (common.sac_report_view(s, args.steps) for s in found) if v is not None]
+        found, at = summaries(args.out, method, seeds), report_views(args.out, method, seeds, args.steps)
+        if found or at:
             rows.append(common.Row(label, "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
             rows.append(common.Row(label, "ours", common.aggregate(found), len(found), "end of training"))
             rows.append(common.paper_row(label, common.PAPER_TABLE1))
@@ -198,9 +206,8 @@ def build_rows(args, seeds) -> list:
     bc = summaries(args.out, "bc", seeds)
     rows.append(common.Row("BC", "ours", common.aggregate(bc), len(bc)))
     rows.append(common.paper_row("BC", common.PAPER_TABLE1))
-    gail = summaries(args.out, "gail", seeds)
-    if gail:
-        at = [v for v in (common.sac_report_view(s, args.steps) for s in gail) if v is not None]
+    gail, at = summaries(args.out, "gail", seeds), report_views(args.out, "gail", seeds, args.steps)
+    if gail or at:
         rows.append(common.Row("GAIL", "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
         rows.append(common.Row("GAIL", "ours", common.aggregate(gail), len(gail), "end of training"))
         rows.append(common.paper_row("GAIL", common.PAPER_TABLE1))

@@ -300,7 +300,10 @@ def test_main_table_rows_of_offline_and_no_human_baselines(tmp_path):
     runs = tmp_path / "main" / "runs"
     cql = {**_fake_summary(None, 0, 0, 150.0, 2.0, 0.2), "offline": {"demos": "d.npz", "demo_rows": 36000}}
     cpo = {**_fake_summary(40, 1000, 0, 200.0, 1.0, 0.5), "reports": {"300": _fake_summary(12, 300, 0, 90.0, 3.0, 0.1)}}
-    for name, summary in (("cql-s0", cql), ("cpo-s0", cpo)):
+    # a run interrupted after the report step: its report counts, its partial end does not
+    ppo_lag = {**_fake_summary(30, 600, 0, 80.0, 2.0, 0.9), "interrupted": True}
+    ppo_lag["reports"] = {"300": _fake_summary(9, 300, 0, 70.0, 2.0, 0.3)}
+    for name, summary in (("cql-s0", cql), ("cpo-s0", cpo), ("ppo-lag-s0", ppo_lag)):
         (runs / name).mkdir(parents=True)
         (runs / name / "summary.json").write_text(json.dumps(summary))
     args = main_script.parse_args(["--seeds", "1", "--steps", "300", "--out", str(tmp_path / "main")])
@@ -308,3 +311,5 @@ def test_main_table_rows_of_offline_and_no_human_baselines(tmp_path):
     assert rows[("CQL", "offline")].stats["env_steps"]["mean"] == 36000
     assert rows[("CPO", "at 300 steps")].stats["test_success"]["mean"] == pytest.approx(0.1)
     assert rows[("CPO", "end of training")].stats["test_success"]["mean"] == pytest.approx(0.5)
+    assert rows[("PPO-Lag", "at 300 steps")].stats["test_success"]["mean"] == pytest.approx(0.3)
+    assert rows[("PPO-Lag", "end of training")].n == 0
