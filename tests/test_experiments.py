@@ -242,11 +242,16 @@ def test_an_interrupted_run_is_resumed_not_skipped(tmp_path):
 
 
 def test_main_iwr_tiny_smoke(tmp_path):
+    import signal
+
     import main as main_script
 
     out = tmp_path / "main"
     argv = ["--il-steps", "150", "--seeds", "1", "--only", "iwr", "--tiny", "--out", str(out)]
+    handlers = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     assert main_script.main(argv) == 0
+    # the jobs ran on a local Ray (installed by [dev]); its SIGTERM / SIGINT handlers are gone again
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == handlers
     summary = json.loads((out / "runs" / "iwr-s0" / "summary.json").read_text())
     assert summary["method"] == "iwr" and summary["env_steps"] == 150
     md = (out / "table.md").read_text()

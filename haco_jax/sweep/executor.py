@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
+import signal
 import sys
+import threading
 import warnings
 from typing import Callable, Optional, Sequence
 
@@ -67,6 +69,9 @@ class RayExecutor:
         from haco_jax.sweep.worker import TrialInterrupted
 
         self.started = not ray.is_initialized()
+        # ray.init installs its own SIGTERM / SIGINT handlers in this (driver) process; close()
+        # puts the caller's back, so a program that ran a sweep still saves on SIGTERM as before.
+        self._handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
         if self.started:
             # Workers import this checkout's haco_jax (the driver's), not another install of it.
             root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -90,6 +95,10 @@ class RayExecutor:
             import ray
 
             ray.shutdown()
+        if threading.current_thread() is threading.main_thread():
+            for sig, handler in self._handlers.items():
+                if handler is not None:
+                    signal.signal(sig, handler)
 
 
 def describe_error(err: BaseException) -> str:
