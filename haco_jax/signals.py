@@ -36,7 +36,13 @@ class ShutdownState:
 
     def __init__(self) -> None:
         self.signal_name: str | None = None
+        self.signum: int | None = None
         self.ignored: list[str] = []  # names of the further signals that were ignored
+
+    def raise_if_requested(self) -> None:
+        """Raise :class:`RunInterrupted` if a (deferred) signal arrived."""
+        if self.signum is not None:
+            raise RunInterrupted(self.signum)
 
     @property
     def requested(self) -> bool:
@@ -44,10 +50,14 @@ class ShutdownState:
 
 
 @contextlib.contextmanager
-def graceful_shutdown(signals=DEFAULT_SIGNALS) -> Iterator[ShutdownState]:
+def graceful_shutdown(signals=DEFAULT_SIGNALS, defer: bool = False) -> Iterator[ShutdownState]:
     """Within the block, the first of ``signals`` (default SIGTERM, SIGHUP) raises
     :class:`RunInterrupted` in the main thread at its next Python bytecode (a blocking C call,
-    e.g. a jitted step, finishes first). Every further one of ``signals`` is *ignored* until the
+    e.g. a jitted step, finishes first). With ``defer`` it only sets ``state.signal_name``, and the
+    caller raises :class:`RunInterrupted` (:meth:`ShutdownState.raise_if_requested`) where its state
+    is whole, e.g. between two env steps: an interruption in the middle of a step (the policy key
+    drawn, its buffer row not yet written) would save a checkpoint that cannot continue exactly.
+    Every further one of ``signals`` is *ignored* until the
     block exits (recorded in ``state.ignored``), so the checkpoint saved in the ``except
     KeyboardInterrupt`` handler — which must therefore run inside the block — is not cut short.
     SIGINT (Ctrl-C) is left to Python. On exit the previous handlers are restored.
@@ -64,7 +74,9 @@ def graceful_shutdown(signals=DEFAULT_SIGNALS) -> Iterator[ShutdownState]:
             state.ignored.append(signal.Signals(signum).name)
             return
         state.signal_name = signal.Signals(signum).name
-        raise RunInterrupted(signum)
+        state.signum = int(signum)
+        if not defer:
+            raise RunInterrupted(signum)
 
     previous = {}
     try:

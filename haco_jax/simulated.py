@@ -33,12 +33,14 @@ def drive_to_end(
     initial = trainer.progress_steps()
     bar = safe_progress(run.total_steps, run.name, run.progress, initial=initial, unit=unit, dynamic_ncols=True)
     interrupted = False
-    with graceful_shutdown():
+    # SIGTERM / SIGHUP take effect between ticks, where the run's state is whole (resume is exact)
+    with graceful_shutdown(defer=True) as shutdown:
         try:
             if start is not None:
                 start()
             while more():
                 tick()
+                shutdown.raise_if_requested()
                 bar.update(1)
                 if postfix is not None and trainer.progress_steps() % POSTFIX_EVERY == 0:
                     bar.set_postfix(postfix(), refresh=False)
