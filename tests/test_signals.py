@@ -58,6 +58,22 @@ def test_signal_raises_run_interrupted_and_the_save_completes(tmp_path, name):
     assert marker.read_text() == f"saved {name} {name} ['{name}']"
 
 
+def test_deferred_signal_waits_for_the_caller_then_raises():
+    """defer=True: the signal only marks the state; the loop raises where its state is whole."""
+    steps = []
+    with pytest.raises(RunInterrupted) as info:
+        with graceful_shutdown(defer=True) as shutdown:
+            for k in range(5):
+                steps.append(k)
+                if k == 1:
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    steps.append("after the signal, same step")  # not cut short
+                shutdown.raise_if_requested()
+    assert steps == [0, 1, "after the signal, same step"]
+    assert info.value.signal_name == "SIGTERM"
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
 def test_run_interrupted_is_a_keyboard_interrupt():
     e = RunInterrupted(signal.SIGTERM)
     assert isinstance(e, KeyboardInterrupt) and e.signal_name == "SIGTERM" and str(e) == "received SIGTERM"
