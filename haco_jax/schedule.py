@@ -17,6 +17,12 @@ import jax
 import numpy as np
 
 
+def last_values(metrics: dict) -> dict:
+    """Update metrics (device arrays, ``()`` or ``(K,)`` for a block) as floats of the last update."""
+    host = jax.device_get(metrics)
+    return {k: float(np.asarray(v).reshape(-1)[-1]) for k, v in host.items()}
+
+
 class UpdateScheduler:
     """The update schedule's carry: the sampling RNG, updates owed, the prefetched block."""
 
@@ -56,9 +62,7 @@ class UpdateScheduler:
         floats (the last of a block)."""
         if self.metrics is None:
             return {}
-        return {
-            k: float(np.asarray(self.metrics[k]).reshape(-1)[-1]) for k in self.learner.metric_keys if k in self.metrics
-        }
+        return last_values({k: self.metrics[k] for k in self.learner.metric_keys if k in self.metrics})
 
 
 class OnPolicyScheduler:

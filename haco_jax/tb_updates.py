@@ -20,8 +20,7 @@ mode only: the real-time mode's learner thread (:mod:`haco_jax.realtime`) writes
 
 from __future__ import annotations
 
-import jax
-import numpy as np
+from haco_jax.schedule import last_values
 
 PREFIX = "update"
 DIAG_PREFIX = "update_int_q"
@@ -30,12 +29,6 @@ DIAG_PREFIX = "update_int_q"
 def due(every: int, before: int, after: int) -> bool:
     """Whether updates ``before -> after`` cross a multiple of ``every`` (never when ``every`` is 0)."""
     return bool(every) and after // every > before // every
-
-
-def last_values(metrics) -> dict:
-    """The update metrics (device arrays, ``()`` or ``(K,)`` for a block) as floats of the last update."""
-    host = jax.device_get(metrics)
-    return {k: float(np.asarray(v).reshape(-1)[-1]) for k, v in host.items()}
 
 
 def log_updates(trainer, updates_before: int) -> bool:
