@@ -16,8 +16,10 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/haco train $(ARGS)
 
+# One pytest-xdist worker per core (at most 4), whole files per worker: XLA compiles and the
+# simulator run on one core each, so a serial run leaves the second core mostly idle.
 test: $(STAMP)
-	SDL_VIDEODRIVER=offscreen SDL_AUDIODRIVER=dummy JAX_PLATFORMS=cpu $(BIN)/python -m pytest
+	SDL_VIDEODRIVER=offscreen SDL_AUDIODRIVER=dummy JAX_PLATFORMS=cpu $(BIN)/python -m pytest -n auto --maxprocesses 4 --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -230,6 +230,9 @@ def test_two_trial_sweep_on_local_ray_with_progress_lines(killed_sweep):
         assert summary["env_steps"] == 200 and not summary["interrupted"]
         assert f"{name}: started (pid " in out and f"{name}: ok at 200 env steps in " in out
         assert re.search(rf"{name}: \d+/200 env steps \(\d+%\), elapsed \S+, ETA \S+\n", out), out
+        # the trial ran at the driver's priority, not at Ray's worker niceness 15
+        info = json.loads((killed_sweep["root"] / f"{name}.trial.json").read_text())
+        assert info["niceness"] == os.nice(0), info
     assert "\r" not in out  # progress lines, no bars
 
 

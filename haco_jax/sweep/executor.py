@@ -6,8 +6,9 @@ line per trial event (:mod:`haco_jax.sweep.progress`) and returns each trial's s
 
 * :class:`RayExecutor`: each trial is a Ray task (``num_cpus`` = CPUs per trial, ``max_retries``
   for dead workers, retried also when the trial was interrupted). Without an address it starts a
-  local Ray (``ray.init`` with this machine's cores, or ``num_cpus``); with one it joins that
-  cluster. The run root must be the same path on every node (a shared file system).
+  local Ray (``ray.init`` with this machine's cores, or ``num_cpus``; its workers at niceness 0,
+  not Ray's 15, unless ``RAY_worker_niceness`` is set); with one it joins that cluster. The run
+  root must be the same path on every node (a shared file system).
 * :class:`SequentialExecutor`: the same trials one at a time in this process (no Ray).
 """
 
@@ -26,6 +27,8 @@ from haco_jax.sweep.trials import Trial
 from haco_jax.sweep.worker import run_trial
 
 OK_STATES = ("ok", "skipped")
+#: Ray's variable for its workers' niceness (its default: 15); a local Ray started here sets it to 0.
+WORKER_NICENESS_ENV = "RAY_worker_niceness"
 
 
 def ray_available() -> bool:
@@ -81,6 +84,10 @@ class RayExecutor:
             if address:
                 ray.init(address=address, runtime_env=runtime_env, log_to_driver=not quiet)
             else:
+                # Ray starts its workers at niceness 15, so on a busy machine (another run, a test
+                # runner) a local sweep's trials get a fraction of a core. Our trials are the work:
+                # they run at the driver's priority unless RAY_worker_niceness says otherwise.
+                os.environ.setdefault(WORKER_NICENESS_ENV, "0")
                 ray.init(num_cpus=num_cpus, include_dashboard=False, runtime_env=runtime_env, log_to_driver=not quiet)
         self.cpus = ray.cluster_resources().get("CPU")
         self._task = ray.remote(run_trial).options(

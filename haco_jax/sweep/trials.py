@@ -74,7 +74,7 @@ class Trial:
 
     @property
     def info_path(self) -> str:
-        """``<log stem>.trial.json``: ``{"worker_pid", "child_pid", "host", "attempt_started"}``."""
+        """``<log stem>.trial.json``: ``{"worker_pid", "child_pid", "host", "started", "niceness"}``."""
         return os.path.splitext(self._path(self.log_path))[0] + ".trial.json"
 
     def _path(self, path: str) -> str:

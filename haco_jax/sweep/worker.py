@@ -109,7 +109,13 @@ def run_trial(trial: Trial, env: Optional[dict] = None) -> dict:
             warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
             die = _die_with_parent(os.getpid())
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=cwd, env=child_env, preexec_fn=die)
-        info = {"worker_pid": os.getpid(), "child_pid": proc.pid, "host": socket.gethostname(), "started": start}
+        info = {
+            "worker_pid": os.getpid(),
+            "child_pid": proc.pid,
+            "host": socket.gethostname(),
+            "started": start,
+            "niceness": os.nice(0) if hasattr(os, "nice") else None,  # POSIX only
+        }
         tmp = trial.info_path + ".tmp"
         with open(tmp, "w") as f:
             json.dump(info, f)
