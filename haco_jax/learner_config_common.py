@@ -1,13 +1,14 @@
 """What every learner config shares: the allowed values of the choice fields, the matmul-dtype
-helpers, :func:`to_dict`, the width and matmul-dtype checks and the checks of the soft-actor-critic family
-(:class:`SoftActorCriticChecks`). Re-exported by :mod:`haco_jax.learner_config`.
+helpers, :func:`to_dict`, the width and matmul-dtype checks, and the fields and checks of the
+soft-actor-critic family (:class:`SoftActorCriticFields`, :class:`OnlineSoftActorCriticFields`,
+:class:`SoftActorCriticChecks`). Re-exported by :mod:`haco_jax.learner_config`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any
+from typing import Any, Optional
 
 from haco_jax.validation import check_choice as _check_choice
 from haco_jax.validation import check_range as _check_range
@@ -121,3 +122,56 @@ class SoftActorCriticChecks:
     def resolved_target_entropy(self, act_dim: int) -> float:
         """The target entropy actually used: ``-act_dim`` unless set explicitly."""
         return -float(act_dim) if self.target_entropy is None else float(self.target_entropy)
+
+
+@dataclasses.dataclass(frozen=True)
+class SoftActorCriticFields(SoftActorCriticChecks):
+    """The fields of every soft-actor-critic learner (HACO, SAC-RS, SAC-Lag, GAIL's generator,
+    CQL), declared once with SAC's defaults (the paper's appendix "SAC/SAC-Lag/CQL" table: gamma
+    0.99, tau 0.005, learning rate 1e-4). A learner's config inherits them and re-declares only
+    the defaults it changes.
+
+    Attributes:
+        gamma: discount factor.
+        tau: Polyak factor of the target critics, applied after each update.
+        actor_lr, critic_lr, alpha_lr: Adam learning rates.
+        batch_size: rows per gradient update.
+        update_block: the trainer runs updates in blocks of this many (``update_many``); 1 = one
+            jitted ``update`` per env step.
+        target_entropy: ``None`` means ``-dim(A)``.
+        initial_alpha: initial entropy temperature.
+        hidden_sizes: hidden widths of every MLP (actor and each critic).
+        log_std_min, log_std_max: clip range of the actor's log standard deviation.
+        matmul_dtype: dtype of the operands of every matrix product in the networks (``"auto"``:
+            :func:`detect_matmul_dtype`); float32 unless a learner says otherwise.
+    """
+
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-4
+    alpha_lr: float = 1e-4
+    batch_size: int = 256
+    update_block: int = 1
+    target_entropy: Optional[float] = None
+    initial_alpha: float = 1.0
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    matmul_dtype: str = "float32"
+
+
+@dataclasses.dataclass(frozen=True)
+class OnlineSoftActorCriticFields(SoftActorCriticFields):
+    """:class:`SoftActorCriticFields` plus the replay schedule of a learner that collects its own
+    data (all but the offline CQL).
+
+    Attributes:
+        learning_starts: env steps collected before the first update (the paper's SAC: 10K).
+        updates_per_step: gradient updates per env step once learning has started.
+        buffer_capacity: replay buffer rows.
+    """
+
+    learning_starts: int = 10_000
+    updates_per_step: int = 1
+    buffer_capacity: int = 1_000_000

@@ -12,7 +12,7 @@ from haco_jax.learner_config_common import (
     COST_FNS,
     MATMUL_DTYPES,
     TD_LOSSES,
-    SoftActorCriticChecks,
+    OnlineSoftActorCriticFields,
     check_bools,
 )
 from haco_jax.validation import check_choice as _check_choice
@@ -31,30 +31,22 @@ CHOICES: dict[str, dict[str, tuple]] = {
 
 
 @dataclasses.dataclass(frozen=True)
-class HACOConfig(SoftActorCriticChecks):
-    """Learner hyper-parameters (DESIGN §3).
+class HACOConfig(OnlineSoftActorCriticFields):
+    """Learner hyper-parameters (DESIGN §3): the soft-actor-critic fields
+    (:class:`~haco_jax.learner_config_common.OnlineSoftActorCriticFields`: gamma 0.99, tau 0.005
+    for every target network, learning rates 1e-4, hidden sizes 256-256) with HACO's batch of
+    1024, 100 steps before learning and blocks of 25 updates, and HACO's own terms.
 
     Attributes:
-        gamma: discount factor.
-        tau: Polyak factor for every target network, applied after each update.
-        actor_lr, critic_lr, alpha_lr: Adam learning rates.
-        batch_size: rows per gradient update.
-        learning_starts: env steps collected before the first update.
-        updates_per_step: gradient updates per env step once learning has started.
-        update_block: the loop runs updates in blocks of this many (``update_many``); 1 = one
-            jitted ``update`` per env step.
+        learning_starts: env steps collected before the first update (100).
         cql_weight: weight of the conservative term ("CQL loss temperature" = 10).
         target_entropy: ``None`` means ``-dim(A)`` (*official*; the paper's table prints 2.0).
-        initial_alpha: initial entropy temperature.
-        hidden_sizes: hidden widths of every MLP (actor and each critic).
-        log_std_min, log_std_max: clip range of the actor's log standard deviation.
         takeover_fraction: up to this share of each batch comes from takeover rows (0 = uniform).
         cost_fn: intervention cost, ``"cosine"`` = ``1 - cos(a_n, a_h)`` or ``"constant"`` = 1
             (ablation b). Applied by the human gate, on the first step of a takeover only.
         use_intervention_q: ``False`` drops Q_int from the policy loss and stops its updates
             (ablation c).
         q_int_aggregation: how the twin intervention critics combine (``"min"`` *official*).
-        buffer_capacity: replay buffer rows.
         matmul_dtype: dtype of the operands of every matrix product in the networks, forward
             and backward (``"bfloat16"`` or ``"float32"``; products accumulate in float32, and
             parameters, optimizer state, losses and targets are float32 either way). ``"auto"``
@@ -86,27 +78,15 @@ class HACOConfig(SoftActorCriticChecks):
         huber_delta: the Huber threshold (in Q units; read only when ``td_loss="huber"``).
     """
 
-    gamma: float = 0.99
-    tau: float = 0.005
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-4
-    alpha_lr: float = 1e-4
     batch_size: int = 1024
     learning_starts: int = 100
-    updates_per_step: int = 1
     update_block: int = 25
+    matmul_dtype: str = "auto"
     cql_weight: float = 10.0
-    target_entropy: Optional[float] = None
-    initial_alpha: float = 1.0
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
     takeover_fraction: float = 0.5
     cost_fn: str = "cosine"
     use_intervention_q: bool = True
     q_int_aggregation: str = "min"
-    buffer_capacity: int = 1_000_000
-    matmul_dtype: str = "auto"
     grad_clip_norm: Optional[float] = 10.0
     td_loss: str = "mse"
     huber_delta: float = 1.0

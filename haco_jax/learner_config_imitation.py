@@ -6,13 +6,12 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
 from haco_jax.learner_config_common import (
     BC_LOSSES,
     GAIL_REWARDS,
     MATMUL_DTYPES,
-    SoftActorCriticChecks,
+    OnlineSoftActorCriticFields,
     check_actor,
     check_bools,
     check_matmul_dtype,
@@ -159,7 +158,7 @@ class ILConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class GAILConfig(SoftActorCriticChecks):
+class GAILConfig(OnlineSoftActorCriticFields):
     """GAIL with an off-policy SAC generator (:mod:`haco_jax.baselines.gail`; Ho & Ermon 2016,
     generator as in Kostrikov et al. 2018, "Discriminator-Actor-Critic").
 
@@ -170,7 +169,8 @@ class GAILConfig(SoftActorCriticChecks):
     (sample batch 12800, 5 generator epochs, 2000 discriminator epochs, clip 0.2) have no
     counterpart in an off-policy generator: here one discriminator step and one SAC step per
     update, every env step. The SAC fields default to :class:`SACConfig`'s (the paper's "SAC"
-    table: ``learning_starts`` 10K), except ``batch_size``.
+    table: ``learning_starts`` 10K;
+    :class:`~haco_jax.learner_config_common.OnlineSoftActorCriticFields`), except ``batch_size``.
 
     Not kept: the paper's discriminator learning rate 5e-3. With one Adam step per env step on
     SafeDriving's 259 observation features (mostly near +-1), it saturates the first tanh layer
@@ -185,21 +185,10 @@ class GAILConfig(SoftActorCriticChecks):
         demos: path of the expert demonstrations, a ``ReplayBuffer`` ``.npz``
             (``experiments/collect_demos.py``; its ``obs`` and ``behavior_action`` rows);
             required for ``--method gail``.
-        gamma: discount factor of the generator.
-        tau: Polyak factor of the generator's target critics, applied after each update.
-        actor_lr, critic_lr, alpha_lr: the generator's Adam learning rates.
         batch_size: agent rows (and as many expert rows) per gradient update.
-        learning_starts: env steps collected before the first update.
-        updates_per_step: gradient updates per env step once learning has started.
-        update_block: the trainer runs updates in blocks of this many (``update_many``); 1 = one
-            jitted ``update`` per env step.
-        target_entropy: ``None`` means ``-dim(A)``.
-        initial_alpha: initial entropy temperature.
-        hidden_sizes: hidden widths of the actor and of each critic.
-        log_std_min, log_std_max: clip range of the actor's log standard deviation.
         buffer_capacity: replay buffer rows (the agent's own transitions).
         matmul_dtype: dtype of the operands of every matrix product in the generator's networks
-            (as in :class:`HACOConfig`; float32 by default). The discriminator is float32.
+            (float32 by default). The discriminator is float32.
         disc_lr: the discriminator's Adam learning rate.
         disc_hidden_sizes: hidden widths of the discriminator MLP (tanh, as in Ho & Ermon).
         grad_penalty: weight of the discriminator's gradient penalty
@@ -215,22 +204,7 @@ class GAILConfig(SoftActorCriticChecks):
     """
 
     demos: str = ""
-    gamma: float = 0.99
-    tau: float = 0.005
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-4
-    alpha_lr: float = 1e-4
     batch_size: int = 64
-    learning_starts: int = 10_000
-    updates_per_step: int = 1
-    update_block: int = 1
-    target_entropy: Optional[float] = None
-    initial_alpha: float = 1.0
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
-    buffer_capacity: int = 1_000_000
-    matmul_dtype: str = "float32"
     disc_lr: float = 3e-4
     disc_hidden_sizes: tuple[int, ...] = (256, 256)
     grad_penalty: float = 10.0

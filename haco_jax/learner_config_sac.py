@@ -6,9 +6,13 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
 
-from haco_jax.learner_config_common import AGGREGATIONS, MATMUL_DTYPES, SoftActorCriticChecks
+from haco_jax.learner_config_common import (
+    AGGREGATIONS,
+    MATMUL_DTYPES,
+    OnlineSoftActorCriticFields,
+    SoftActorCriticFields,
+)
 from haco_jax.validation import check_choice as _check_choice
 from haco_jax.validation import check_range as _check_range
 
@@ -22,49 +26,20 @@ CHOICES: dict[str, dict[str, tuple]] = {
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig(SoftActorCriticChecks):
-    """SAC(-RS) baseline (paper appendix, "SAC/SAC-Lag/CQL" table).
+class SACConfig(OnlineSoftActorCriticFields):
+    """SAC(-RS) baseline (paper appendix, "SAC/SAC-Lag/CQL" table): the soft-actor-critic fields
+    with their defaults (:class:`~haco_jax.learner_config_common.OnlineSoftActorCriticFields`,
+    ``learning_starts`` 10K) and the reward shaping.
 
     The reward-shaped variant trains on ``reward - cost_penalty * env_cost``. ``matmul_dtype``
     as in :class:`HACOConfig`, but float32 by default: SAC-RS is the f32 reference of the
     update benchmark and of the committed Table 1 row.
 
     Attributes:
-        gamma: discount factor.
-        tau: Polyak factor of the target critics, applied after each update.
-        actor_lr, critic_lr, alpha_lr: Adam learning rates.
-        batch_size: rows per gradient update.
-        learning_starts: env steps collected before the first update (the paper: 10K).
-        updates_per_step: gradient updates per env step once learning has started.
-        update_block: the trainer runs updates in blocks of this many (``update_many``); 1 = one
-            jitted ``update`` per env step.
-        target_entropy: ``None`` means ``-dim(A)``.
-        initial_alpha: initial entropy temperature.
-        hidden_sizes: hidden widths of every MLP (actor and each critic).
-        log_std_min, log_std_max: clip range of the actor's log standard deviation.
         cost_penalty: reward shaping: the learner's reward is ``reward - cost_penalty * env_cost``.
-        buffer_capacity: replay buffer rows.
-        matmul_dtype: dtype of the operands of every matrix product in the networks (as in
-            :class:`HACOConfig`; float32 by default).
     """
 
-    gamma: float = 0.99
-    tau: float = 0.005
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-4
-    alpha_lr: float = 1e-4
-    batch_size: int = 256
-    learning_starts: int = 10_000
-    updates_per_step: int = 1
-    update_block: int = 1
-    target_entropy: Optional[float] = None
-    initial_alpha: float = 1.0
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
     cost_penalty: float = 1.0
-    buffer_capacity: int = 1_000_000
-    matmul_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -73,7 +48,7 @@ class SACConfig(SoftActorCriticChecks):
 
 
 @dataclasses.dataclass(frozen=True)
-class SACLagConfig(SoftActorCriticChecks):
+class SACLagConfig(OnlineSoftActorCriticFields):
     """SAC-Lagrangian (:mod:`haco_jax.baselines.sac_lag`; Ha et al. 2020; paper appendix
     "SAC/SAC-Lag/CQL" table: gamma 0.99, tau 0.005, learning rate 1e-4, 10K steps before
     learning, environmental horizon 1500, cost limit 1).
@@ -84,53 +59,26 @@ class SACLagConfig(SoftActorCriticChecks):
     cost-to-go of a policy that spends the episode's budget evenly over ``T`` steps
     (:func:`haco_jax.baselines.sac_lag.cost_threshold`; 0.0667 with the defaults).
 
+    The soft-actor-critic fields keep SAC-RS's defaults
+    (:class:`~haco_jax.learner_config_common.OnlineSoftActorCriticFields`); ``gamma`` and ``tau``
+    serve the reward and the cost critics alike, and the cost critic learns at ``critic_lr``.
+
     Attributes:
-        gamma: discount factor (reward and cost critics).
-        tau: Polyak factor of both target critics, applied after each update.
-        actor_lr, critic_lr, alpha_lr: Adam learning rates (the cost critic uses ``critic_lr``).
         lambda_lr: Adam learning rate of the multiplier's raw parameter ``nu`` (the table's one
             learning rate, 1e-4).
-        batch_size: rows per gradient update.
-        learning_starts: env steps collected before the first update (the paper: 10K).
-        updates_per_step: gradient updates per env step once learning has started.
-        update_block: the trainer runs updates in blocks of this many (``update_many``); 1 = one
-            jitted ``update`` per env step.
-        target_entropy: ``None`` means ``-dim(A)``.
-        initial_alpha: initial entropy temperature.
-        hidden_sizes: hidden widths of every MLP (actor and each critic).
-        log_std_min, log_std_max: clip range of the actor's log standard deviation.
         cost_limit: allowed env cost per episode (the paper: 1); must be >= 0.
         horizon: episode length ``T`` (env steps) that spreads ``cost_limit`` over the steps
             (the paper's "environmental horizon": 1500).
         initial_lambda: the multiplier's initial value (> 0; ``nu = log(expm1(lambda))``).
         cost_q_aggregation: how the twin cost critics combine in the target, the actor loss and
             the multiplier loss: ``"max"`` (default, pessimistic for a cost) or ``"min"``.
-        buffer_capacity: replay buffer rows.
-        matmul_dtype: dtype of the operands of every matrix product in the networks (as in
-            :class:`HACOConfig`; float32 by default).
     """
 
-    gamma: float = 0.99
-    tau: float = 0.005
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-4
-    alpha_lr: float = 1e-4
     lambda_lr: float = 1e-4
-    batch_size: int = 256
-    learning_starts: int = 10_000
-    updates_per_step: int = 1
-    update_block: int = 1
-    target_entropy: Optional[float] = None
-    initial_alpha: float = 1.0
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
     cost_limit: float = 1.0
     horizon: int = 1500
     initial_lambda: float = 1.0
     cost_q_aggregation: str = "max"
-    buffer_capacity: int = 1_000_000
-    matmul_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -143,27 +91,22 @@ class SACLagConfig(SoftActorCriticChecks):
 
 
 @dataclasses.dataclass(frozen=True)
-class CQLConfig(SoftActorCriticChecks):
+class CQLConfig(SoftActorCriticFields):
     """CQL(H) on SAC, offline on expert demonstrations (:mod:`haco_jax.baselines.cql`; Kumar
     et al. 2020; paper appendix "SAC/SAC-Lag/CQL" table: gamma 0.99, tau 0.005, learning rate
     1e-4, BC iterations 200000, CQL loss temperature beta 5, min-Q weight multiplier 0.2).
 
     Trained by the one trainer without env interaction (``offline``): its buffer is the demo
-    file ``demos`` and ``run.total_steps`` counts gradient steps (:mod:`haco_jax.offline`).
+    file ``demos`` and ``run.total_steps`` counts gradient steps (:mod:`haco_jax.offline`). The
+    soft-actor-critic fields keep SAC-RS's defaults
+    (:class:`~haco_jax.learner_config_common.SoftActorCriticFields`) but for ``update_block``.
 
     Attributes:
         demos: path of the demonstration buffer (a ``ReplayBuffer`` ``.npz``, e.g.
             ``runs/demos/expert_36k.npz``); required for ``--method cql``.
-        gamma: discount factor.
-        tau: Polyak factor of the target critics, applied after each update.
-        actor_lr, critic_lr, alpha_lr: Adam learning rates.
         batch_size: demo rows per gradient update.
         update_block: gradient steps per jitted ``update_many`` block (``run.total_steps``,
             ``run.eval_every`` and ``run.checkpoint_every`` best multiples of it).
-        target_entropy: ``None`` means ``-dim(A)``.
-        initial_alpha: initial entropy temperature.
-        hidden_sizes: hidden widths of every MLP (actor and each critic).
-        log_std_min, log_std_max: clip range of the actor's log standard deviation.
         bc_iterations: the first this many gradient steps train the actor by maximum likelihood
             of the demo actions (with the entropy bonus) instead of the SAC objective (200K).
         cql_temperature: ``beta``, the temperature of the conservative soft-maximum
@@ -171,28 +114,14 @@ class CQLConfig(SoftActorCriticChecks):
         min_q_weight: weight of the conservative term in the critic loss (0.2).
         num_sampled_actions: ``N`` actions per state from each proposal (uniform, policy at
             ``s``, policy at ``s'``) in the soft-maximum's importance-sampled estimate.
-        matmul_dtype: dtype of the operands of every matrix product in the networks (as in
-            :class:`HACOConfig`; float32 by default).
     """
 
     demos: str = ""
-    gamma: float = 0.99
-    tau: float = 0.005
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-4
-    alpha_lr: float = 1e-4
-    batch_size: int = 256
     update_block: int = 25
-    target_entropy: Optional[float] = None
-    initial_alpha: float = 1.0
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
     bc_iterations: int = 200_000
     cql_temperature: float = 5.0
     min_q_weight: float = 0.2
     num_sampled_actions: int = 10
-    matmul_dtype: str = "float32"
 
     # the trainer's update schedule offline: every tick one update, from the first
     learning_starts = 0

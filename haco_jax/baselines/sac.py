@@ -50,20 +50,24 @@ def create(config: SACConfig, obs_dim: int, act_dim: int, seed: int) -> SACState
     return new_state(SACState, config, obs_dim, act_dim, seed)
 
 
-def new_state(cls: type, config, obs_dim: int, act_dim: int, seed: int):
-    """A fresh ``cls`` (:class:`SACState` or a subclass with another config type, e.g. CQL's):
-    random networks from ``seed``, the critic's target equal to it."""
-    k_actor, k_q, k_rng = jax.random.split(jax.random.PRNGKey(seed), 3)
-    actor, (q,), temperature = init_networks(config, obs_dim, act_dim, k_actor, (k_q,))
+def new_state(cls: type, config, obs_dim: int, act_dim: int, seed: int, extra_critics: tuple = (), **fields):
+    """A fresh ``cls`` (:class:`SACState` or a subclass, e.g. CQL's or SAC-Lag's): random
+    networks from ``seed``, each critic's target equal to it. ``extra_critics``: the names of
+    further twin-critic fields (SAC-Lag's ``cost_q``), each from its own key after ``q``'s;
+    ``fields``: the subclass's other fields."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), 3 + len(extra_critics))
+    actor, (q, *extra), temperature = init_networks(config, obs_dim, act_dim, keys[0], tuple(keys[1:-1]))
     return cls(
         step=jnp.zeros((), jnp.int32),
-        rng=k_rng,
+        rng=keys[-1],
         actor=actor,
         q=q,
         temperature=temperature,
         config=config,
         obs_dim=int(obs_dim),
         act_dim=int(act_dim),
+        **dict(zip(extra_critics, extra)),
+        **fields,
     )
 
 

@@ -33,7 +33,8 @@ import optax
 from flax.training.train_state import TrainState
 
 from haco_jax import losses
-from haco_jax.baselines.sac import critic_loss, init_networks, policy_samples
+from haco_jax.baselines import sac
+from haco_jax.baselines.sac import critic_loss, policy_samples
 from haco_jax.config import SACLagConfig
 from haco_jax.train_state import TargetTrainState, apply_all_gradients, jitted_updates, networks, train_state, trainable
 
@@ -67,36 +68,21 @@ class Multiplier(nn.Module):
 
 
 @struct.dataclass
-class SACLagState:
-    step: jax.Array  # int32 scalar: gradient updates done
-    rng: jax.Array  # PRNG key of the update's policy samples
-    actor: TrainState
-    q: TargetTrainState  # reward critic (twin)
-    cost_q: TargetTrainState  # cost critic (twin)
-    temperature: TrainState
+class SACLagState(sac.SACState):
+    """SAC-RS's state (``step``, ``rng``, ``actor``, ``q`` = the twin reward critic,
+    ``temperature``) with a twin cost critic ``cost_q``, the Lagrange ``multiplier`` and a
+    SAC-Lag config."""
+
+    cost_q: TargetTrainState
     multiplier: TrainState
     config: SACLagConfig = struct.field(pytree_node=False)
-    obs_dim: int = struct.field(pytree_node=False)
-    act_dim: int = struct.field(pytree_node=False)
 
 
 def create(config: SACLagConfig, obs_dim: int, act_dim: int, seed: int) -> SACLagState:
     """A fresh SAC-Lag state: random networks, each critic's target equal to it."""
     multiplier = Multiplier(config.initial_lambda)
-    k_actor, k_q, k_qc, k_rng = jax.random.split(jax.random.PRNGKey(seed), 4)
-    actor, (q, cost_q), temperature = init_networks(config, obs_dim, act_dim, k_actor, (k_q, k_qc))
-    return SACLagState(
-        step=jnp.zeros((), jnp.int32),
-        rng=k_rng,
-        actor=actor,
-        q=q,
-        cost_q=cost_q,
-        temperature=temperature,
-        multiplier=train_state(multiplier, multiplier.init(jax.random.PRNGKey(0)), optax.adam(config.lambda_lr)),
-        config=config,
-        obs_dim=int(obs_dim),
-        act_dim=int(act_dim),
-    )
+    multiplier_state = train_state(multiplier, multiplier.init(jax.random.PRNGKey(0)), optax.adam(config.lambda_lr))
+    return sac.new_state(SACLagState, config, obs_dim, act_dim, seed, ("cost_q",), multiplier=multiplier_state)
 
 
 def cost_critic_loss(qc_params, qc_target_params, critic, batch, next_action, gamma: float, aggregation: str):
