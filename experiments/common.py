@@ -26,6 +26,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # this checkout's haco_jax
 
+from haco_jax.config import METHODS as LEARNER_METHODS  # noqa: E402
 from haco_jax.sweep.trials import Trial, finished, resumable  # noqa: E402, F401 (finished: re-exported)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -40,6 +41,13 @@ def repo_path(path: str) -> str:
 
 
 DEFAULT_DEMOS = os.path.join("runs", "demos", "expert_36k.npz")
+
+
+def section(method: str) -> str:
+    """The ``haco train`` config section (its ``--<section>.*`` flags, its ``config.json`` key)
+    of ``method``, e.g. ``"hg_dagger"`` for ``"hg-dagger"`` (:data:`haco_jax.config.METHODS`)."""
+    return LEARNER_METHODS[method][0]
+
 
 # ------------------------------------------------------------------------------ paper numbers
 # Table 1 (mean, std); None = "-" in the paper. Training data usage in env steps.
@@ -336,12 +344,12 @@ TINY_RUN = ["--run.eval_every", "100", "--run.eval_episodes", "1", "--run.final_
 TINY_HACO = ["--haco.hidden_sizes", "16,16", "--haco.batch_size", "16", "--haco.learning_starts", "50", *TINY_RUN]
 TINY_SAC = ["--sac.hidden_sizes", "16,16", "--sac.batch_size", "16", "--sac.learning_starts", "50", *TINY_RUN]
 TINY_IL = {
-    m: [f"--{m.replace('-', '_')}.hidden_sizes", "16,16", f"--{m.replace('-', '_')}.batch_size", "16", *TINY_RUN]
+    m: [f"--{section(m)}.hidden_sizes", "16,16", f"--{section(m)}.batch_size", "16", *TINY_RUN]
     for m in ("hg-dagger", "iwr")
 }
 TINY_ON_POLICY = ["hidden_sizes", "16,16", "rollout_length", "50", "minibatch_size", "25", "epochs", "2"]
 TINY_NO_HUMAN = {
-    m: [f"--{m.replace('-', '_')}.{k}" if i % 2 == 0 else k for i, k in enumerate(TINY_ON_POLICY)] + TINY_RUN
+    m: [f"--{section(m)}.{k}" if i % 2 == 0 else k for i, k in enumerate(TINY_ON_POLICY)] + TINY_RUN
     for m in ("ppo-rs", "ppo-lag", "cpo")
 }
 TINY_NO_HUMAN["sac-lag"] = [*(f.replace("--sac.", "--sac_lag.") for f in TINY_SAC)]

@@ -119,7 +119,7 @@ def build_jobs(args, seeds) -> list:
     il_warmup = args.il_warmup_rows > 0
     for method in ("hg-dagger", "iwr"):
         if method in args.only:
-            section = method.replace("-", "_")
+            section = common.section(method)
             demos, rows = common.repo_path(args.demos), str(args.il_warmup_rows)
             warmup = [f"--{section}.warmup_demos", demos, f"--{section}.warmup_rows", rows] if il_warmup else []
             flags = [
@@ -199,7 +199,7 @@ def il_summaries(out: str, method: str, seeds) -> list:
         run_dir = common.haco_run_dir(out, method, seed)
         summary = common.load_summary(run_dir)
         if summary is not None:
-            section = (common.read_json(os.path.join(run_dir, "config.json")) or {}).get(method.replace("-", "_")) or {}
+            section = (common.read_json(os.path.join(run_dir, "config.json")) or {}).get(common.section(method)) or {}
             warmup = int(section.get("warmup_rows", 0)) if section.get("warmup_demos") else 0
             found.append({**summary, "env_steps": summary.get("env_steps", 0) + warmup})
     return found
