@@ -201,6 +201,11 @@ class GAILConfig(OnlineSoftActorCriticFields):
             negative wherever the agent is told apart, ``D < 0.5``, so ending an episode early
             pays; a run with it learned to leave the road within ~12 steps of every episode
             by 34K env steps, ``results/paper-protocol/gail-logit-reward/``).
+        absorbing: model DAC's absorbing states (opt-in; :mod:`haco_jax.baselines.gail`): the
+            discriminator also judges the state every terminal transition leads to, and a
+            terminal row's reward gains that state's discounted value, so neither reward form
+            pays for ending or for prolonging an episode by itself. Off by default: the
+            committed GAIL rows ran without it.
     """
 
     demos: str = ""
@@ -209,6 +214,7 @@ class GAILConfig(OnlineSoftActorCriticFields):
     disc_hidden_sizes: tuple[int, ...] = (256, 256)
     grad_penalty: float = 10.0
     reward: str = "softplus"
+    absorbing: bool = False
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -220,6 +226,7 @@ class GAILConfig(OnlineSoftActorCriticFields):
         check_widths(self, "disc_hidden_sizes")
         _check_range(self, "grad_penalty", 0.0, 1e6)
         _check_choice(self, "reward", GAIL_REWARDS)
+        check_bools(self, "absorbing")
 
     def generator_config(self) -> SACConfig:
         """The SAC generator's config: this config's SAC fields, no reward shaping by env cost

@@ -306,6 +306,8 @@ class GAILLearner(Learner):
     def __init__(self, config):
         super().__init__(config)
         self.demos = gail.load_demos(config.demos)  # host arrays until create() checks the dims
+        if config.absorbing:  # the absorbing state's D, a column only where it exists
+            self.metric_keys = (*type(self).metric_keys, "gail/d_absorbing")
 
     def create(self, obs_dim, act_dim, seed):
         self.demos = gail.device_demos(self.demos, obs_dim, act_dim, self.config.demos)

@@ -109,6 +109,84 @@ def test_learned_reward_matches_float64_reference(kind):
         assert np.all(np.asarray(gail.learned_reward(jnp.asarray(logits, jnp.float32), kind)) > 0)
 
 
+def reference_absorbing_bce(params, expert, agent, absorbing):
+    """Float64 BCE with DAC's absorbing pair counted once per terminal row of each side."""
+    l_e, _ = disc_forward(params, expert["obs"], expert["action"])
+    l_a, _ = disc_forward(params, agent["obs"], agent["action"])
+    l_abs = disc_forward(params, absorbing["obs"], absorbing["action"])[0][0]
+    n_e, n_a = np.sum(expert["terminated"]), np.sum(agent["terminated"])
+    side_e = (np.sum(softplus(-l_e)) + n_e * softplus(-l_abs)) / (len(l_e) + n_e)
+    side_a = (np.sum(softplus(l_a)) + n_a * softplus(l_abs)) / (len(l_a) + n_a)
+    return side_e + side_a, 1.0 / (1.0 + np.exp(-l_abs))
+
+
+def with_indicator(p, terminated):
+    return {"obs": np.asarray(gail.disc_obs(jnp.asarray(p["obs"]), True)), "action": p["action"],
+            "terminated": terminated}  # fmt: skip
+
+
+@pytest.mark.parametrize("gp", [0.0, 10.0])
+def test_absorbing_discriminator_loss_matches_float64_reference(gp):
+    """With absorbing states the discriminator reads an indicator feature (0 on real pairs), the
+    absorbing pair (zeros, indicator 1) enters each side once per terminal row, and the penalty
+    stays on the real pairs; without terminal rows the loss is the plain one."""
+    rng = np.random.default_rng(4)
+    config = GAILConfig(disc_hidden_sizes=(16, 12), grad_penalty=gp, absorbing=True)
+    state = gail.create(config, OBS, ACT, seed=2)
+    assert state.discriminator.params["params"]["Dense_0"]["kernel"].shape == (OBS + 1 + ACT, 16)
+    params = perturbed(state.discriminator.params, rng)
+    module, absorbing = gail.discriminator_module(config), gail.absorbing_pair(OBS, ACT)
+    np.testing.assert_array_equal(absorbing["obs"], np.eye(OBS + 1)[-1:])
+    expert = with_indicator(pairs(rng, shift=0.5), (np.arange(B) % 5 == 0).astype(np.float32))
+    agent = with_indicator(pairs(rng), (np.arange(B) % 3 == 0).astype(np.float32))
+    mix = rng.uniform(size=(B, 1)).astype(np.float32)
+    loss, metrics = gail.discriminator_loss(params, module, expert, agent, mix, gp, absorbing)
+    bce, d_abs = reference_absorbing_bce(params, expert, agent, absorbing)
+    plain_ref, _, penalty, _, _ = reference_loss(params, expert, agent, mix, gp)
+    chex.assert_trees_all_close(
+        (metrics["gail/disc_loss"], metrics["gail/d_absorbing"], loss - gp * metrics["gail/grad_penalty"]),
+        (bce, d_abs, bce),
+        rtol=2e-5,
+        atol=1e-6,
+    )
+    chex.assert_trees_all_close(metrics["gail/grad_penalty"], penalty if gp else 0.0, rtol=2e-5, atol=1e-6)
+    assert abs(float(metrics["gail/disc_loss"]) - (plain_ref - gp * penalty)) > 1e-3  # the terms count
+    none = {**expert, "terminated": np.zeros(B, np.float32)}, {**agent, "terminated": np.zeros(B, np.float32)}
+    loss_none, _ = gail.discriminator_loss(params, module, *none, mix, gp, absorbing)
+    chex.assert_trees_all_close(loss_none, plain_ref, rtol=2e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["logit", "softplus"])
+def test_generator_reward_adds_the_absorbing_value_on_terminal_rows(kind):
+    rng = np.random.default_rng(6)
+    logits, terminated, logit_abs = rng.normal(size=32) * 3, (rng.uniform(size=32) < 0.3).astype(np.float64), -0.7
+    plain = np.asarray(gail.learned_reward(jnp.asarray(logits, jnp.float32), kind), np.float64)
+    r_abs = logit_abs if kind == "logit" else softplus(logit_abs)
+    got = gail.generator_reward(jnp.asarray(logits, jnp.float32), kind, jnp.asarray(terminated, jnp.float32),
+                                jnp.asarray(logit_abs, jnp.float32), 0.99)  # fmt: skip
+    chex.assert_trees_all_close(got, plain + terminated * 99.0 * r_abs, rtol=1e-5, atol=1e-4)
+    chex.assert_trees_all_close(gail.generator_reward(jnp.asarray(logits, jnp.float32), kind), plain, rtol=1e-6)
+
+
+def test_absorbing_update_pays_the_absorbing_value_on_terminal_rows_only():
+    rng = np.random.default_rng(8)
+    config = GAILConfig(hidden_sizes=(16, 16), disc_hidden_sizes=(16, 16), batch_size=B, absorbing=True)
+    state = gail.create(config, OBS, ACT, seed=0)
+    ends = (np.arange(100) % 10 == 0).astype(np.float32)  # every 10th expert row ends an episode
+    demos = gail.device_demos({**pairs(rng, 100, shift=1.0), "terminated": ends}, OBS, ACT)
+    batch = _agent_batch(rng)
+    rewards = {}
+    for ends in (0.0, 1.0):
+        _, metrics = gail.update(state, {**batch, "terminated": np.full(B, ends, np.float32)}, demos)
+        rewards[ends] = float(metrics["gail/reward"])
+        assert 0.0 < float(metrics["gail/d_absorbing"]) < 1.0
+    # softplus(l_abs) ~ log 2 at a fresh discriminator: the terminal batch earns ~99 x that more
+    assert rewards[1.0] - rewards[0.0] > 20.0, rewards
+    plain = gail.create(GAILConfig(hidden_sizes=(16, 16), disc_hidden_sizes=(16, 16), batch_size=B), OBS, ACT, 0)
+    _, metrics = gail.update(plain, batch, demos)
+    assert "gail/d_absorbing" not in metrics
+
+
 def test_discriminator_separates_two_toy_distributions():
     config = GAILConfig(disc_hidden_sizes=(32, 32))
     state = gail.create(config, 2, ACT, seed=0)
@@ -220,6 +298,7 @@ def test_demos_errors_are_one_line(tmp_path):
         gail.load_demos(str(tmp_path / "bad.npz"))
     demos = gail.load_demos(write_demos(tmp_path / "d.npz"))
     assert demos["obs"].shape == (N_DEMOS, 3) and demos["action"].shape == (N_DEMOS, ACT)
+    assert demos["terminated"].shape == (N_DEMOS,) and demos["terminated"].dtype == np.float32
     with pytest.raises(ValueError, match="obs dim 3 and action dim 2, the env has 260 and 2"):
         gail.device_demos(demos, 260, 2, "d.npz")
 

@@ -26,10 +26,22 @@ batch 12800, 5 generator epochs, 2000 discriminator epochs, clip 0.2), which has
 counterpart here: one discriminator step per SAC step, every env step after
 ``learning_starts``. The agent pairs of the discriminator come from the whole replay buffer,
 not only from the current policy, without DAC's importance weights (as DAC's own experiments).
-Absorbing states (DAC's fix for the reward bias at episode ends) are not modelled: a terminal
-step masks the bootstrap as in SAC-RS, so the reward's sign decides what ending an episode is
-worth; hence the positive ``"softplus"`` reward by default (with ``"logit"``, negative wherever
-``D < 0.5``, a SafeDriving run learned to drive off the road at once).
+By default absorbing states (DAC's fix for the reward bias at episode ends) are not modelled: a
+terminal step masks the bootstrap as in SAC-RS, so the reward's sign decides what ending an
+episode is worth; hence the positive ``"softplus"`` reward by default (with ``"logit"``,
+negative wherever ``D < 0.5``, a SafeDriving run learned to drive off the road at once; with
+``"softplus"``, a survival bonus, a 200K run dawdled short of the finish).
+
+``GAILConfig.absorbing`` (opt-in) models them as DAC does, without extra buffer rows: every
+terminal transition leads to one absorbing state ``s_abs`` that loops on itself. The
+discriminator's input gains an indicator feature (0 on every real pair; ``s_abs`` is zeros with
+indicator 1, its action zeros); each side of the BCE counts the absorbing pair once per terminal
+row of its batch (:func:`discriminator_loss`), as a buffer holding one absorbing transition per
+terminal one would; and a terminal row's reward gains the absorbing state's discounted value
+``gamma / (1 - gamma) * r(s_abs)`` (:func:`generator_reward`), the bootstrap the terminal mask
+of the SAC step leaves out (no entropy term at ``s_abs``). Ending an episode is then worth what
+the discriminator says the expert's episode ends are worth. The gradient penalty stays on the
+real pairs' interpolates.
 
 The demonstrations (:func:`load_demos`, a ``ReplayBuffer`` ``.npz``: its ``obs`` and
 ``behavior_action``) are not in the train state: the learner (:class:`haco_jax.learners.
@@ -106,10 +118,12 @@ def discriminator_optimizer(config: GAILConfig) -> optax.GradientTransformation:
 
 
 def create(config: GAILConfig, obs_dim: int, act_dim: int, seed: int) -> GAILState:
-    """A fresh state: SAC-RS's generator of ``seed`` and a random discriminator."""
+    """A fresh state: SAC-RS's generator of ``seed`` and a random discriminator (on
+    ``obs_dim + 1`` observation features with ``config.absorbing``: :func:`disc_obs`)."""
     k_disc, k_rng = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1))
     module = discriminator_module(config)
-    params = module.init(k_disc, jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, act_dim), jnp.float32))
+    obs = disc_obs(jnp.zeros((1, obs_dim), jnp.float32), config.absorbing)
+    params = module.init(k_disc, obs, jnp.zeros((1, act_dim), jnp.float32))
     return GAILState(
         generator=sac.create(config.generator_config(), obs_dim, act_dim, seed),
         discriminator=train_state(module, params, discriminator_optimizer(config)),
@@ -120,15 +134,47 @@ def create(config: GAILConfig, obs_dim: int, act_dim: int, seed: int) -> GAILSta
     )
 
 
-def discriminator_loss(params, module: Discriminator, expert: Mapping, agent: Mapping, mix: jax.Array, gp: float):
+def disc_obs(obs: jax.Array, absorbing: bool) -> jax.Array:
+    """The discriminator's observation features of real states ``obs (B, O)``: ``obs`` itself, or
+    with ``absorbing`` ``(B, O + 1)``, an indicator column of zeros appended."""
+    return jnp.concatenate([obs, jnp.zeros_like(obs[:, :1])], axis=-1) if absorbing else obs
+
+
+def absorbing_pair(obs_dim: int, act_dim: int) -> dict:
+    """The absorbing state's discriminator pair: ``obs (1, O + 1)`` zeros with indicator 1,
+    ``action (1, A)`` zeros."""
+    return {"obs": jnp.zeros((1, obs_dim + 1)).at[0, -1].set(1.0), "action": jnp.zeros((1, act_dim))}
+
+
+def _side_bce(logits: jax.Array, terminal: jax.Array, logit_abs: jax.Array, sign: float) -> jax.Array:
+    """``(sum_b softplus(sign * l_b) + n * softplus(sign * l_abs)) / (B + n)``, ``n = sum(terminal)``:
+    one side's BCE with the absorbing pair counted once per terminal row."""
+    n = jnp.sum(terminal)
+    total = jnp.sum(jax.nn.softplus(sign * logits)) + n * jax.nn.softplus(sign * logit_abs)
+    return total / (logits.shape[0] + n)
+
+
+def discriminator_loss(
+    params, module: Discriminator, expert: Mapping, agent: Mapping, mix: jax.Array, gp: float, absorbing=None
+):
     """BCE of expert (label 1) vs agent (label 0) pairs plus ``gp`` times the gradient penalty.
 
-    ``expert`` and ``agent``: dicts of ``obs (B, O)`` and ``action (B, A)``; ``mix (B, 1)`` in
-    [0, 1], the interpolation weights of the penalty (pre-drawn). Returns ``(loss, metrics)``.
+    ``expert`` and ``agent``: dicts of ``obs (B, O)`` and ``action (B, A)`` (with ``absorbing``:
+    ``obs (B, O + 1)`` from :func:`disc_obs` and ``terminated (B,)`` 0/1); ``mix (B, 1)`` in
+    [0, 1], the interpolation weights of the penalty (pre-drawn); ``absorbing``: ``None`` or
+    :func:`absorbing_pair`, whose BCE terms count once per terminal row of each side
+    (:func:`_side_bce`). Returns ``(loss, metrics)``.
     """
     logit_e = module.apply(params, expert["obs"], expert["action"])
     logit_a = module.apply(params, agent["obs"], agent["action"])
-    bce = jnp.mean(jax.nn.softplus(-logit_e)) + jnp.mean(jax.nn.softplus(logit_a))
+    absorbing_metrics = {}
+    if absorbing is None:
+        bce = jnp.mean(jax.nn.softplus(-logit_e)) + jnp.mean(jax.nn.softplus(logit_a))
+    else:
+        logit_abs = module.apply(params, absorbing["obs"], absorbing["action"])[0]
+        bce = _side_bce(logit_e, expert["terminated"], logit_abs, -1.0)
+        bce = bce + _side_bce(logit_a, agent["terminated"], logit_abs, 1.0)
+        absorbing_metrics = {"gail/d_absorbing": jax.nn.sigmoid(logit_abs)}
     penalty = jnp.zeros(())
     if gp > 0.0:
         obs = mix * expert["obs"] + (1.0 - mix) * agent["obs"]
@@ -143,6 +189,7 @@ def discriminator_loss(params, module: Discriminator, expert: Mapping, agent: Ma
         "gail/grad_penalty": penalty,
         "gail/d_expert": jnp.mean(jax.nn.sigmoid(logit_e)),
         "gail/d_agent": jnp.mean(jax.nn.sigmoid(logit_a)),
+        **absorbing_metrics,
     }
 
 
@@ -152,10 +199,23 @@ def learned_reward(logits: jax.Array, kind: str) -> jax.Array:
     return logits if kind == "logit" else jax.nn.softplus(logits)
 
 
-def discriminator_step(disc: TrainState, module, expert: Mapping, agent: Mapping, mix: jax.Array, gp: float):
+def generator_reward(logits: jax.Array, kind: str, terminated=None, logit_abs=None, gamma: float = 0.99):
+    """The generator's reward of the batch's pairs, logits ``(B,)``: :func:`learned_reward`, and
+    with absorbing states (``terminated (B,)`` 0/1 and the absorbing pair's logit ``logit_abs``,
+    a scalar) plus ``terminated * gamma / (1 - gamma) * r(s_abs)``: the discounted value of the
+    absorbing state's self-loop, which the SAC target's terminal mask leaves out."""
+    reward = learned_reward(logits, kind)
+    if logit_abs is None:
+        return reward
+    return reward + terminated * (gamma / (1.0 - gamma)) * learned_reward(logit_abs, kind)
+
+
+def discriminator_step(
+    disc: TrainState, module, expert: Mapping, agent: Mapping, mix: jax.Array, gp: float, absorbing=None
+):
     """One Adam step of the discriminator on :func:`discriminator_loss`; ``(disc, metrics)``."""
     (_, metrics), grads = jax.value_and_grad(discriminator_loss, has_aux=True)(
-        disc.params, module, expert, agent, mix, gp
+        disc.params, module, expert, agent, mix, gp, absorbing
     )
     return disc.apply_gradients(grads=grads), metrics
 
@@ -166,11 +226,17 @@ def _update_step(state: GAILState, batch: Mapping[str, jax.Array], demos: Mappin
     batch_size = batch["obs"].shape[0]
     rng, k_idx, k_mix = jax.random.split(state.rng, 3)
     idx = jax.random.randint(k_idx, (batch_size,), 0, demos["obs"].shape[0])
-    expert = {"obs": demos["obs"][idx], "action": demos["action"][idx]}
-    agent = {"obs": batch["obs"], "action": batch["behavior_action"]}
+    expert = {"obs": disc_obs(demos["obs"][idx], config.absorbing), "action": demos["action"][idx]}
+    agent = {"obs": disc_obs(batch["obs"], config.absorbing), "action": batch["behavior_action"]}
+    absorbing = None
+    if config.absorbing:
+        expert["terminated"], agent["terminated"] = demos["terminated"][idx], batch["terminated"]
+        absorbing = absorbing_pair(state.obs_dim, state.act_dim)
     mix = jax.random.uniform(k_mix, (batch_size, 1))
-    disc, metrics = discriminator_step(state.discriminator, module, expert, agent, mix, config.grad_penalty)
-    reward = losses.sg(learned_reward(module.apply(disc.params, agent["obs"], agent["action"]), config.reward))
+    disc, metrics = discriminator_step(state.discriminator, module, expert, agent, mix, config.grad_penalty, absorbing)
+    logits = module.apply(disc.params, agent["obs"], agent["action"])
+    logit_abs = None if absorbing is None else module.apply(disc.params, absorbing["obs"], absorbing["action"])[0]
+    reward = losses.sg(generator_reward(logits, config.reward, batch["terminated"], logit_abs, config.gamma))
     sac_batch = {**batch, "reward": reward, "env_cost": jnp.zeros_like(reward)}
     generator, sac_metrics = sac.update_step(state.generator, sac_batch)
     metrics = {**metrics, "gail/reward": jnp.mean(reward), **sac_metrics}
@@ -184,10 +250,12 @@ update, update_many = jitted_updates(_update_step, BATCH_KEYS)
 
 # ------------------------------------------------------------------------- the demonstrations
 def load_demos(path: str) -> dict[str, np.ndarray]:
-    """The expert pairs of a ``ReplayBuffer`` ``.npz``: ``{"obs": (N, O), "action": (N, A)}``
-    float32 (its ``behavior_action``, via :func:`haco_jax.baselines.bc.dataset_arrays`).
+    """The expert pairs of a ``ReplayBuffer`` ``.npz``: ``{"obs": (N, O), "action": (N, A),
+    "terminated": (N,)}`` float32 (its ``behavior_action``, via
+    :func:`haco_jax.baselines.bc.dataset_arrays`; ``terminated`` for the absorbing states).
     Raises ``ValueError`` / ``FileNotFoundError`` with a one-line message naming ``--gail.demos``."""
     from haco_jax.baselines.bc import dataset_arrays
+    from haco_jax.buffer import ReplayBuffer
 
     if not path:
         raise ValueError(
@@ -197,12 +265,14 @@ def load_demos(path: str) -> dict[str, np.ndarray]:
     if not os.path.isfile(path):
         raise FileNotFoundError(f"--gail.demos {path}: no such file")
     try:
-        obs, action = dataset_arrays(path)
+        buffer = ReplayBuffer.load(path)
+        obs, action = dataset_arrays(buffer)
+        terminated = buffer.data["terminated"][: buffer.size].astype(np.float32)
     except Exception as err:  # noqa: BLE001 -- zip / npz / missing-field errors of a wrong file
         raise ValueError(f"--gail.demos {path}: not a ReplayBuffer .npz ({err})") from None
     if len(obs) == 0:
         raise ValueError(f"--gail.demos {path}: holds no transitions")
-    return {"obs": obs, "action": action}
+    return {"obs": obs, "action": action, "terminated": terminated}
 
 
 def device_demos(demos: Mapping[str, np.ndarray], obs_dim: int, act_dim: int, path: str = "") -> dict:
