@@ -110,6 +110,7 @@ class SoftActorCriticChecks:
         for name in ("actor_lr", "critic_lr", "alpha_lr"):
             _check_range(self, name, 0.0, 1.0, lo_open=True)
         _check_range(self, "batch_size", 1, 1 << 20)
+        _check_range(self, "update_block", 1, 10_000)
         _check_range(self, "learning_starts", 0, 1 << 40)
         _check_range(self, "updates_per_step", 0, 1000)
         if self.target_entropy is not None:

@@ -93,7 +93,6 @@ class HACOConfig(OnlineSoftActorCriticFields):
 
     def __post_init__(self) -> None:
         self._check_common()
-        _check_range(self, "update_block", 1, 10_000)
         _check_range(self, "cql_weight", 0.0, 1e6)
         _check_range(self, "takeover_fraction", 0.0, 1.0)
         _check_choice(self, "cost_fn", COST_FNS)

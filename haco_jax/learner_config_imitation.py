@@ -220,7 +220,6 @@ class GAILConfig(OnlineSoftActorCriticFields):
         self._check_common()
         if not isinstance(self.demos, str):
             raise ValueError(f"GAILConfig.demos={self.demos!r} is invalid: expected a path")
-        _check_range(self, "update_block", 1, 10_000)
         _check_range(self, "disc_lr", 0.0, 1.0, lo_open=True)
         coerce_widths(self, "disc_hidden_sizes")
         check_widths(self, "disc_hidden_sizes")
@@ -231,5 +230,5 @@ class GAILConfig(OnlineSoftActorCriticFields):
     def generator_config(self) -> SACConfig:
         """The SAC generator's config: this config's SAC fields, no reward shaping by env cost
         (``cost_penalty`` 0: GAIL learns from the discriminator's reward alone)."""
-        names = {f.name for f in dataclasses.fields(SACConfig)} - {"cost_penalty"}
+        names = [f.name for f in dataclasses.fields(OnlineSoftActorCriticFields)]
         return SACConfig(cost_penalty=0.0, **{n: getattr(self, n) for n in names})

@@ -44,7 +44,6 @@ class SACConfig(OnlineSoftActorCriticFields):
     def __post_init__(self) -> None:
         self._check_common()
         _check_range(self, "cost_penalty", 0.0, 1e6)
-        _check_range(self, "update_block", 1, 10_000)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +81,6 @@ class SACLagConfig(OnlineSoftActorCriticFields):
 
     def __post_init__(self) -> None:
         self._check_common()
-        _check_range(self, "update_block", 1, 10_000)
         _check_range(self, "lambda_lr", 0.0, 1.0, lo_open=True)
         _check_range(self, "cost_limit", 0.0, 1e9)
         _check_range(self, "horizon", 1, 1 << 40)
@@ -130,7 +128,6 @@ class CQLConfig(SoftActorCriticFields):
 
     def __post_init__(self) -> None:
         self._check_common()
-        _check_range(self, "update_block", 1, 10_000)
         _check_range(self, "bc_iterations", 0, 1 << 40)
         _check_range(self, "cql_temperature", 0.0, 1e6, lo_open=True)
         _check_range(self, "min_q_weight", 0.0, 1e6)
