@@ -256,9 +256,12 @@ def test_main_iwr_tiny_smoke(tmp_path):
     out = tmp_path / "main"
     argv = ["--il-steps", "150", "--il-warmup-rows", "0", "--seeds", "1", "--only", "iwr", "--tiny", "--out", str(out)]
     handlers = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    niceness = os.environ.get("RAY_worker_niceness")
     assert main_script.main(argv) == 0
-    # the jobs ran on a local Ray (installed by [dev]); its SIGTERM / SIGINT handlers are gone again
+    # the jobs ran on a local Ray (installed by [dev]); its SIGTERM / SIGINT handlers are gone again,
+    # and so is the worker niceness the executor set for it
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == handlers
+    assert os.environ.get("RAY_worker_niceness") == niceness
     summary = json.loads((out / "runs" / "iwr-s0" / "summary.json").read_text())
     assert summary["method"] == "iwr" and summary["env_steps"] == 150
     md = (out / "table.md").read_text()

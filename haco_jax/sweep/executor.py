@@ -75,6 +75,7 @@ class RayExecutor:
         # ray.init installs its own SIGTERM / SIGINT handlers in this (driver) process; close()
         # puts the caller's back, so a program that ran a sweep still saves on SIGTERM as before.
         self._handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+        self._set_niceness = False  # whether this executor put RAY_worker_niceness into os.environ
         if self.started:
             # Workers import this checkout's haco_jax (the driver's), not another install of it.
             root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -86,7 +87,9 @@ class RayExecutor:
             else:
                 # Ray starts its workers at niceness 15, so on a busy machine (another run, a test
                 # runner) a local sweep's trials get a fraction of a core. Our trials are the work:
-                # they run at the driver's priority unless RAY_worker_niceness says otherwise.
+                # they run at the driver's priority unless RAY_worker_niceness says otherwise
+                # (read when Ray starts; close() takes it out of this process's environment again).
+                self._set_niceness = WORKER_NICENESS_ENV not in os.environ
                 os.environ.setdefault(WORKER_NICENESS_ENV, "0")
                 ray.init(num_cpus=num_cpus, include_dashboard=False, runtime_env=runtime_env, log_to_driver=not quiet)
         self.cpus = ray.cluster_resources().get("CPU")
@@ -102,6 +105,9 @@ class RayExecutor:
             import ray
 
             ray.shutdown()
+        if self._set_niceness:
+            os.environ.pop(WORKER_NICENESS_ENV, None)
+            self._set_niceness = False
         if threading.current_thread() is threading.main_thread():
             for sig, handler in self._handlers.items():
                 if handler is not None:
