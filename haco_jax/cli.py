@@ -160,7 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
         "eval",
         "evaluate a checkpoint or a policy file on test scenes without the guardian",
         "haco eval [-h] (--checkpoint RUN_OR_STEP | --policy FILE) [--episodes N] [--split {train,test}]\n"
-        "                 [--scene-seeds S1,S2,...] [--out OUT] [--env.<field> VALUE ...]",
+        "                 [--scene-seeds S1,S2,...] [--stochastic [--eval-seed S]] [--out OUT]\n"
+        "                 [--env.<field> VALUE ...]",
     )
     what = ev.add_mutually_exclusive_group(required=True)
     what.add_argument(
@@ -180,6 +181,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--scene-seeds", type=scene_seeds, metavar="S1,S2,...", help="explicit scene seeds instead of the split's 50"
     )
+    ev.add_argument(
+        "--stochastic",
+        action="store_true",
+        help="sample each action from the policy (as the official HACO release evaluates) instead of its mode",
+    )
+    ev.add_argument("--eval-seed", type=int, default=0, metavar="S", help="the sampling key's seed (--stochastic)")
     ev.add_argument("--out", help="metrics JSON path (default: beside the checkpoint's run / the policy file)")
     add_video_flags(ev)
     add_config_flags(
@@ -284,6 +291,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.command == "eval":
             if args.episodes is not None and args.episodes < 1:
                 raise CLIError("--episodes must be >= 1")
+            if args.eval_seed != 0 and not args.stochastic:
+                raise CLIError("--eval-seed seeds the sampled actions: give --stochastic with it")
+            if args.eval_seed < 0:
+                raise CLIError("--eval-seed must be >= 0")
             return cmd_eval(args)
         if args.command == "plot":
             return cmd_plot(args)

@@ -1,6 +1,6 @@
-"""``haco eval``: the deterministic policy of a checkpoint (any run folder) or of a policy file,
-without the guardian, on the test split, the train split or explicit scene seeds; the metrics
-are printed and written as JSON beside the run / the policy file."""
+"""``haco eval``: the deterministic (``--stochastic``: the sampled) policy of a checkpoint (any run
+folder) or of a policy file, without the guardian, on the test split, the train split or explicit
+scene seeds; the metrics are printed and written as JSON beside the run / the policy file."""
 
 from __future__ import annotations
 
@@ -88,8 +88,8 @@ def render_mode(args) -> Optional[str]:
 
 
 def _run_eval(args, state, env, extra: dict, default_out: str, prefix: str = "") -> int:
-    """Evaluate the deterministic policy of ``state`` on ``env``; write and print the metrics
-    (and with ``--video DIR`` one video per episode, file names starting with ``prefix``)."""
+    """Evaluate the deterministic (``--stochastic``: sampled) policy of ``state`` on ``env``; write
+    and print the metrics (and with ``--video DIR`` one video per episode, file names starting with ``prefix``)."""
     from haco_jax.evaluate import evaluate, haco_policy
 
     episodes = (
@@ -104,7 +104,9 @@ def _run_eval(args, state, env, extra: dict, default_out: str, prefix: str = "")
         )
     env_config = env.unwrapped.env_config
     env = _video_env(args, env, prefix)
-    result = evaluate(haco_policy(state), env, episodes)
+    stochastic = bool(getattr(args, "stochastic", False))
+    eval_seed = int(getattr(args, "eval_seed", 0))
+    result = evaluate(haco_policy(state, deterministic=not stochastic, seed=eval_seed), env, episodes)
     if getattr(env, "paths", None) is not None:
         result["videos"] = list(env.paths)
     result.update(
@@ -112,6 +114,8 @@ def _run_eval(args, state, env, extra: dict, default_out: str, prefix: str = "")
             "split": args.split,
             "scene_seeds": list(env_config.seeds),
             "crash_terminates": env_config.crash_terminates,
+            "actions": "sampled" if stochastic else "mode",
+            **({"eval_seed": eval_seed} if stochastic else {}),
             **extra,
         }
     )
@@ -126,7 +130,9 @@ def _run_eval(args, state, env, extra: dict, default_out: str, prefix: str = "")
 
 
 def _eval_tag(args) -> str:
-    return args.split if args.scene_seeds is None else "seeds"
+    """The default output file's tag: the scenes, and ``_stochastic<seed>`` for sampled actions."""
+    scenes = args.split if args.scene_seeds is None else "seeds"
+    return f"{scenes}_stochastic{args.eval_seed}" if getattr(args, "stochastic", False) else scenes
 
 
 def restore_checkpoint(path: str, env) -> tuple[Any, Any, str, int]:

@@ -1,4 +1,5 @@
-"""Evaluation without the guardian: the deterministic policy drives test scenes alone (DESIGN §6).
+"""Evaluation without the guardian: the deterministic policy drives test scenes alone (DESIGN §6);
+:func:`haco_policy` also gives the sampled (stochastic) policy, for ``haco eval --stochastic``.
 
 ``evaluate(policy_fn, env, episodes)`` runs ``episodes`` episodes, episode ``k`` on
 ``env.reset(seed=seed_offset + k)`` (SafeDriving maps seed ``k`` to test scene ``k mod 50``), and
@@ -108,16 +109,23 @@ def evaluate(
     return summary
 
 
-def haco_policy(state) -> PolicyFn:
-    """The deterministic (mode) policy of a HACO/SAC train state as ``obs -> action``."""
+def haco_policy(state, deterministic: bool = True, seed: int = 0) -> PolicyFn:
+    """The policy of a HACO/SAC-family train state (or a loaded policy file) as ``obs -> action``.
+
+    ``deterministic`` (default): the mode ``tanh(mu)``. Otherwise a sample of the tanh-Gaussian
+    per call, from one key stream that starts at ``PRNGKey(seed)`` when this function is called,
+    so an evaluation with the same seed and episodes repeats exactly. (The official HACO release
+    evaluates with its trainer's exploration on, i.e. sampled actions; our tables use the mode.)
+    """
     import jax
 
     from haco_jax.train_state import act
 
-    key = jax.random.PRNGKey(0)  # unused by the deterministic policy
+    key = jax.random.PRNGKey(seed)  # unused by the deterministic policy
 
     def policy(obs):
-        action, _ = act(state, obs, key, deterministic=True)
+        nonlocal key
+        action, key = act(state, obs, key, deterministic=deterministic)
         return np.asarray(action)
 
     return policy

@@ -53,6 +53,27 @@ def test_round_trip_gives_the_train_states_deterministic_actions(tmp_path):
         assert leaf.dtype == np.float32
 
 
+def test_sampled_policy_repeats_per_seed_and_is_the_actors_distribution():
+    state = _trained_state(obs_dim=12, moved=False)  # std near 1: tanh does not saturate
+    obs = np.random.default_rng(2).uniform(-1, 1, 12).astype(np.float32)
+    mode = haco_policy(state)(obs)
+    np.testing.assert_array_equal(mode, haco_policy(state)(obs))  # the mode takes no randomness
+    first = haco_policy(state, deterministic=False, seed=4)
+    draws = np.stack([first(obs) for _ in range(400)])
+    again = haco_policy(state, deterministic=False, seed=4)
+    np.testing.assert_array_equal(draws[:5], np.stack([again(obs) for _ in range(5)]))  # one stream per call
+    other = haco_policy(state, deterministic=False, seed=5)
+    assert not np.array_equal(draws[:5], np.stack([other(obs) for _ in range(5)]))
+    assert len({tuple(d) for d in draws}) == 400 and np.all(np.abs(draws) < 1)  # a new sample per step
+    # the draws are tanh of the actor's Gaussian: their atanh has its mean and std
+    mean, log_std = actor_module(state.config, 2, jnp.float32).apply(state.actor.params, obs[None])
+    pre_tanh = np.arctanh(np.clip(draws.astype(np.float64), -1 + 1e-7, 1 - 1e-7))
+    std = np.exp(np.asarray(log_std[0], np.float64))
+    assert np.all(np.abs(pre_tanh.mean(0) - np.asarray(mean[0])) < 4 * std / np.sqrt(400)), pre_tanh.mean(0)
+    np.testing.assert_allclose(pre_tanh.std(0), std, rtol=0.15)
+    np.testing.assert_allclose(mode, np.tanh(np.asarray(mean[0])), rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.parametrize("config", [HACOConfig(), SACConfig(), BCConfig()], ids=["haco", "sac", "bc"])
 def test_default_actor_file_is_under_1_mb(tmp_path, config):
     path = save_policy(str(tmp_path / "p.msgpack"), _trained_state(config=config), "x")
@@ -121,6 +142,13 @@ def test_cli_eval_policy_and_its_errors(tmp_path, capsys):
     default = json.loads((tmp_path / "eval_policy_test.json").read_text())
     assert default["split"] == "test" and default["crash_terminates"] is True
     assert default["episodes_detail"][0]["scene_seed"] == EnvConfig(split="test").seeds[0]
+    # --stochastic: sampled actions, repeatable per --eval-seed, written to its own default file
+    one = ["eval", "--policy", path, "--scene-seeds", "100001", "--stochastic", "--eval-seed", "3"]
+    assert main(one) == 0 and main([*one, "--out", str(tmp_path / "again.json")]) == 0
+    sampled = json.loads((tmp_path / "eval_policy_seeds_stochastic3.json").read_text())
+    assert sampled["actions"] == "sampled" and sampled["eval_seed"] == 3 and result["actions"] == "mode"
+    assert sampled["episodes_detail"] == json.loads((tmp_path / "again.json").read_text())["episodes_detail"]
+    assert sampled["episodes_detail"][0]["return"] != result["episodes_detail"][0]["return"]
     capsys.readouterr()
     # errors: one line each
     (tmp_path / "bad.msgpack").write_bytes(b"junk")
@@ -128,6 +156,8 @@ def test_cli_eval_policy_and_its_errors(tmp_path, capsys):
         (["eval", "--policy", str(tmp_path / "bad.msgpack")], "not a usable policy file"),
         (["eval", "--policy", str(tmp_path / "none.msgpack")], "no such policy file"),
         (["eval", "--policy", path, "--env.lidar_beams", "32"], "takes 36 observations"),
+        (["eval", "--policy", path, "--eval-seed", "2"], "give --stochastic with it"),
+        (["eval", "--policy", path, "--stochastic", "--eval-seed", "-1"], "--eval-seed must be >= 0"),
     ):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
