@@ -353,3 +353,28 @@ def test_main_table_rows_of_offline_and_no_human_baselines(tmp_path):
     assert rows[("CPO", "end of training")].stats["test_success"]["mean"] == pytest.approx(0.5)
     assert rows[("PPO-Lag", "at 300 steps")].stats["test_success"]["mean"] == pytest.approx(0.3)
     assert rows[("PPO-Lag", "end of training")].n == 0
+
+
+def test_failure_modes_classify_how_an_episode_ended(tmp_path):
+    import failure_modes as fm
+
+    still, moving = np.r_[np.full(50, 8.0), np.zeros(100)], np.full(150, 3.0)
+    brake, push, none = np.full(150, -0.8), np.full(150, 0.5), np.zeros(150)
+    touching, free = np.ones(150, bool), np.zeros(150, bool)
+
+    def kind(speed, accel, contact, arrived=False, off_road=False):
+        return fm.classify(speed, accel, contact, arrived, off_road, window=100, stop_speed=0.5)
+
+    assert kind(still, brake, free, arrived=True) == "arrived" and kind(still, brake, free, off_road=True) == "off-road"
+    assert kind(moving, push, free) == "slow" and kind(still, brake, touching) == "stopped, braking"
+    assert kind(still, push, touching) == "stopped, pinned" and kind(still, none, free) == "stopped, idle"
+    # only the last window counts: a stop long ago that the car drove off from is no stop
+    assert kind(np.r_[np.zeros(100), np.full(100, 2.0)], brake[:1].repeat(200), free[:1].repeat(200)) == "slow"
+
+    # a car that brakes at full lock from the start comes to rest and stays there, on a real scene
+    from haco_jax.envs import EnvConfig, make_env
+
+    env = make_env(EnvConfig(split="test", horizon=80, lidar_beams=16, traffic_density=0.0, obstacle_probability=0.0))
+    row = fm.drive(lambda obs: np.array([-1.0, 1.0], np.float32), env, 0, window=20, stop_speed=0.5)
+    assert row["class"] == "stopped, braking" and row["length"] == 80, row
+    assert 0 < row["final_stop_step"] < 60 and row["held_accel"] == -1.0 and row["held_abs_steer"] == 1.0

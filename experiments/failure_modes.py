@@ -1,0 +1,156 @@
+"""How do a policy's test episodes end? Each one classified from what the car did at the end.
+
+Drives each committed policy (``<run>/policy.msgpack``) alone on the 50 test scenes, as ``haco
+eval --policy`` does (deterministic; ``--stochastic`` samples), and records per step the speed,
+contact and the two commands. Every episode gets one class:
+
+* ``arrived``: reached the end of the route (also after collisions, as in the tables);
+* ``off-road``: left the road (the episode ends there);
+* a time-out at the horizon, by the last ``--window`` steps (10 s at 10 Hz):
+  ``stopped, braking`` (mean speed < ``--stop-speed`` m/s, mean acceleration command < -0.1: the
+  car holds itself still), ``stopped, pinned`` (stopped, accelerating, touching an object on at
+  least half of the steps: the push-back of what it drives into holds it), ``stopped, idle``
+  (stopped otherwise) or ``slow`` (still moving, too slowly to arrive).
+
+For the time-outs it also reports when the car came to its final stop and its mean |steering|
+command from then on (a car at rest cannot turn, whatever it steers).
+
+Writes ``--out``/failure_modes.json (the config, the command line, per policy the class counts and
+one row per episode) and prints a table. About 1.5 minutes per policy here.
+
+Usage::
+
+    .venv/bin/python experiments/failure_modes.py results/paper-protocol/main/runs/haco-s*/policy.msgpack
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import sys
+
+import numpy as np
+
+CLASSES = ("arrived", "off-road", "stopped, braking", "stopped, pinned", "stopped, idle", "slow")
+BRAKING = -0.1  # mean acceleration command below this: braking
+PINNED_CONTACT = 0.5  # share of the window's steps in contact
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("policies", nargs="+", help="policy files (<run>/policy.msgpack)")
+    p.add_argument("--episodes", type=int, default=50, help="test episodes per policy (episode k: test scene k)")
+    p.add_argument("--window", type=int, default=100, help="the last steps of a time-out that classify it")
+    p.add_argument("--stop-speed", type=float, default=0.5, help="m/s: below it, on average, the car is stopped")
+    p.add_argument("--stochastic", action="store_true", help="sample the actions (haco eval --stochastic)")
+    p.add_argument("--eval-seed", type=int, default=0, help="the sampling key's seed (--stochastic)")
+    p.add_argument("--out", default="results/paper-protocol/failure-modes")
+    args = p.parse_args(argv)
+    if args.episodes < 1 or args.window < 1 or args.stop_speed <= 0:
+        p.error("--episodes and --window must be >= 1, --stop-speed > 0")
+    missing = [f for f in args.policies if not os.path.isfile(f)]
+    if missing:
+        p.error(f"no such policy file: {missing[0]}")
+    return args
+
+
+def classify(speed: np.ndarray, accel: np.ndarray, contact: np.ndarray, arrived: bool, off_road: bool,
+             window: int, stop_speed: float) -> str:  # fmt: skip
+    """The class of one episode from its per-step ``speed`` (m/s), acceleration command in [-1, 1]
+    and contact flags (each ``(T,)``), and how it ended."""
+    if arrived:
+        return "arrived"
+    if off_road:
+        return "off-road"
+    last = slice(max(0, len(speed) - window), None)
+    if speed[last].mean() >= stop_speed:
+        return "slow"
+    if accel[last].mean() < BRAKING:
+        return "stopped, braking"
+    if contact[last].mean() >= PINNED_CONTACT:
+        return "stopped, pinned"
+    return "stopped, idle"
+
+
+def drive(policy_fn, env, seed: int, window: int, stop_speed: float) -> dict:
+    """One test episode; its class and what the car did from its final stop on."""
+    obs, info = env.reset(seed=seed)
+    speed, accel, steer, contact = [], [], [], []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        action = policy_fn(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        speed.append(float(info["speed"]))
+        accel.append(float(action[0]))
+        steer.append(float(action[1]))
+        contact.append(bool(info["in_contact"]))
+    speed, accel, steer, contact = map(np.asarray, (speed, accel, steer, contact))
+    kind = classify(speed, accel, contact, bool(info["arrived"]), bool(info["out_of_road"]), window, stop_speed)
+    moving = np.flatnonzero(speed >= stop_speed)
+    stop_step = int(moving[-1] + 1) if len(moving) else 0
+    held = slice(stop_step, None) if stop_step < len(speed) else slice(len(speed) - 1, None)
+    return {
+        "scene_seed": int(info["scene_seed"]),
+        "class": kind,
+        "length": len(speed),
+        "collisions": int(info["collisions"]),
+        "route_completion": float(info["route_completion"]),
+        "final_stop_step": stop_step if kind.startswith("stopped") else None,
+        "held_accel": float(accel[held].mean()) if kind.startswith("stopped") else None,
+        "held_abs_steer": float(np.abs(steer[held]).mean()) if kind.startswith("stopped") else None,
+    }
+
+
+def analyse(path: str, args) -> dict:
+    from haco_jax.envs import make_env
+    from haco_jax.envs.env_config import EnvConfig
+    from haco_jax.evaluate import haco_policy
+    from haco_jax.policy_file import load_policy
+
+    policy = load_policy(path)
+    stored = policy.meta.get("env") or {}
+    known = {f for f in EnvConfig.__dataclass_fields__}
+    env = make_env(EnvConfig(**{k: v for k, v in stored.items() if k in known}).replace(split="test"))
+    policy_fn = haco_policy(policy, deterministic=not args.stochastic, seed=args.eval_seed)
+    try:
+        rows = [drive(policy_fn, env, k, args.window, args.stop_speed) for k in range(args.episodes)]
+    finally:
+        env.close()
+    counts = collections.Counter(r["class"] for r in rows)
+    stopped = [r for r in rows if r["class"].startswith("stopped")]
+    return {
+        "policy": os.path.relpath(path),
+        "method": policy.meta.get("method"),
+        "counts": {c: counts.get(c, 0) for c in CLASSES},
+        "stopped_median_stop_step": float(np.median([r["final_stop_step"] for r in stopped])) if stopped else None,
+        "stopped_mean_abs_steer": float(np.mean([r["held_abs_steer"] for r in stopped])) if stopped else None,
+        "episodes": rows,
+    }
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    results = []
+    for path in args.policies:
+        results.append(analyse(path, args))
+        print(f"{results[-1]['policy']}: {results[-1]['counts']}", flush=True)
+    header = ["policy", *CLASSES, "median final stop (step)", "mean |steer| while stopped"]
+    print("\n| " + " | ".join(header) + " |\n|" + "---|" * len(header))
+    for r in results:
+        stop, steer = r["stopped_median_stop_step"], r["stopped_mean_abs_steer"]
+        cells = [r["policy"], *(str(r["counts"][c]) for c in CLASSES)]
+        cells += ["-" if stop is None else f"{stop:.0f}", "-" if steer is None else f"{steer:.2f}"]
+        print("| " + " | ".join(cells) + " |")
+    config = {k: v for k, v in vars(args).items() if k != "policies"}
+    out = os.path.join(args.out, "failure_modes.json")
+    with open(out, "w") as f:
+        json.dump({"config": config, "command": " ".join(sys.argv), "results": results}, f, indent=1)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
