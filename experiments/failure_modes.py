@@ -13,7 +13,10 @@ contact and the two commands. Every episode gets one class:
   (stopped otherwise) or ``slow`` (still moving, too slowly to arrive).
 
 For the time-outs it also reports when the car came to its final stop and its mean |steering|
-command from then on (a car at rest cannot turn, whatever it steers).
+command from then on (a car at rest cannot turn, whatever it steers). With ``--expert-probe N``
+each stopped episode is driven again, as before, to 100 steps after its final stop, and the
+expert (the simulated human's driver) then drives for ``N`` steps: does the copilot itself get
+the car out of that spot (``expert_progress_m``, metres along the route)?
 
 Writes ``--out``/failure_modes.json (the config, the command line, per policy the class counts and
 one row per episode) and prints a table. About 1.5 minutes per policy here.
@@ -36,6 +39,7 @@ import numpy as np
 CLASSES = ("arrived", "off-road", "stopped, braking", "stopped, pinned", "stopped, idle", "slow")
 BRAKING = -0.1  # mean acceleration command below this: braking
 PINNED_CONTACT = 0.5  # share of the window's steps in contact
+FREED_M = 10.0  # [m] the expert drove the car at least this far from a stop: it got out
 
 
 def parse_args(argv=None):
@@ -46,10 +50,14 @@ def parse_args(argv=None):
     p.add_argument("--stop-speed", type=float, default=0.5, help="m/s: below it, on average, the car is stopped")
     p.add_argument("--stochastic", action="store_true", help="sample the actions (haco eval --stochastic)")
     p.add_argument("--eval-seed", type=int, default=0, help="the sampling key's seed (--stochastic)")
+    p.add_argument("--expert-probe", type=int, default=0, metavar="N",
+                   help="let the expert drive N steps from each final stop (0: off)")  # fmt: skip
     p.add_argument("--out", default="results/paper-protocol/failure-modes")
     args = p.parse_args(argv)
-    if args.episodes < 1 or args.window < 1 or args.stop_speed <= 0:
-        p.error("--episodes and --window must be >= 1, --stop-speed > 0")
+    if args.episodes < 1 or args.window < 1 or args.stop_speed <= 0 or args.expert_probe < 0:
+        p.error("--episodes and --window must be >= 1, --stop-speed > 0, --expert-probe >= 0")
+    if args.expert_probe and args.stochastic:
+        p.error("--expert-probe replays each episode: it needs the deterministic policy (no --stochastic)")
     missing = [f for f in args.policies if not os.path.isfile(f)]
     if missing:
         p.error(f"no such policy file: {missing[0]}")
@@ -103,6 +111,26 @@ def drive(policy_fn, env, seed: int, window: int, stop_speed: float) -> dict:
     }
 
 
+def expert_progress(policy_fn, env, seed: int, handover_step: int, steps: int) -> float:
+    """Metres along the route that the expert drives in ``steps`` steps from where the policy is
+    at ``handover_step`` of episode ``seed`` (the deterministic policy drives again up to there)."""
+    from haco_jax.human.expert import ExpertDriver
+
+    obs, _ = env.reset(seed=seed)
+    for _ in range(handover_step):
+        obs, _, terminated, truncated, _ = env.step(policy_fn(obs))
+        if terminated or truncated:
+            return 0.0
+    expert, progress = ExpertDriver(), 0.0
+    expert.reset(env)
+    for _ in range(steps):
+        _, _, terminated, truncated, info = env.step(expert.act(env))
+        progress += float(info["progress"])
+        if terminated or truncated:
+            break
+    return progress
+
+
 def analyse(path: str, args) -> dict:
     from haco_jax.envs import make_env
     from haco_jax.envs.env_config import EnvConfig
@@ -116,6 +144,10 @@ def analyse(path: str, args) -> dict:
     policy_fn = haco_policy(policy, deterministic=not args.stochastic, seed=args.eval_seed)
     try:
         rows = [drive(policy_fn, env, k, args.window, args.stop_speed) for k in range(args.episodes)]
+        for k, row in enumerate(rows):
+            if args.expert_probe and row["class"].startswith("stopped"):
+                handover = min(row["final_stop_step"] + 100, row["length"] - 1)
+                row["expert_progress_m"] = expert_progress(policy_fn, env, k, handover, args.expert_probe)
     finally:
         env.close()
     counts = collections.Counter(r["class"] for r in rows)
@@ -126,6 +158,9 @@ def analyse(path: str, args) -> dict:
         "counts": {c: counts.get(c, 0) for c in CLASSES},
         "stopped_median_stop_step": float(np.median([r["final_stop_step"] for r in stopped])) if stopped else None,
         "stopped_mean_abs_steer": float(np.mean([r["held_abs_steer"] for r in stopped])) if stopped else None,
+        "stopped_expert_freed": (
+            sum(r.get("expert_progress_m", 0.0) > FREED_M for r in stopped) if args.expert_probe else None
+        ),
         "episodes": rows,
     }
 
@@ -137,12 +172,20 @@ def main(argv=None) -> int:
     for path in args.policies:
         results.append(analyse(path, args))
         print(f"{results[-1]['policy']}: {results[-1]['counts']}", flush=True)
-    header = ["policy", *CLASSES, "median final stop (step)", "mean |steer| while stopped"]
+    header = [
+        "policy",
+        *CLASSES,
+        "median final stop (step)",
+        "mean |steer| while stopped",
+        f"expert gets out (> {FREED_M:.0f} m)",
+    ]
     print("\n| " + " | ".join(header) + " |\n|" + "---|" * len(header))
     for r in results:
         stop, steer = r["stopped_median_stop_step"], r["stopped_mean_abs_steer"]
         cells = [r["policy"], *(str(r["counts"][c]) for c in CLASSES)]
         cells += ["-" if stop is None else f"{stop:.0f}", "-" if steer is None else f"{steer:.2f}"]
+        freed = r["stopped_expert_freed"]
+        cells.append("-" if freed is None else f"{freed} of {sum(r['counts'][c] for c in CLASSES[2:5])}")
         print("| " + " | ".join(cells) + " |")
     config = {k: v for k, v in vars(args).items() if k != "policies"}
     out = os.path.join(args.out, "failure_modes.json")

@@ -378,3 +378,6 @@ def test_failure_modes_classify_how_an_episode_ended(tmp_path):
     row = fm.drive(lambda obs: np.array([-1.0, 1.0], np.float32), env, 0, window=20, stop_speed=0.5)
     assert row["class"] == "stopped, braking" and row["length"] == 80, row
     assert 0 < row["final_stop_step"] < 60 and row["held_accel"] == -1.0 and row["held_abs_steer"] == 1.0
+    # on this empty road the expert drives the stopped car off again (the probe can find a way out)
+    brake_at_full_lock = lambda obs: np.array([-1.0, 1.0], np.float32)  # noqa: E731
+    assert fm.expert_progress(brake_at_full_lock, env, 0, handover_step=row["final_stop_step"] + 5, steps=60) > 20

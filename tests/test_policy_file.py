@@ -54,17 +54,17 @@ def test_round_trip_gives_the_train_states_deterministic_actions(tmp_path):
 
 
 def test_sampled_policy_repeats_per_seed_and_is_the_actors_distribution():
-    state = _trained_state(obs_dim=12, moved=False)  # std near 1: tanh does not saturate
-    obs = np.random.default_rng(2).uniform(-1, 1, 12).astype(np.float32)
+    state = _trained_state(moved=False)  # std near 1: tanh does not saturate
+    obs = np.random.default_rng(2).uniform(-1, 1, 260).astype(np.float32)
     mode = haco_policy(state)(obs)
     np.testing.assert_array_equal(mode, haco_policy(state)(obs))  # the mode takes no randomness
+    tiled = np.tile(obs, (400, 1))  # 400 draws for the same state in one call
     first = haco_policy(state, deterministic=False, seed=4)
-    draws = np.stack([first(obs) for _ in range(400)])
-    again = haco_policy(state, deterministic=False, seed=4)
-    np.testing.assert_array_equal(draws[:5], np.stack([again(obs) for _ in range(5)]))  # one stream per call
-    other = haco_policy(state, deterministic=False, seed=5)
-    assert not np.array_equal(draws[:5], np.stack([other(obs) for _ in range(5)]))
-    assert len({tuple(d) for d in draws}) == 400 and np.all(np.abs(draws) < 1)  # a new sample per step
+    draws = first(tiled)
+    assert not np.array_equal(first(tiled), draws)  # the stream moves on from call to call
+    np.testing.assert_array_equal(haco_policy(state, deterministic=False, seed=4)(tiled), draws)  # one per call
+    assert not np.array_equal(haco_policy(state, deterministic=False, seed=5)(tiled), draws)
+    assert len({tuple(d) for d in draws}) == 400 and np.all(np.abs(draws) < 1)
     # the draws are tanh of the actor's Gaussian: their atanh has its mean and std
     mean, log_std = actor_module(state.config, 2, jnp.float32).apply(state.actor.params, obs[None])
     pre_tanh = np.arctanh(np.clip(draws.astype(np.float64), -1 + 1e-7, 1 - 1e-7))
