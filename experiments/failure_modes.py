@@ -36,7 +36,8 @@ import sys
 
 import numpy as np
 
-CLASSES = ("arrived", "off-road", "stopped, braking", "stopped, pinned", "stopped, idle", "slow")
+STOPPED = ("stopped, braking", "stopped, pinned", "stopped, idle")  # time-outs at rest
+CLASSES = ("arrived", "off-road", *STOPPED, "slow")
 BRAKING = -0.1  # mean acceleration command below this: braking
 PINNED_CONTACT = 0.5  # share of the window's steps in contact
 FREED_M = 10.0  # [m] the expert drove the car at least this far from a stop: it got out
@@ -96,19 +97,23 @@ def drive(policy_fn, env, seed: int, window: int, stop_speed: float) -> dict:
         contact.append(bool(info["in_contact"]))
     speed, accel, steer, contact = map(np.asarray, (speed, accel, steer, contact))
     kind = classify(speed, accel, contact, bool(info["arrived"]), bool(info["out_of_road"]), window, stop_speed)
-    moving = np.flatnonzero(speed >= stop_speed)
-    stop_step = int(moving[-1] + 1) if len(moving) else 0
-    held = slice(stop_step, None) if stop_step < len(speed) else slice(len(speed) - 1, None)
-    return {
+    row = {
         "scene_seed": int(info["scene_seed"]),
         "class": kind,
         "length": len(speed),
         "collisions": int(info["collisions"]),
         "route_completion": float(info["route_completion"]),
-        "final_stop_step": stop_step if kind.startswith("stopped") else None,
-        "held_accel": float(accel[held].mean()) if kind.startswith("stopped") else None,
-        "held_abs_steer": float(np.abs(steer[held]).mean()) if kind.startswith("stopped") else None,
+        "final_stop_step": None,
+        "held_accel": None,
+        "held_abs_steer": None,
     }
+    if kind in STOPPED:
+        moving = np.flatnonzero(speed >= stop_speed)
+        stop_step = int(moving[-1] + 1) if len(moving) else 0
+        held = slice(min(stop_step, len(speed) - 1), None)
+        row.update(final_stop_step=stop_step, held_accel=float(accel[held].mean()),
+                   held_abs_steer=float(np.abs(steer[held]).mean()))  # fmt: skip
+    return row
 
 
 def expert_progress(policy_fn, env, seed: int, handover_step: int, steps: int) -> float:
@@ -135,23 +140,21 @@ def analyse(path: str, args) -> dict:
     from haco_jax.envs import make_env
     from haco_jax.envs.env_config import EnvConfig
     from haco_jax.evaluate import haco_policy
-    from haco_jax.policy_file import load_policy
+    from haco_jax.policy_file import load_policy, stored_env_config
 
     policy = load_policy(path)
-    stored = policy.meta.get("env") or {}
-    known = {f for f in EnvConfig.__dataclass_fields__}
-    env = make_env(EnvConfig(**{k: v for k, v in stored.items() if k in known}).replace(split="test"))
+    env = make_env((stored_env_config(policy) or EnvConfig()).replace(split="test"))
     policy_fn = haco_policy(policy, deterministic=not args.stochastic, seed=args.eval_seed)
     try:
         rows = [drive(policy_fn, env, k, args.window, args.stop_speed) for k in range(args.episodes)]
         for k, row in enumerate(rows):
-            if args.expert_probe and row["class"].startswith("stopped"):
+            if args.expert_probe and row["class"] in STOPPED:
                 handover = min(row["final_stop_step"] + 100, row["length"] - 1)
                 row["expert_progress_m"] = expert_progress(policy_fn, env, k, handover, args.expert_probe)
     finally:
         env.close()
     counts = collections.Counter(r["class"] for r in rows)
-    stopped = [r for r in rows if r["class"].startswith("stopped")]
+    stopped = [r for r in rows if r["class"] in STOPPED]
     return {
         "policy": os.path.relpath(path),
         "method": policy.meta.get("method"),
@@ -185,7 +188,7 @@ def main(argv=None) -> int:
         cells = [r["policy"], *(str(r["counts"][c]) for c in CLASSES)]
         cells += ["-" if stop is None else f"{stop:.0f}", "-" if steer is None else f"{steer:.2f}"]
         freed = r["stopped_expert_freed"]
-        cells.append("-" if freed is None else f"{freed} of {sum(r['counts'][c] for c in CLASSES[2:5])}")
+        cells.append("-" if freed is None else f"{freed} of {sum(r['counts'][c] for c in STOPPED)}")
         print("| " + " | ".join(cells) + " |")
     config = {k: v for k, v in vars(args).items() if k != "policies"}
     out = os.path.join(args.out, "failure_modes.json")

@@ -104,8 +104,7 @@ def _run_eval(args, state, env, extra: dict, default_out: str, prefix: str = "")
         )
     env_config = env.unwrapped.env_config
     env = _video_env(args, env, prefix)
-    stochastic = bool(getattr(args, "stochastic", False))
-    eval_seed = int(getattr(args, "eval_seed", 0))
+    stochastic, eval_seed = args.stochastic, args.eval_seed
     result = evaluate(haco_policy(state, deterministic=not stochastic, seed=eval_seed), env, episodes)
     if getattr(env, "paths", None) is not None:
         result["videos"] = list(env.paths)
@@ -132,7 +131,7 @@ def _run_eval(args, state, env, extra: dict, default_out: str, prefix: str = "")
 def _eval_tag(args) -> str:
     """The default output file's tag: the scenes, and ``_stochastic<seed>`` for sampled actions."""
     scenes = args.split if args.scene_seeds is None else "seeds"
-    return f"{scenes}_stochastic{args.eval_seed}" if getattr(args, "stochastic", False) else scenes
+    return f"{scenes}_stochastic{args.eval_seed}" if args.stochastic else scenes
 
 
 def restore_checkpoint(path: str, env) -> tuple[Any, Any, str, int]:
@@ -182,21 +181,16 @@ def cmd_eval(args) -> int:
 def cmd_eval_policy(args) -> int:
     """``haco eval --policy FILE``: a committed policy (:mod:`haco_jax.policy_file`)."""
     from haco_jax.envs import make_env
-    from haco_jax.envs.env_config import EnvConfig
-    from haco_jax.policy_file import PolicyFileError, load_policy
+    from haco_jax.policy_file import PolicyFileError, load_policy, stored_env_config
 
     try:
         policy = load_policy(args.policy)
     except PolicyFileError as err:
         raise CLIError(str(err)) from None
-    stored = policy.meta.get("env")
-    env_config = None
-    if isinstance(stored, dict):
-        known = {f.name for f in dataclasses.fields(EnvConfig)}
-        try:
-            env_config = EnvConfig(**{k: v for k, v in stored.items() if k in known})
-        except (ValueError, TypeError) as err:
-            raise CLIError(f"{args.policy}: its env settings are invalid: {err}") from None
+    try:
+        env_config = stored_env_config(policy)
+    except (ValueError, TypeError) as err:
+        raise CLIError(f"{args.policy}: its env settings are invalid: {err}") from None
     env = make_env(_eval_env_config(args, env_config), render_mode=render_mode(args))
     path = os.path.abspath(args.policy)
     stem = os.path.splitext(os.path.basename(path))[0]

@@ -34,7 +34,16 @@ from flax import serialization
 
 from haco_jax.train_state import inference_actor
 
-__all__ = ["POLICY_FILE", "PolicyFileError", "ActorSpec", "PolicyState", "save_policy", "load_policy", "env_config_of"]
+__all__ = [
+    "POLICY_FILE",
+    "PolicyFileError",
+    "ActorSpec",
+    "PolicyState",
+    "save_policy",
+    "load_policy",
+    "env_config_of",
+    "stored_env_config",
+]
 
 POLICY_FILE = "policy.msgpack"
 FORMAT = "haco-policy"
@@ -73,6 +82,18 @@ def env_config_of(env) -> Optional[Any]:
     from haco_jax.envs.env_config import EnvConfig
 
     return config if isinstance(config, EnvConfig) else None
+
+
+def stored_env_config(policy: PolicyState) -> Optional[Any]:
+    """The ``EnvConfig`` a policy file recorded (``meta["env"]``, fields this code does not know
+    dropped), else None; ``ValueError`` / ``TypeError`` when the stored settings are invalid."""
+    stored = policy.meta.get("env")
+    if not isinstance(stored, dict):
+        return None
+    from haco_jax.envs.env_config import EnvConfig
+
+    known = {f.name for f in dataclasses.fields(EnvConfig)}
+    return EnvConfig(**{k: v for k, v in stored.items() if k in known})
 
 
 def save_policy(path: str, state: Any, method: str, env_config: Any = None, extra: Optional[dict] = None) -> str:
