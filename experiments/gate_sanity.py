@@ -69,15 +69,27 @@ def make_agent(name: str, rng: np.random.Generator, target_speed: float):
     return ex.reset, act
 
 
+def case_gate_config(judge: str, style: str, args):
+    """The case's ``GateConfig``: ``judge``, ``style``, ``args.seed`` and the ``--gate.<field>``
+    overrides given on the command line (other fields)."""
+    import dataclasses
+
+    from haco_jax.flags import section_changes
+    from haco_jax.human import GateConfig
+
+    base = GateConfig(judge=judge, style=style, seed=args.seed)
+    return dataclasses.replace(base, **section_changes(args, "gate", GateConfig, base))
+
+
 def run_case(judge: str, style: str, split: str, agent: str, args) -> dict:
     from haco_jax.envs import make_env
-    from haco_jax.human import GateConfig, make_gate
+    from haco_jax.human import make_gate
     from haco_jax.human.behaviour import SLOW_GO_ACCEL
 
     env = make_env(split=split)
     target = float(env.unwrapped.env_config.ego_target_speed)
     rng = np.random.default_rng(args.seed)
-    gate = make_gate(GateConfig(judge=judge, style=style, seed=args.seed))
+    gate = make_gate(case_gate_config(judge, style, args))
     agent_reset, agent_act = make_agent(agent, rng, target)
     eps, delays, reflexes, lengths = [], [], 0, []
     t0 = time.time()
@@ -216,7 +228,14 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scene-offset", type=int, default=0, help="first reset seed")
     p.add_argument("--json", default="results/gate_sanity.json")
+    from haco_jax.flags import add_config_flags
+    from haco_jax.human import GateConfig
+
+    add_config_flags(p, {"gate": GateConfig}, show_defaults=False, titles={"gate": "GateConfig overrides"})
     args = p.parse_args(argv)
+    for field in ("judge", "style", "seed"):
+        if getattr(args, f"gate.{field}") is not None:
+            p.error(f"--gate.{field}: use --judges / --styles / --seed")
 
     split_list = lambda s: [x.strip() for x in s.split(",") if x.strip()]  # noqa: E731
     rows = []
@@ -251,7 +270,12 @@ def write_report(rows: list[dict], args) -> None:
         os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
         with open(args.json, "w") as f:
             json.dump(
-                dict(command="python " + " ".join(sys.argv), args=vars(args), checks=verdicts, rows=rows),
+                dict(
+                    command="python " + " ".join(sys.argv),
+                    args={k: v for k, v in vars(args).items() if v is not None or not k.startswith("gate.")},
+                    checks=verdicts,
+                    rows=rows,
+                ),
                 f,
                 indent=2,
                 default=float,

@@ -381,3 +381,29 @@ def test_failure_modes_classify_how_an_episode_ended(tmp_path):
     # on this empty road the expert drives the stopped car off again (the probe can find a way out)
     brake_at_full_lock = lambda obs: np.array([-1.0, 1.0], np.float32)  # noqa: E731
     assert fm.expert_progress(brake_at_full_lock, env, 0, handover_step=row["final_stop_step"] + 5, steps=60) > 20
+
+
+def test_takeover_reasons_tally_the_trigger_of_each_takeover_start():
+    import takeover_reasons as tr
+
+    assert tr.start_reason("start:danger:collision:urgent") == ("danger:collision", True)
+    assert tr.start_reason("start:deviation") == ("deviation", False)
+    with pytest.raises(ValueError):
+        tr.start_reason("hold")
+    rows = [
+        dict(steps=100, takeover_steps=30, starts={"deviation": 3, "slow": 1}, reflexes=0, arrived=True, cost=0.0),
+        dict(steps=100, takeover_steps=10, starts={"danger:collision": 1}, reflexes=1, arrived=False, cost=2.0),
+    ]
+    s = tr.summarise(rows)
+    assert s["takeover_rate"] == 0.2 and s["starts_per_100"] == 2.5 and s["mean_takeover_length"] == 8.0
+    assert s["starts"]["deviation"] == 3 and s["start_share"]["slow"] == 0.2 and s["reflex_share"] == 0.2
+    assert s["arrival_rate"] == 0.5 and s["mean_cost"] == 1.0
+
+    # a car held at full steering lock is taken over on a real scene, and every start has a trigger
+    from haco_jax.envs import EnvConfig, make_env
+    from haco_jax.human import GateConfig, make_gate
+
+    env = make_env(EnvConfig(split="train", horizon=60, lidar_beams=16, traffic_density=0.0, obstacle_probability=0.0))
+    row = tr.drive(lambda obs: np.array([0.5, 1.0], np.float32), env, make_gate(GateConfig(seed=0)), 0)
+    assert row["steps"] == 60 and row["takeover_steps"] > 20, row
+    assert sum(row["starts"].values()) >= 1 and set(row["starts"]) <= set(tr.REASONS), row

@@ -46,3 +46,13 @@ def test_p5_compares_the_styles():
     assert verdict(rows, agent="random")["P5_ok"]
     rows[1]["mean_takeover_length"] = 10.0
     assert not verdict(rows, agent="random")["P5_ok"]
+
+
+def test_gate_flags_override_every_cases_config_but_not_its_judge_style_or_seed():
+    from types import SimpleNamespace
+
+    args = SimpleNamespace(seed=3, **{"gate.deviation_threshold": "1.5"})
+    cfg = gate_sanity.case_gate_config("behaviour", "rare-long", args)
+    assert (cfg.judge, cfg.style, cfg.seed, cfg.deviation_threshold) == ("behaviour", "rare-long", 3, 1.5)
+    assert cfg.resolved().min_takeover_steps == 30  # the other fields keep the style's preset
+    assert gate_sanity.case_gate_config("behaviour", "rare-long", SimpleNamespace(seed=3)).deviation_threshold is None
