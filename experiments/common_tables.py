@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 from typing import Iterable, Optional, Sequence
 
 import numpy as np
@@ -143,3 +144,15 @@ def write_table(out_dir: str, rows: Sequence[Row], columns, title: str, footer: 
 
 def paper_row(method: str, table: dict, label: Optional[str] = None) -> Row:
     return Row(label or method, "paper", dict(table[method]))
+
+
+def write_probe_report(path: str, header: Sequence[str], cell_rows: Sequence[Sequence[str]], config: dict,
+                       results: list) -> None:  # fmt: skip
+    """A probe script's output: print ``header`` / ``cell_rows`` as a markdown table and write
+    ``{"config", "command", "results"}`` (the command line from ``sys.argv``) to ``path`` (JSON)."""
+    print("\n| " + " | ".join(header) + " |\n|" + "---|" * len(header))
+    for cells in cell_rows:
+        print("| " + " | ".join(cells) + " |")
+    with open(path, "w") as f:
+        json.dump({"config": config, "command": " ".join(sys.argv), "results": results}, f, indent=1)
+    print(f"wrote {path}")

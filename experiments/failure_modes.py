@@ -30,11 +30,11 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import sys
 
 import numpy as np
+from common_tables import write_probe_report
 
 STOPPED = ("stopped, braking", "stopped, pinned", "stopped, idle")  # time-outs at rest
 CLASSES = ("arrived", "off-road", *STOPPED, "slow")
@@ -182,19 +182,16 @@ def main(argv=None) -> int:
         "mean |steer| while stopped",
         f"expert gets out (> {FREED_M:.0f} m)",
     ]
-    print("\n| " + " | ".join(header) + " |\n|" + "---|" * len(header))
+    rows = []
     for r in results:
         stop, steer = r["stopped_median_stop_step"], r["stopped_mean_abs_steer"]
         cells = [r["policy"], *(str(r["counts"][c]) for c in CLASSES)]
         cells += ["-" if stop is None else f"{stop:.0f}", "-" if steer is None else f"{steer:.2f}"]
         freed = r["stopped_expert_freed"]
         cells.append("-" if freed is None else f"{freed} of {sum(r['counts'][c] for c in STOPPED)}")
-        print("| " + " | ".join(cells) + " |")
+        rows.append(cells)
     config = {k: v for k, v in vars(args).items() if k != "policies"}
-    out = os.path.join(args.out, "failure_modes.json")
-    with open(out, "w") as f:
-        json.dump({"config": config, "command": " ".join(sys.argv), "results": results}, f, indent=1)
-    print(f"wrote {out}")
+    write_probe_report(os.path.join(args.out, "failure_modes.json"), header, rows, config, results)
     return 0
 
 

@@ -30,11 +30,11 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
-import json
 import os
 import sys
 
 import numpy as np
+from common_tables import write_probe_report
 
 REASONS = ("danger:collision", "danger:out_of_road", "heading", "lane", "slow", "deviation")
 
@@ -155,23 +155,14 @@ def main(argv=None) -> int:
         r = results[-1]
         print(f"{r['policy']}: takeover {r['takeover_rate']:.1%}, starts {r['starts']}", flush=True)
     header = ["policy", "takeover share", "starts / 100 steps", "mean length", *REASONS, "reflexes", "arrived"]
-    print("\n| " + " | ".join(header) + " |\n|" + "---|" * len(header))
+    rows = []
     for r in results:
-        cells = [
-            r["policy"],
-            f"{r['takeover_rate']:.1%}",
-            f"{r['starts_per_100']:.1f}",
-            f"{r['mean_takeover_length']:.1f}",
-        ]
-        cells += [f"{r['start_share'].get(k, 0.0):.0%}" for k in REASONS]
-        cells += [f"{r['reflex_share']:.0%}", f"{r['arrival_rate']:.2f}"]
-        print("| " + " | ".join(cells) + " |")
+        cells = [r["policy"], f"{r['takeover_rate']:.1%}", f"{r['starts_per_100']:.1f}"]
+        cells += [f"{r['mean_takeover_length']:.1f}", *(f"{r['start_share'].get(k, 0.0):.0%}" for k in REASONS)]
+        rows.append(cells + [f"{r['reflex_share']:.0%}", f"{r['arrival_rate']:.2f}"])
     config = {k: v for k, v in vars(args).items() if k not in ("policies", "gate") and not k.startswith("gate.")}
     config["gate"] = dataclasses.asdict(args.gate)
-    out = os.path.join(args.out, "takeover_reasons.json")
-    with open(out, "w") as f:
-        json.dump({"config": config, "command": " ".join(sys.argv), "results": results}, f, indent=1)
-    print(f"wrote {out}")
+    write_probe_report(os.path.join(args.out, "takeover_reasons.json"), header, rows, config, results)
     return 0
 
 
