@@ -1,4 +1,4 @@
-"""Shared pieces of the reproduction scripts (main.py, ablations.py, figures.py), imported as
+"""Shared pieces of the reproduction scripts (main.py, ablations.py, figures.py and the probes), imported as
 ``common``: this module is their facade, the pieces live by job:
 
 * :mod:`common_paths`: ``sys.path`` for this checkout's ``haco_jax``, the repository root, the
@@ -77,6 +77,7 @@ from common_tables import (  # noqa: E402, F401
     paper_row,
     read_json,
     sac_report_view,
+    write_probe_report,
     write_table,
 )
 

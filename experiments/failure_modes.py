@@ -33,8 +33,8 @@ import collections
 import os
 import sys
 
+import common
 import numpy as np
-from common_tables import write_probe_report
 
 STOPPED = ("stopped, braking", "stopped, pinned", "stopped, idle")  # time-outs at rest
 CLASSES = ("arrived", "off-road", *STOPPED, "slow")
@@ -191,7 +191,7 @@ def main(argv=None) -> int:
         cells.append("-" if freed is None else f"{freed} of {sum(r['counts'][c] for c in STOPPED)}")
         rows.append(cells)
     config = {k: v for k, v in vars(args).items() if k != "policies"}
-    write_probe_report(os.path.join(args.out, "failure_modes.json"), header, rows, config, results)
+    common.write_probe_report(os.path.join(args.out, "failure_modes.json"), header, rows, config, results)
     return 0
 
 

@@ -71,14 +71,11 @@ def make_agent(name: str, rng: np.random.Generator, target_speed: float):
 
 def case_gate_config(judge: str, style: str, args):
     """The case's ``GateConfig``: ``judge``, ``style``, ``args.seed`` and the ``--gate.<field>``
-    overrides given on the command line (other fields)."""
-    import dataclasses
-
-    from haco_jax.flags import section_changes
+    overrides given on the command line (other fields); ``CLIError`` for a bad value."""
+    from haco_jax.flags import config_from_flags
     from haco_jax.human import GateConfig
 
-    base = GateConfig(judge=judge, style=style, seed=args.seed)
-    return dataclasses.replace(base, **section_changes(args, "gate", GateConfig, base))
+    return config_from_flags(args, "gate", GateConfig, GateConfig(judge=judge, style=style, seed=args.seed))
 
 
 def run_case(judge: str, style: str, split: str, agent: str, args) -> dict:
@@ -238,6 +235,14 @@ def main(argv=None) -> None:
             p.error(f"--gate.{field}: use --judges / --styles / --seed")
 
     split_list = lambda s: [x.strip() for x in s.split(",") if x.strip()]  # noqa: E731
+    from haco_jax.flags import CLIError
+
+    try:  # a bad --gate.<field> value stops here, before any case runs
+        for judge in split_list(args.judges):
+            for style in split_list(args.styles):
+                case_gate_config(judge, style, args)
+    except CLIError as err:
+        p.error(str(err))
     rows = []
     hdr = (
         f"{'judge':<10}{'style':<15}{'split':<6}{'agent':<13}{'steps':>6}{'takeover':>9}"

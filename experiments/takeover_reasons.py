@@ -33,14 +33,14 @@ import dataclasses
 import os
 import sys
 
+import common
 import numpy as np
-from common_tables import write_probe_report
 
 REASONS = ("danger:collision", "danger:out_of_road", "heading", "lane", "slow", "deviation")
 
 
 def parse_args(argv=None):
-    from haco_jax.flags import add_config_flags, config_from_flags
+    from haco_jax.flags import CLIError, add_config_flags, config_from_flags
     from haco_jax.human import GateConfig
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -59,7 +59,7 @@ def parse_args(argv=None):
         p.error(f"no such policy file: {missing[0]}")
     try:
         args.gate = config_from_flags(args, "gate", GateConfig, GateConfig(seed=args.seed))
-    except Exception as err:  # CLIError: a bad --gate.<field> value
+    except CLIError as err:  # a bad --gate.<field> value
         p.error(str(err))
     if args.gate.kind != "simulated":
         p.error("--gate.kind must be 'simulated': the script asks the simulated human why it takes over")
@@ -162,7 +162,7 @@ def main(argv=None) -> int:
         rows.append(cells + [f"{r['reflex_share']:.0%}", f"{r['arrival_rate']:.2f}"])
     config = {k: v for k, v in vars(args).items() if k not in ("policies", "gate") and not k.startswith("gate.")}
     config["gate"] = dataclasses.asdict(args.gate)
-    write_probe_report(os.path.join(args.out, "takeover_reasons.json"), header, rows, config, results)
+    common.write_probe_report(os.path.join(args.out, "takeover_reasons.json"), header, rows, config, results)
     return 0
 
 
