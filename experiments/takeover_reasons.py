@@ -13,6 +13,10 @@ started it (:class:`~haco_jax.human.behaviour.BehaviourHuman`):
 * ``slow``: too slow where the expert would drive on;
 * ``deviation``: erratic or wrong controls (RMS deviation from the expert over the judge window).
 
+Each deviation start is also taken apart (:mod:`deviation_anatomy`): steering's share of the
+deviation, whether the expert was changing lanes, and whether the thing ahead it may have changed
+lanes for was beyond the lidar range (invisible to the agent), the car's lane offset and heading.
+
 The same judge sees every policy, whatever copilot it was trained with (``--gate.<field>``
 flags change it, e.g. ``--gate.style rare-long``). Also reported per policy: the takeover share of
 the steps, starts per 100 steps, mean takeover length, arrivals and cost with the copilot.
@@ -35,6 +39,7 @@ import sys
 
 import common
 import numpy as np
+from deviation_anatomy import DeviationWatch, summarise_starts
 
 REASONS = ("danger:collision", "danger:out_of_road", "heading", "lane", "slow", "deviation")
 
@@ -76,21 +81,35 @@ def start_reason(reason: str) -> tuple[str, bool]:
     return (body[: -len(":urgent")] if urgent else body), urgent
 
 
+def deviation_watch(gate, env) -> DeviationWatch:
+    """A :class:`DeviationWatch` with the judge's window, reaction delay and weights."""
+    cfg = gate.config
+    lookback = cfg.judge_window_steps + cfg.reaction_delay_steps + cfg.reaction_delay_jitter_steps + 1
+    return DeviationWatch(
+        cfg.judge_window_steps, lookback, cfg.steer_weight, cfg.accel_weight, env.unwrapped.env_config.lidar_range
+    )
+
+
 def drive(policy_fn, env, gate, seed: int) -> dict:
-    """One episode of ``policy_fn`` with ``gate`` as copilot; its takeover starts by trigger."""
+    """One episode of ``policy_fn`` with ``gate`` as copilot; its takeover starts by trigger, and
+    what each deviation start was made of (``deviation_starts``, see :mod:`deviation_anatomy`)."""
     obs, info = env.reset(seed=seed)
     gate.reset(env)
+    watch = deviation_watch(gate, env)
     starts, reflexes, steps, takeover_steps, cost = collections.Counter(), 0, 0, 0, 0.0
-    speeds_at_start = []
+    speeds_at_start, deviation_starts = [], []
     terminated = truncated = False
     while not (terminated or truncated):
         agent_action = policy_fn(obs)
         decision = gate.step(obs, agent_action, env)
+        watch.observe(agent_action, decision.info["expert_action"], gate.expert.changing_lane)
         if decision.takeover_start:
             why, urgent = start_reason(decision.info.get("reason", ""))
             starts[why] += 1
             reflexes += int(urgent)
             speeds_at_start.append(float(env.unwrapped.vehicle.speed))
+            if why == "deviation":
+                deviation_starts.append(watch.on_start(env))
         takeover_steps += int(decision.takeover)
         obs, _, terminated, truncated, info = env.step(decision.human_action if decision.takeover else agent_action)
         cost += float(info.get("cost", 0.0))
@@ -104,6 +123,7 @@ def drive(policy_fn, env, gate, seed: int) -> dict:
         "mean_speed_at_start": float(np.mean(speeds_at_start)) if speeds_at_start else None,
         "arrived": bool(info["arrived"]),
         "cost": cost,
+        "deviation_starts": deviation_starts,
     }
 
 
@@ -125,6 +145,7 @@ def summarise(rows: list[dict]) -> dict:
         "reflex_share": sum(r["reflexes"] for r in rows) / max(n_starts, 1),
         "arrival_rate": float(np.mean([r["arrived"] for r in rows])),
         "mean_cost": float(np.mean([r["cost"] for r in rows])),
+        "deviation_anatomy": summarise_starts([d for r in rows for d in r.get("deviation_starts", [])]),
     }
 
 
@@ -143,7 +164,24 @@ def analyse(path: str, args) -> dict:
         rows = [drive(policy_fn, env, gate, k) for k in range(args.episodes)]
     finally:
         env.close()
-    return {"policy": os.path.relpath(path), "method": policy.meta.get("method"), **summarise(rows), "episodes": rows}
+    totals = summarise(rows)
+    for r in rows:  # per episode, the summary of its deviation starts (the report stays small)
+        r["deviation_anatomy"] = summarise_starts(r.pop("deviation_starts"))
+    return {"policy": os.path.relpath(path), "method": policy.meta.get("method"), **totals, "episodes": rows}
+
+
+def anatomy_cells(result: dict) -> list[str]:
+    """The table's deviation-anatomy cells of one policy ("-" where there were no such starts)."""
+    a = result["deviation_anatomy"]
+    if not a["n"]:
+        return ["-"] * 4
+    unseen = a["unseen_leader_share_of_lane_changes"]
+    return [
+        f"{a['steer_share']:.0%}",
+        f"{a['expert_lane_change_share']:.0%}",
+        "-" if unseen is None else f"{unseen:.0%}",
+        f"{a['lane_offset_fraction']:.2f}",
+    ]
 
 
 def main(argv=None) -> int:
@@ -155,11 +193,12 @@ def main(argv=None) -> int:
         r = results[-1]
         print(f"{r['policy']}: takeover {r['takeover_rate']:.1%}, starts {r['starts']}", flush=True)
     header = ["policy", "takeover share", "starts / 100 steps", "mean length", *REASONS, "reflexes", "arrived"]
+    header += ["deviation: steer share", "expert lane change", "of those, leader unseen", "|offset| / lane"]
     rows = []
     for r in results:
         cells = [r["policy"], f"{r['takeover_rate']:.1%}", f"{r['starts_per_100']:.1f}"]
         cells += [f"{r['mean_takeover_length']:.1f}", *(f"{r['start_share'].get(k, 0.0):.0%}" for k in REASONS)]
-        rows.append(cells + [f"{r['reflex_share']:.0%}", f"{r['arrival_rate']:.2f}"])
+        rows.append(cells + [f"{r['reflex_share']:.0%}", f"{r['arrival_rate']:.2f}", *anatomy_cells(r)])
     config = {k: v for k, v in vars(args).items() if k not in ("policies", "gate") and not k.startswith("gate.")}
     config["gate"] = dataclasses.asdict(args.gate)
     common.write_probe_report(os.path.join(args.out, "takeover_reasons.json"), header, rows, config, results)

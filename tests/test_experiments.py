@@ -407,3 +407,59 @@ def test_takeover_reasons_tally_the_trigger_of_each_takeover_start():
     row = tr.drive(lambda obs: np.array([0.5, 1.0], np.float32), env, make_gate(GateConfig(seed=0)), 0)
     assert row["steps"] == 60 and row["takeover_steps"] > 20, row
     assert sum(row["starts"].values()) >= 1 and set(row["starts"]) <= set(tr.REASONS), row
+    assert len(row["deviation_starts"]) == row["starts"].get("deviation", 0)
+    assert all(0.0 <= d["steer_share"] <= 1.0 for d in row["deviation_starts"])
+
+
+def test_deviation_anatomy_takes_a_deviation_start_apart():
+    import deviation_anatomy as da
+
+    from haco_jax.envs import EnvConfig, make_env
+    from haco_jax.human.expert import ExpertDriver
+
+    env = make_env(EnvConfig(split="train", horizon=60, lidar_beams=16, traffic_density=0.0, obstacle_probability=0.0))
+    env.reset(seed=0)
+    expert = ExpertDriver()
+    assert expert.changing_lane is False  # before its first act
+    expert.reset(env)
+    expert.act(env)
+    assert isinstance(expert.changing_lane, bool)
+
+    watch = da.DeviationWatch(window=4, lookback=6, steer_weight=2.0, accel_weight=0.5, lidar_range=50.0)
+    for k in range(6):  # the agent steers 0.5 more than the expert, accelerates 0.4 less; a lane change at k=1
+        watch.observe(np.array([0.1, 0.6]), np.array([0.5, 0.1]), expert_changing_lane=(k == 1))
+    rec = watch.on_start(env)
+    # per step: steer (2 * 0.5)^2 = 1.0, accel (0.5 * 0.4)^2 = 0.04
+    np.testing.assert_allclose(rec["steer_share"], 1.0 / 1.04)
+    assert rec["expert_abs_steer"] == pytest.approx(0.1) and rec["agent_abs_steer"] == pytest.approx(0.6)
+    assert rec["expert_lane_change"] is True  # step 1 is within the 6-step lookback
+    assert rec["leader_gap_m"] == float("inf") and rec["leader_beyond_lidar"]  # an empty road
+    assert 0.0 <= rec["lane_offset_fraction"] < 0.5 and rec["heading_error_rad"] >= 0.0
+    for _ in range(6):  # the lane change has left the lookback
+        watch.observe(np.array([0.1, 0.6]), np.array([0.5, 0.1]), expert_changing_lane=False)
+    assert watch.on_start(env)["expert_lane_change"] is False
+
+    s = da.summarise_starts([rec, {**rec, "expert_lane_change": False, "steer_share": 0.5}])
+    assert s["n"] == 2 and s["expert_lane_change_share"] == 0.5
+    assert s["unseen_leader_share_of_lane_changes"] == 1.0
+    assert s["steer_share"] == pytest.approx(0.5 * (1.0 / 1.04 + 0.5))
+    assert da.summarise_starts([]) == {"n": 0}
+
+
+def test_expert_posture_measures_the_experts_own_lane_keeping(tmp_path):
+    import deviation_anatomy as da
+
+    from haco_jax.envs import EnvConfig, make_env
+
+    env = make_env(EnvConfig(split="train", horizon=40, lidar_beams=16, traffic_density=0.0, obstacle_probability=0.0))
+    r = da.expert_posture(env, 1)
+    assert 0 < r["steps"] <= 40
+    # on an empty road the expert keeps to its lane's centre
+    assert r["lane_offset_fraction"]["mean"] < 0.1 and r["heading_error_rad"]["p90"] < 0.2
+    assert 0.0 <= r["abs_steer"]["mean"] <= 1.0
+
+    assert da.main(["--episodes", "1", "--out", str(tmp_path)]) == 0
+    written = json.loads((tmp_path / "expert_posture.json").read_text())
+    assert written["config"]["episodes"] == 1 and written["steps"] > 0
+    with pytest.raises(SystemExit):
+        da.main(["--episodes", "0"])

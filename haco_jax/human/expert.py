@@ -72,6 +72,13 @@ class ExpertDriver:
         self._ctrl = c
         self._road = u.road
 
+    @property
+    def changing_lane(self) -> bool:
+        """True while the expert's lane choice (MOBIL) differs from the lane the ego is in, i.e. it
+        steers for a lane change (as of its last :meth:`act`; False before the first)."""
+        c = self._ctrl
+        return c is not None and c.target_lane_index[2] != c.lane_index[2]
+
     def act(self, env) -> np.ndarray:
         u = env.unwrapped
         if self._ctrl is None or self._road is not u.road:
