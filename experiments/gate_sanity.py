@@ -44,15 +44,16 @@ P3_MIN_TAKEOVER = 0.70
 P3_MAX_VIOLATIONS_PER_1000 = 1.0
 
 
-def make_agent(name: str, rng: np.random.Generator, target_speed: float):
-    """Return ``(reset(env), act(env) -> (2,) action)`` for a named fixed agent."""
+def make_agent(name: str, rng: np.random.Generator, target_speed: float, perception_m=None):
+    """Return ``(reset(env), act(env) -> (2,) action)`` for a named fixed agent (the expert-based
+    ones drive with the judge's expert, ``perception_m`` its range)."""
     from haco_jax.human.expert import ExpertDriver
 
     if name == "random":
         return (lambda env: None), (lambda env: rng.uniform(-1, 1, 2).astype(np.float32))
     if name not in AGENTS:
         raise ValueError(f"unknown agent {name!r}: expected one of {AGENTS}")
-    ex = ExpertDriver(target_speed=target_speed)
+    ex = ExpertDriver(target_speed=target_speed, perception_m=perception_m)
 
     def act(env):
         a = np.asarray(ex.act(env), np.float64)
@@ -86,8 +87,9 @@ def run_case(judge: str, style: str, split: str, agent: str, args) -> dict:
     env = make_env(split=split)
     target = float(env.unwrapped.env_config.ego_target_speed)
     rng = np.random.default_rng(args.seed)
-    gate = make_gate(case_gate_config(judge, style, args))
-    agent_reset, agent_act = make_agent(agent, rng, target)
+    gate_config = case_gate_config(judge, style, args)
+    gate = make_gate(gate_config)
+    agent_reset, agent_act = make_agent(agent, rng, target, gate_config.expert_perception_m)
     eps, delays, reflexes, lengths = [], [], 0, []
     t0 = time.time()
     for ep in range(args.episodes):

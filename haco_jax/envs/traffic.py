@@ -30,6 +30,11 @@ class DriverMixin(_RouteMixin):
 
     STATIC_GAP = 12.0  # [m] bumper gap kept to a static obstacle (room to steer around it)
 
+    def neighbours(self, lane_index):
+        """``(front, rear)``: the nearest objects ahead and behind in ``lane_index`` (or None) that
+        this driver takes into account (all of them here; the expert may see less far)."""
+        return self.road.neighbour_vehicles(self, lane_index)
+
     def idm(self, front, jam: float | None = None) -> float:
         v = max(self.speed, 0.0)
         v0 = max(min(self.target_speed, self.lane.speed_limit or 1e9), 0.01)
@@ -52,10 +57,9 @@ class DriverMixin(_RouteMixin):
         return acc
 
     def longitudinal(self) -> float:
-        road = self.road
-        front, _ = road.neighbour_vehicles(self, self.lane_index)
+        front, _ = self.neighbours(self.lane_index)
         if self.lane_index != self.target_lane_index:
-            f2, _ = road.neighbour_vehicles(self, self.target_lane_index)
+            f2, _ = self.neighbours(self.target_lane_index)
             acc = self.idm(f2)
             if front is not None:
                 if isinstance(front, Obstacle) and front is not f2:
@@ -85,8 +89,7 @@ class DriverMixin(_RouteMixin):
             self.target_lane_index = best
 
     def mobil_gain(self, lane_index) -> tuple[bool, float]:
-        road = self.road
-        new_preceding, new_following = road.neighbour_vehicles(self, lane_index)
+        new_preceding, new_following = self.neighbours(lane_index)
         if new_following is not None:
             if self.route_s - new_following.route_s < 0.5 * (self.LENGTH + new_following.LENGTH) + 3.0:
                 return False, 0.0  # someone right beside / just behind in that lane
@@ -101,7 +104,7 @@ class DriverMixin(_RouteMixin):
             and new_preceding.route_s - self.route_s < 0.5 * (self.LENGTH + new_preceding.LENGTH) + 2.0
         ):
             return False, 0.0  # someone right beside / just ahead in that lane
-        old_preceding, _ = road.neighbour_vehicles(self, self.lane_index)
+        old_preceding, _ = self.neighbours(self.lane_index)
         gain = self.idm(new_preceding) - self.idm(old_preceding)
         return gain >= self.LANE_CHANGE_MIN_ACC_GAIN, float(gain)
 

@@ -21,6 +21,8 @@ API::
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
@@ -44,15 +46,36 @@ class _ExpertController(DriverMixin, IDMVehicle):
     LANE_CHANGE_MAX_BRAKING_IMPOSED = 1.5
     LANE_CHANGE_DELAY = 0.5
 
+    perception_m = float("inf")  # [m] bumper gap beyond which objects are not seen (per instance)
+
     def on_state_update(self) -> None:  # never stepped; its state is mirrored from the ego
         pass
+
+    def neighbours(self, lane_index):
+        """As the traffic's, but objects whose bumper gap to the ego exceeds ``perception_m`` are
+        not seen (None), as the agent's lidar does not see beyond its range."""
+        front, rear = super().neighbours(lane_index)
+        if math.isinf(self.perception_m):
+            return front, rear
+        return self._seen(front), self._seen(rear)
+
+    def _seen(self, other):
+        if other is None:
+            return None
+        gap = abs(other.route_s - self.route_s) - 0.5 * (self.LENGTH + other.LENGTH)
+        return other if gap <= self.perception_m else None
 
 
 class ExpertDriver:
     """Rule-based expert: IDM + MOBIL + lane-following steering, mirrored onto the ego."""
 
-    def __init__(self, target_speed: float = 16.0):
+    def __init__(self, target_speed: float = 16.0, perception_m: float | None = None):
+        """``perception_m``: the expert ignores vehicles and obstacles whose bumper gap to the ego
+        exceeds this [m] (None: it sees every object in a lane, at any range -- the default)."""
+        if perception_m is not None and not perception_m > 0:
+            raise ValueError(f"perception_m must be > 0 or None, got {perception_m!r}")
         self.target_speed = float(target_speed)
+        self.perception_m = float("inf") if perception_m is None else float(perception_m)
         self._ctrl: _ExpertController | None = None
         self._road = None
 
@@ -68,6 +91,7 @@ class ExpertDriver:
             target_speed=min(self.target_speed, u.env_config.max_speed),
         )
         c.mirror_of = ego
+        c.perception_m = self.perception_m
         c.timer = 0.0
         self._ctrl = c
         self._road = u.road

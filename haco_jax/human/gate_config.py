@@ -95,6 +95,10 @@ class GateConfig:
             [-1, 1] (>= 0).
         miss_probability: probability, each step, that a needed *deviation* takeover is not noticed;
             forecast danger is never missed. In [0, 1].
+        expert_perception_m: the expert driver's range [m]: it ignores vehicles and obstacles
+            whose bumper gap to the ego exceeds this (e.g. 50, the agent's lidar range), so its lane
+            changes and braking answer only what the agent can sense. ``None`` (default): it sees
+            every object in a lane at any range. > 0.
 
     Keyboard (per policy step):
         kb_steer_increment: steering change per step while A/D (left/right) is held, in (0, 1].
@@ -150,6 +154,7 @@ class GateConfig:
     urgent_horizon_steps: int = 5
     action_noise_std: float = 0.05
     miss_probability: float = 0.0
+    expert_perception_m: Optional[float] = None
 
     # keyboard
     kb_steer_increment: float = 0.15
@@ -241,6 +246,7 @@ def validate_gate_config(cfg: "GateConfig") -> None:
     check_int(cfg, "urgent_horizon_steps", 0)
     check_range(cfg, "action_noise_std", 0.0, inf)
     check_range(cfg, "miss_probability", 0.0, 1.0)
+    check_range(cfg, "expert_perception_m", 0.0, inf, lo_open=True, optional=True)
 
     check_range(cfg, "kb_steer_increment", 0.0, 1.0, lo_open=True)
     check_range(cfg, "kb_steer_decay", 0.0, 1.0)

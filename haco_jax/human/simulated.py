@@ -58,7 +58,7 @@ class SimulatedHuman(HumanGate):
     Args:
         config: a :class:`GateConfig` (its style presets are resolved here). Default ``GateConfig()``.
         expert: object with ``reset(env)`` and ``act(env) -> (2,) array``; default
-            ``haco_jax.human.expert.ExpertDriver()``.
+            ``ExpertDriver(perception_m=config.expert_perception_m)`` (:mod:`haco_jax.human.expert`).
         forecast_fn: ``(env, action, horizon_steps) -> (unsafe, reason)``; default
             ``haco_jax.envs.forecast.forecast_unsafe``.
         seed: overrides ``config.seed``.
@@ -99,7 +99,7 @@ class SimulatedHuman(HumanGate):
         if expert is None:
             from haco_jax.human.expert import ExpertDriver  # lazy: optional at import time
 
-            expert = ExpertDriver()
+            expert = ExpertDriver(perception_m=cfg.expert_perception_m)
         self.expert = expert
         if forecast_fn is None:
             from haco_jax.envs.forecast import forecast_unsafe
