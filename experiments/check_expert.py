@@ -55,12 +55,16 @@ def main(argv=None) -> dict:
     p.add_argument("--split", default="test", choices=["train", "test"])
     p.add_argument("--scenes", type=int, default=50)
     p.add_argument("--target-speed", type=float, default=16.0)
+    p.add_argument("--perception-m", type=float, default=None, help="the expert's range [m] (default: unlimited)")
     p.add_argument("--out", default="results/expert.json")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     cfg = EnvConfig(split=args.split, num_scenes_per_split=max(args.scenes, 1))
     env = make_env(cfg)
-    expert = ExpertDriver(target_speed=args.target_speed)
+    try:
+        expert = ExpertDriver(target_speed=args.target_speed, perception_m=args.perception_m)
+    except ValueError as err:
+        p.error(str(err))
     rows = []
     t0 = time.time()
     steps = 0
@@ -108,7 +112,7 @@ def main(argv=None) -> dict:
         "meets_bar": bool(bar),
         "episodes": rows,
         "env_config": cfg.to_dict(),
-        "expert": {"target_speed": args.target_speed},
+        "expert": {"target_speed": args.target_speed, "perception_m": args.perception_m},
         "command": " ".join(
             [os.path.basename(sys.executable), "experiments/check_expert.py"]
             + (argv if argv is not None else sys.argv[1:])

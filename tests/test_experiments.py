@@ -463,3 +463,13 @@ def test_expert_posture_measures_the_experts_own_lane_keeping(tmp_path):
     assert written["config"]["episodes"] == 1 and written["steps"] > 0
     with pytest.raises(SystemExit):
         da.main(["--episodes", "0"])
+
+
+def test_check_expert_takes_the_experts_range(tmp_path):
+    import check_expert
+
+    out = check_expert.main(["--scenes", "1", "--perception-m", "50", "--quiet", "--out", str(tmp_path / "e.json")])
+    assert out["expert"]["perception_m"] == 50.0 and len(out["episodes"]) == 1
+    assert json.loads((tmp_path / "e.json").read_text())["expert"]["perception_m"] == 50.0
+    with pytest.raises(SystemExit):
+        check_expert.main(["--scenes", "1", "--perception-m", "0", "--quiet", "--out", str(tmp_path / "x.json")])
