@@ -45,7 +45,7 @@ class DeviationWatch:
     """
 
     def __init__(self, window: int, lookback: int, steer_weight: float, accel_weight: float, lidar_range: float):
-        self.window, self.weights, self.lidar_range = window, np.array([accel_weight, steer_weight]), lidar_range
+        self.weights, self.lidar_range = np.array([accel_weight, steer_weight]), lidar_range
         self._controls = collections.deque(maxlen=window)  # (agent (2,), expert (2,))
         self._changing = collections.deque(maxlen=lookback)
 
@@ -61,7 +61,7 @@ class DeviationWatch:
         u = env.unwrapped
         ego, rs = u.vehicle, u.road_state()
         front, _ = u.road.neighbour_vehicles(ego, ego.lane_index)
-        gap = math.inf if front is None else float(front.route_s - ego.route_s - 0.5 * (ego.LENGTH + front.LENGTH))
+        gap = math.inf if front is None else float(ego.bumper_gap(front))
         return {
             "steer_share": float(sq[:, 1].sum() / max(sq.sum(), 1e-12)),
             "expert_abs_steer": float(np.abs(expert[:, 1]).mean()),

@@ -42,6 +42,10 @@ class _RouteMixin:
         self.lane_index = r.lane_index(k, r.lane_id_at(d))
         self.lane = road.network.get_lane(self.lane_index)
 
+    def bumper_gap(self, other) -> float:
+        """Bumper-to-bumper distance [m] to ``other`` along the route (negative when they overlap)."""
+        return abs(other.route_s - self.route_s) - 0.5 * (self.LENGTH + other.LENGTH)
+
     def lane_distance_to(self, other, lane=None) -> float:
         if other is None:
             return np.nan

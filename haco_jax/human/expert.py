@@ -21,8 +21,6 @@ API::
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
@@ -54,16 +52,10 @@ class _ExpertController(DriverMixin, IDMVehicle):
     def neighbours(self, lane_index):
         """As the traffic's, but objects whose bumper gap to the ego exceeds ``perception_m`` are
         not seen (None), as the agent's lidar does not see beyond its range."""
-        front, rear = super().neighbours(lane_index)
-        if math.isinf(self.perception_m):
-            return front, rear
-        return self._seen(front), self._seen(rear)
-
-    def _seen(self, other):
-        if other is None:
-            return None
-        gap = abs(other.route_s - self.route_s) - 0.5 * (self.LENGTH + other.LENGTH)
-        return other if gap <= self.perception_m else None
+        return tuple(
+            o if o is not None and self.bumper_gap(o) <= self.perception_m else None
+            for o in super().neighbours(lane_index)
+        )
 
 
 class ExpertDriver:
