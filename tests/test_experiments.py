@@ -163,6 +163,45 @@ def test_figure_curves_hold_cumulative_counts_and_prefer_the_final_eval(tmp_path
     assert x.tolist() == [100, 200, 300] and y.tolist() == [0.1, 0.4, 0.9]  # final replaces step 300
 
 
+def _write_fake_haco_run(run_dir, gaps, td, success, final_success):
+    """A HACO run folder with one metrics row per 1K steps (``gaps``/``td`` per episode)."""
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "metrics.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env_steps", "proxy_q/human_minus_agent", "proxy_q/td_loss"])
+        for i, (g, t) in enumerate(zip(gaps, td)):
+            w.writerow([1000 * (i + 1), g, t])
+    hist = [{"env_steps": 2000 * (i + 1), "success_rate": v} for i, v in enumerate(success)]
+    with open(os.path.join(run_dir, "eval.json"), "w") as f:
+        json.dump({"history": hist, "final": {"env_steps": 1000 * len(gaps), "success_rate": final_success}}, f)
+    with open(os.path.join(run_dir, "summary.json"), "w") as f:
+        json.dump(_fake_summary(2, 1000 * len(gaps), 300 * len(gaps), 1.0, 0.0, final_success), f)
+
+
+def test_stability_table_reads_gap_td_and_success_per_arm(tmp_path):
+    import stability
+
+    runs = tmp_path / "runs"
+    _write_fake_haco_run(str(runs / "a-s0"), [1, 5, 50, 20], [10, 80, 900, 30], [0.2, 0.6], 0.4)
+    _write_fake_haco_run(str(runs / "a-s1"), [2, 4, 6, 8], [10, 20, 30, 40], [0.1, 0.3], 0.8)
+    _write_fake_haco_run(str(runs / "b-s0"), [1, 1, 1], [1, 1, 1], [0.5], 0.5)
+    out = tmp_path / "out"
+    argv = ["--arm", f"A={runs}/a-s*", "--arm", f"B={runs}/b-s*", "--at", "2000", "4000", "--late", "4000"]
+    assert stability.main([*argv, "--out", str(out)]) == 0
+    arms = json.loads((out / "stability.json").read_text())["arms"]
+    a0, a1 = arms["A"]["runs"]
+    assert a0["gap_at"] == {"2000": 5.0, "4000": 20.0} and a0["max_gap"] == 50.0 and a0["max_td_loss"] == 900.0
+    assert a0["late_test_success"] == [0.6] and a0["takeover"] == pytest.approx(0.3)
+    assert arms["A"]["final_test_success"]["mean"] == pytest.approx(0.6)
+    assert arms["B"]["runs"][0]["gap_at"]["4000"] is None  # the run ended at 3K
+    table = (out / "stability.md").read_text()
+    assert "| A | 2 | 5 / 4 | 20 / 8 | 50 / 8 |" in table and "0.60 ± 0.20" in table
+    assert (out / "stability.png").stat().st_size > 10_000
+    assert stability.main(["--arm", f"A={runs}/none-s*", "--out", str(out)]) == 2  # nothing matches
+    assert stability.main(["--arm", "no-equals-sign", "--out", str(out)]) == 2
+    assert stability.main(["--arm", f"A={runs}/a-s*", "--arm", f"A={runs}/b-s*", "--out", str(out)]) == 2
+
+
 def test_main_expert_only_and_ablation_table(tmp_path):
     import ablations
     import main as main_script
