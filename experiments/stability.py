@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import glob
+import itertools
 import json
 import os
 import sys
@@ -120,7 +121,7 @@ def markdown(arms: dict, at: tuple, late: int) -> str:
 
 def plot(arms: dict, out: str) -> str:
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
-    for (label, arm), color in zip(arms.items(), COLORS * 3):
+    for (label, arm), color in zip(arms.items(), itertools.cycle(COLORS)):
         dirs = [r["run"] for r in arm["runs"]]
         gaps = [figures.metric_curve(d, GAP, window=5) for d in dirs]
         end = min(x[-1] for x, _ in gaps)  # where every seed still has episodes: no tail of one seed
