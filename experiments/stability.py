@@ -14,9 +14,16 @@ periodic test evaluations and from ``summary.json`` the final one on the 50 test
 Writes into ``--out``: ``stability.json`` (per arm and seed: the gap at the ``--at`` steps, each
 the mean over the episodes that ended in the 1K steps before; the largest gap and TD loss; the
 periodic test success from ``--late`` steps on; the final test success, takeover share and
-training violations; per arm mean ± std of the final success and takeover), ``stability.md``
-(the same as a table) and ``stability.png`` (gap and test success vs env steps, mean ± std band
-per arm). Prints the table.
+training violations; per arm mean ± std of the final success and takeover; the intervention-Q
+diagnostics below), ``stability.md`` (the same as a table), ``int_q.md`` (the intervention-Q
+table) and ``stability.png`` (gap and test success vs env steps, mean ± std band per arm). Prints
+both tables.
+
+The intervention-Q diagnostics are the means, over the periodic evaluations from ``--int-from``
+steps on (inclusive), of what each evaluation logs in ``eval.json`` (``haco_jax/diagnostics.py``):
+Q_int's twin min and max at the takeover-start rows of the training episodes of the last 2K
+steps, the Monte-Carlo discounted intervention cost that followed those rows, and the same two
+over all rows (cost units; None for runs that predate the diagnostics).
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ import numpy as np  # noqa: E402
 from haco_jax.plotting import read_eval, read_metrics  # noqa: E402
 
 GAP, TD = "proxy_q/human_minus_agent", "proxy_q/td_loss"
+INT_KEYS = ("q_int_start_min", "q_int_start_max", "mc_int_cost_start", "q_int_all_min", "mc_int_cost_all")
 COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 
 
@@ -62,7 +70,16 @@ def value_at(steps: np.ndarray, values: np.ndarray, step: int, window: int = 100
     return float(np.nanmean(values[inside])) if inside.any() else None
 
 
-def run_stats(run_dir: str, at: tuple, late: int) -> dict:
+def int_q_means(history: list, start: int) -> dict:
+    """Mean of each of ``INT_KEYS`` over the evaluations at ``env_steps >= start`` that logged it."""
+    out = {}
+    for key in INT_KEYS:
+        vals = [h[key] for h in history if h["env_steps"] >= start and h.get(key) is not None]
+        out[key] = float(np.mean(vals)) if vals else None
+    return out
+
+
+def run_stats(run_dir: str, at: tuple, late: int, int_from: int = 20000) -> dict:
     """One run's stability numbers (see the module docstring)."""
     m = read_metrics(run_dir)
     if not m or GAP not in m:
@@ -83,6 +100,7 @@ def run_stats(run_dir: str, at: tuple, late: int) -> dict:
         "final_safe_success": test.get("safe_success_rate"),
         "takeover": (summary["takeover_steps"] / summary["env_steps"]) if summary.get("env_steps") else None,
         "train_violations": summary.get("total_safety_violations"),
+        "int_q": int_q_means(history, int_from),
     }
 
 
@@ -119,6 +137,28 @@ def markdown(arms: dict, at: tuple, late: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def int_q_markdown(arms: dict, int_from: int) -> str:
+    """The intervention-Q diagnostics per arm, one value per seed (``seed 0 / seed 1 / ...``)."""
+    head = [
+        "Q_int twin min at takeover starts (used)",
+        "Q_int twin max at takeover starts",
+        "MC discounted future cost at takeover starts",
+        "Q_int twin min, all rows",
+        "MC cost, all rows",
+    ]
+    lines = [
+        f"Means over the evaluations from {int_from // 1000}K steps on.",
+        "",
+        "| arm | seeds | " + " | ".join(head) + " |",
+        "|" + "---|" * (len(head) + 2),
+    ]
+    for label, arm in arms.items():
+        runs = arm["runs"]
+        cells = [" / ".join(fmt(r["int_q"][key], ".2f") for r in runs) for key in INT_KEYS]
+        lines.append(f"| {label} | {len(runs)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def plot(arms: dict, out: str) -> str:
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
     for (label, arm), color in zip(arms.items(), itertools.cycle(COLORS)):
@@ -141,6 +181,7 @@ def main(argv=None) -> int:
     p.add_argument("--arm", action="append", required=True, metavar="LABEL=GLOB", help="a group of HACO run folders")
     p.add_argument("--at", type=int, nargs="+", default=[10000, 20000, 30000], help="steps to read the gap at")
     p.add_argument("--late", type=int, default=24000, help="periodic evaluations from this step on")
+    p.add_argument("--int-from", type=int, default=20000, help="intervention-Q means from this step on")
     p.add_argument("--out", default="results/paper-protocol/stability")
     args = p.parse_args(argv)
     try:
@@ -149,7 +190,7 @@ def main(argv=None) -> int:
             raise ValueError("two --arm flags share a label")
         arms = {}
         for label, dirs in groups:
-            runs = [run_stats(d, tuple(args.at), args.late) for d in dirs]
+            runs = [run_stats(d, tuple(args.at), args.late, args.int_from) for d in dirs]
             arms[label] = {
                 "runs": runs,
                 "final_test_success": common.mean_std(r["final_test_success"] for r in runs),
@@ -162,14 +203,19 @@ def main(argv=None) -> int:
     table = markdown(arms, tuple(args.at), args.late)
     with open(os.path.join(args.out, "stability.md"), "w") as f:
         f.write(table)
+    int_table = int_q_markdown(arms, args.int_from)
+    with open(os.path.join(args.out, "int_q.md"), "w") as f:
+        f.write(int_table)
     with open(os.path.join(args.out, "stability.json"), "w") as f:
+        record = {"argv": sys.argv[1:] if argv is None else list(argv), "at": args.at, "late": args.late}
         json.dump(
-            {"argv": sys.argv[1:] if argv is None else list(argv), "at": args.at, "late": args.late, "arms": arms},
+            {**record, "int_from": args.int_from, "arms": arms},
             f,
             indent=2,
         )
     plot(arms, args.out)
     print(table)
+    print(int_table)
     return 0
 
 

@@ -197,6 +197,20 @@ def test_stability_table_reads_gap_td_and_success_per_arm(tmp_path):
     table = (out / "stability.md").read_text()
     assert "| A | 2 | 5 / 4 | 20 / 8 | 50 / 8 |" in table and "0.60 ± 0.20" in table
     assert (out / "stability.png").stat().st_size > 10_000
+    # intervention-Q diagnostics: None where the runs predate them, else means from --int-from on
+    assert arms["B"]["runs"][0]["int_q"]["q_int_start_min"] is None
+    path = runs / "a-s0" / "eval.json"
+    record = json.loads(path.read_text())
+    for h, q, mc in zip(record["history"], (-3.0, -1.0), (2.0, 6.0)):
+        h.update(q_int_start_min=q, q_int_start_max=q + 0.5, mc_int_cost_start=mc)
+    path.write_text(json.dumps(record))
+    assert stability.main([*argv, "--int-from", "2000", "--out", str(out)]) == 0
+    int_q = json.loads((out / "stability.json").read_text())["arms"]["A"]["runs"][0]["int_q"]
+    assert int_q["q_int_start_min"] == pytest.approx(-2.0) and int_q["mc_int_cost_start"] == pytest.approx(4.0)
+    assert int_q["q_int_all_min"] is None
+    assert stability.main([*argv, "--int-from", "4000", "--out", str(out)]) == 0
+    int_table = (out / "int_q.md").read_text()
+    assert "from 4K steps on" in int_table and "| A | 2 | -1.00 / - | -0.50 / - | 6.00 / - |" in int_table
     assert stability.main(["--arm", f"A={runs}/none-s*", "--out", str(out)]) == 2  # nothing matches
     assert stability.main(["--arm", "no-equals-sign", "--out", str(out)]) == 2
     assert stability.main(["--arm", f"A={runs}/a-s*", "--arm", f"A={runs}/b-s*", "--out", str(out)]) == 2
