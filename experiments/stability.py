@@ -4,7 +4,7 @@
         --arm "Huber 20=results/paper-protocol/stability/runs/huber20-s*" \
         --out results/paper-protocol/stability
 
-Each ``--arm LABEL=GLOB`` names a group of HACO run folders (one per seed). From each run's
+Each ``--arm LABEL=GLOB[,GLOB...]`` names a group of HACO run folders (one per seed). From each run's
 ``metrics.csv`` (one row per training episode) it reads ``proxy_q/human_minus_agent`` (the mean
 over the takeover rows of a batch of ``Q(s, a_h) - Q(s, a_n)``, Q units) and ``proxy_q/td_loss``
 (the TD term as trained: ``0.5 * e^2``, or the Huber penalty with ``--haco.td_loss huber``, so
@@ -53,13 +53,18 @@ COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:b
 
 
 def parse_arm(text: str) -> tuple[str, list]:
-    """``"LABEL=GLOB"`` -> ``(label, sorted run folders)``; errors name what is wrong."""
-    label, sep, pattern = text.partition("=")
-    if not sep or not label.strip() or not pattern.strip():
-        raise ValueError(f"--arm {text!r}: expected LABEL=GLOB")
-    runs = sorted(d for d in glob.glob(pattern.strip()) if os.path.isdir(d))
-    if not runs:
-        raise ValueError(f"--arm {text!r}: no run folder matches {pattern.strip()!r}")
+    """``"LABEL=GLOB[,GLOB...]"`` -> ``(label, run folders)``: each glob's matches sorted, in the
+    order of the globs, each folder once; errors name what is wrong (also a glob matching none)."""
+    label, sep, patterns = text.partition("=")
+    patterns = [g.strip() for g in patterns.split(",") if g.strip()]
+    if not sep or not label.strip() or not patterns:
+        raise ValueError(f"--arm {text!r}: expected LABEL=GLOB[,GLOB...]")
+    runs = []
+    for pattern in patterns:
+        matched = sorted(d for d in glob.glob(pattern) if os.path.isdir(d))
+        if not matched:
+            raise ValueError(f"--arm {text!r}: no run folder matches {pattern!r}")
+        runs += [d for d in matched if d not in runs]
     return label.strip(), runs
 
 
@@ -178,7 +183,9 @@ def plot(arms: dict, out: str) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--arm", action="append", required=True, metavar="LABEL=GLOB", help="a group of HACO run folders")
+    p.add_argument(
+        "--arm", action="append", required=True, metavar="LABEL=GLOB[,GLOB...]", help="a group of HACO run folders"
+    )
     p.add_argument("--at", type=int, nargs="+", default=[10000, 20000, 30000], help="steps to read the gap at")
     p.add_argument("--late", type=int, default=24000, help="periodic evaluations from this step on")
     p.add_argument("--int-from", type=int, default=20000, help="intervention-Q means from this step on")

@@ -213,6 +213,12 @@ def test_stability_table_reads_gap_td_and_success_per_arm(tmp_path):
     assert "from 4K steps on" in int_table and "| A | 2 | -1.00 / - | -0.50 / - | 6.00 / - |" in int_table
     assert stability.main(["--arm", f"A={runs}/none-s*", "--out", str(out)]) == 2  # nothing matches
     assert stability.main(["--arm", "no-equals-sign", "--out", str(out)]) == 2
+    # an arm of several globs: their folders in glob order, each once; a glob matching none is an error
+    assert stability.parse_arm(f"AB={runs}/b-s*, {runs}/a-s*,{runs}/b-s0") == (
+        "AB",
+        [str(runs / "b-s0"), str(runs / "a-s0"), str(runs / "a-s1")],
+    )
+    assert stability.main(["--arm", f"A={runs}/a-s*,{runs}/none-s*", "--out", str(out)]) == 2
     assert stability.main(["--arm", f"A={runs}/a-s*", "--arm", f"A={runs}/b-s*", "--out", str(out)]) == 2
 
 
