@@ -48,7 +48,14 @@ import numpy as np  # noqa: E402
 from haco_jax.plotting import read_eval, read_metrics  # noqa: E402
 
 GAP, TD = "proxy_q/human_minus_agent", "proxy_q/td_loss"
-INT_KEYS = ("q_int_start_min", "q_int_start_max", "mc_int_cost_start", "q_int_all_min", "mc_int_cost_all")
+# The intervention-Q diagnostics read from ``eval.json`` and their int_q.md column headers.
+INT_COLUMNS = (
+    ("q_int_start_min", "Q_int twin min at takeover starts (used)"),
+    ("q_int_start_max", "Q_int twin max at takeover starts"),
+    ("mc_int_cost_start", "MC discounted future cost at takeover starts"),
+    ("q_int_all_min", "Q_int twin min, all rows"),
+    ("mc_int_cost_all", "MC cost, all rows"),
+)
 COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 
 
@@ -76,9 +83,9 @@ def value_at(steps: np.ndarray, values: np.ndarray, step: int, window: int = 100
 
 
 def int_q_means(history: list, start: int) -> dict:
-    """Mean of each of ``INT_KEYS`` over the evaluations at ``env_steps >= start`` that logged it."""
+    """Mean of each ``INT_COLUMNS`` key over the evaluations at ``env_steps >= start`` that logged it."""
     out = {}
-    for key in INT_KEYS:
+    for key, _ in INT_COLUMNS:
         vals = [h[key] for h in history if h["env_steps"] >= start and h.get(key) is not None]
         out[key] = float(np.mean(vals)) if vals else None
     return out
@@ -144,13 +151,7 @@ def markdown(arms: dict, at: tuple, late: int) -> str:
 
 def int_q_markdown(arms: dict, int_from: int) -> str:
     """The intervention-Q diagnostics per arm, one value per seed (``seed 0 / seed 1 / ...``)."""
-    head = [
-        "Q_int twin min at takeover starts (used)",
-        "Q_int twin max at takeover starts",
-        "MC discounted future cost at takeover starts",
-        "Q_int twin min, all rows",
-        "MC cost, all rows",
-    ]
+    head = [header for _, header in INT_COLUMNS]
     lines = [
         f"Means over the evaluations from {int_from // 1000}K steps on.",
         "",
@@ -159,7 +160,7 @@ def int_q_markdown(arms: dict, int_from: int) -> str:
     ]
     for label, arm in arms.items():
         runs = arm["runs"]
-        cells = [" / ".join(fmt(r["int_q"][key], ".2f") for r in runs) for key in INT_KEYS]
+        cells = [" / ".join(fmt(r["int_q"][key], ".2f") for r in runs) for key, _ in INT_COLUMNS]
         lines.append(f"| {label} | {len(runs)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -214,9 +215,14 @@ def main(argv=None) -> int:
     with open(os.path.join(args.out, "int_q.md"), "w") as f:
         f.write(int_table)
     with open(os.path.join(args.out, "stability.json"), "w") as f:
-        record = {"argv": sys.argv[1:] if argv is None else list(argv), "at": args.at, "late": args.late}
         json.dump(
-            {**record, "int_from": args.int_from, "arms": arms},
+            {
+                "argv": sys.argv[1:] if argv is None else list(argv),
+                "at": args.at,
+                "late": args.late,
+                "int_from": args.int_from,
+                "arms": arms,
+            },
             f,
             indent=2,
         )
