@@ -11,7 +11,9 @@ started it (:class:`~haco_jax.human.behaviour.BehaviourHuman`):
   expert would avoid (``:urgent`` starts, reflexes without the reaction delay, are counted too);
 * ``heading`` / ``lane``: the car points away from the road or straddles a lane line;
 * ``slow``: too slow where the expert would drive on;
-* ``deviation``: erratic or wrong controls (RMS deviation from the expert over the judge window).
+* ``deviation``: erratic or wrong controls (RMS deviation from the expert over the judge window);
+* ``hazard`` / ``stuck`` (the person judge only, :class:`~haco_jax.human.person.PersonHuman`): a
+  stopped object ahead that the car is not handling, seconds before; the car standing against one.
 
 Each deviation start is also taken apart (:mod:`deviation_anatomy`): steering's share of the
 deviation, whether the expert was changing lanes, and whether the thing ahead it may have changed
@@ -41,7 +43,7 @@ import common
 import numpy as np
 from deviation_anatomy import DeviationWatch, summarise_starts
 
-REASONS = ("danger:collision", "danger:out_of_road", "heading", "lane", "slow", "deviation")
+REASONS = ("danger:collision", "danger:out_of_road", "heading", "lane", "slow", "deviation", "hazard", "stuck")
 
 
 def parse_args(argv=None):
