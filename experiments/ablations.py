@@ -25,10 +25,14 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root
 
-import common  # noqa: E402
+from experiments.common.jobs import TINY_HACO, add_runner_args, haco_job, haco_run_dir, seeds_from_args, split_flags
+from experiments.common.log import run_and_log
+from experiments.common.paper import PAPER_TABLE2
+from experiments.common.tables import TABLE2_COLUMNS, Row, aggregate, load_summary, paper_row, read_json, write_table
 
 VARIANTS = {
     "rare-long": ("(a) Human intervenes less frequently", ["--gate.style", "rare-long"]),
@@ -45,7 +49,7 @@ def parse_args(argv=None):
     p.add_argument("--steps", type=int, default=30_000)
     p.add_argument("--eval-episodes", type=int, default=50)
     p.add_argument("--only", default=",".join(VARIANTS), help=f"comma-separated subset of {tuple(VARIANTS)}")
-    common.add_runner_args(p)
+    add_runner_args(p)
     p.add_argument("--out", default="results/ablations")
     p.add_argument("--main-out", default="results/main", help="where main.py's HACO runs live (reused)")
     p.add_argument("--extra", default="", help="extra flags for every `haco train` (one quoted string)")
@@ -61,11 +65,11 @@ def parse_args(argv=None):
 
 def reusable_main_run(args, seed: int):
     """``<main-out>/runs/haco-s<seed>`` if finished with ``--steps`` env steps, else None."""
-    run_dir = common.haco_run_dir(args.main_out, "haco", seed)
-    summary = common.load_summary(run_dir)
+    run_dir = haco_run_dir(args.main_out, "haco", seed)
+    summary = load_summary(run_dir)
     if summary is None:
         return None
-    config = common.read_json(os.path.join(run_dir, "config.json")) or {}
+    config = read_json(os.path.join(run_dir, "config.json")) or {}
     if config.get("run", {}).get("total_steps") != args.steps or summary.get("env_steps") != args.steps:
         return None
     return run_dir
@@ -76,18 +80,18 @@ def run_dir_for(args, variant: str, seed: int) -> str:
         reused = reusable_main_run(args, seed)
         if reused is not None:
             return reused
-    return common.haco_run_dir(args.out, variant, seed)
+    return haco_run_dir(args.out, variant, seed)
 
 
 def build_jobs(args, seeds) -> list:
-    flags = (common.TINY_HACO if args.tiny else []) + common.split_flags(args.extra)
+    flags = (TINY_HACO if args.tiny else []) + split_flags(args.extra)
     eval_episodes = None if args.tiny else args.eval_episodes
     jobs = []
     for variant in args.only:
         for s in seeds:
             if variant == "haco" and reusable_main_run(args, s) is not None:
                 continue
-            jobs.append(common.haco_job(args.out, variant, s, args.steps, VARIANTS[variant][1] + flags, eval_episodes))
+            jobs.append(haco_job(args.out, variant, s, args.steps, VARIANTS[variant][1] + flags, eval_episodes))
     return jobs
 
 
@@ -95,19 +99,19 @@ def build_rows(args, seeds) -> list:
     rows = []
     for variant in VARIANTS:
         label = VARIANTS[variant][0]
-        found = [common.load_summary(run_dir_for(args, variant, s)) for s in seeds]
+        found = [load_summary(run_dir_for(args, variant, s)) for s in seeds]
         found = [f for f in found if f is not None]
-        rows.append(common.Row(label, "ours", common.aggregate(found, common.TABLE2_COLUMNS), len(found)))
-        rows.append(common.paper_row(variant, common.PAPER_TABLE2, label))
+        rows.append(Row(label, "ours", aggregate(found, TABLE2_COLUMNS), len(found)))
+        rows.append(paper_row(variant, PAPER_TABLE2, label))
     return rows
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    seeds = common.seeds_from_args(args.seeds, args.seed_start)
+    seeds = seeds_from_args(args.seeds, args.seed_start)
     os.makedirs(os.path.join(args.out, "runs"), exist_ok=True)
     jobs = build_jobs(args, seeds)
-    common.run_and_log(jobs, args, args.out, "experiments/ablations.py", argv, args.table_only)
+    run_and_log(jobs, args, args.out, "experiments/ablations.py", argv, args.table_only)
     rows = build_rows(args, seeds)
     reused = [s for s in seeds if reusable_main_run(args, s)]
     footer = (
@@ -117,7 +121,7 @@ def main(argv=None) -> int:
     )
     if reused:
         footer += f"\nHACO row reuses {args.main_out}/runs/haco-s{{{','.join(map(str, reused))}}}."
-    md = common.write_table(args.out, rows, common.TABLE2_COLUMNS, "Table 2: ablations, simulated human", footer)
+    md = write_table(args.out, rows, TABLE2_COLUMNS, "Table 2: ablations, simulated human", footer)
     with open(os.path.join(args.out, "runs.json"), "w") as f:
         json.dump({v: [run_dir_for(args, v, s) for s in seeds] for v in VARIANTS}, f, indent=2)
     print(md)

@@ -13,11 +13,11 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root
 
 import numpy as np
-
-from haco_jax.envs import EnvConfig, make_env
-from haco_jax.human.expert import ExpertDriver
 
 
 def run_episode(env, expert, scene_seed: int) -> dict:
@@ -59,6 +59,9 @@ def main(argv=None) -> dict:
     p.add_argument("--out", default="results/expert.json")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
+    from haco_jax.envs import EnvConfig, make_env
+    from haco_jax.human.expert import ExpertDriver
+
     cfg = EnvConfig(split=args.split, num_scenes_per_split=max(args.scenes, 1))
     env = make_env(cfg)
     try:
@@ -122,6 +125,34 @@ def main(argv=None) -> dict:
     with open(args.out, "w") as f:
         json.dump(out, f, indent=1)
     return out
+
+
+def run_expert(out_dir: str, episodes: int = 50) -> dict:
+    """The rule-based expert on test scenes (the same seeds ``evaluate`` uses); writes
+    ``<out_dir>/summary.json``."""
+    from haco_jax.envs import EnvConfig, make_env
+    from haco_jax.evaluate import TEST_KEYS, evaluate
+    from haco_jax.human.expert import ExpertDriver
+
+    env = make_env(EnvConfig(split="test"))
+    expert = ExpertDriver()
+    start = time.perf_counter()
+    result = evaluate(lambda obs: expert.act(env), env, episodes, on_reset=expert.reset)
+    env.close()
+    summary = {
+        "method": "expert",
+        "interrupted": False,
+        "env_steps": None,
+        "takeover_steps": None,
+        "total_safety_violations": None,
+        "test": {k: result[k] for k in TEST_KEYS},
+        "episodes": episodes,
+        "wall_s": time.perf_counter() - start,
+    }
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    return summary
 
 
 if __name__ == "__main__":

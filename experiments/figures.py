@@ -23,18 +23,21 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
+from pathlib import Path
+from typing import Optional, Sequence
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root
 
-import matplotlib  # noqa: E402
+import matplotlib
+import matplotlib.pyplot as plt
+import matplotlib.ticker
+import numpy as np
+
+from experiments.common.tables import load_summary
+from haco_jax.plotting import read_eval, read_metrics, smooth
 
 matplotlib.use("Agg")
-import common  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
-
-from haco_jax.plotting import read_eval, read_metrics, smooth  # noqa: E402
 
 COLORS = {"HACO": "tab:blue", "SAC-RS": "tab:orange"}
 #: (family title, ((label, run-name prefix, colour), ...)) of the Table 1 figure's columns.
@@ -53,6 +56,46 @@ TABLE1_FAMILIES = (
     ("Imitation (36K expert transitions)", (("GAIL", "gail", "tab:cyan"),)),
 )
 ABLATION_COLORS = {"rare-long": "tab:green", "constant-cost": "tab:purple", "no-int-q": "tab:brown"}
+
+
+def band(curves: Sequence[tuple], grid: Optional[np.ndarray] = None, points: int = 200):
+    """Mean and std over seeds of curves ``[(x, y), ...]`` interpolated onto a common grid
+    (each curve only inside its own x range). Returns ``(grid, mean, std, count)``."""
+    curves = [(np.asarray(x, float), np.asarray(y, float)) for x, y in curves if len(x)]
+    if not curves:
+        return np.array([]), np.array([]), np.array([]), np.array([])
+    if grid is None:
+        lo = min(x.min() for x, _ in curves)
+        hi = max(x.max() for x, _ in curves)
+        grid = np.linspace(lo, hi, points)
+    stack = np.full((len(curves), len(grid)), np.nan)
+    for i, (x, y) in enumerate(curves):
+        order = np.argsort(x, kind="stable")
+        x, y = x[order], y[order]
+        inside = (grid >= x[0]) & (grid <= x[-1])
+        stack[i, inside] = np.interp(grid[inside], x, y)
+    count = np.sum(~np.isnan(stack), axis=0)
+    with warnings.catch_warnings():  # all-nan columns (no seed reaches that step)
+        warnings.simplefilter("ignore", category=RuntimeWarning)
+        mean = np.nanmean(stack, axis=0)
+        std = np.nanstd(stack, axis=0)
+    return grid, mean, std, count
+
+
+def seed_dirs(root: str, prefix: str) -> list:
+    """Run folders ``<root>/runs/<prefix>-s<k>`` that exist, sorted by seed."""
+    runs = os.path.join(root, "runs")
+    if not os.path.isdir(runs):
+        return []
+    out = []
+    for name in os.listdir(runs):
+        if (
+            name.startswith(prefix + "-s")
+            and name[len(prefix) + 2 :].isdigit()
+            and os.path.isdir(os.path.join(runs, name))
+        ):
+            out.append((int(name[len(prefix) + 2 :]), os.path.join(runs, name)))
+    return [d for _, d in sorted(out)]
 
 
 def eval_curve(run_dir: str):
@@ -79,7 +122,7 @@ def metric_curve(run_dir: str, column: str, window: int = 1, hold_to_end: bool =
     if not m or column not in m:
         return np.array([]), np.array([])
     x, y = m["env_steps"], smooth(m[column], window) if window > 1 else m[column]
-    summary = common.load_summary(run_dir) if hold_to_end else None
+    summary = load_summary(run_dir) if hold_to_end else None
     if summary and summary.get("env_steps", 0) > x[-1]:
         x, y = np.append(x, summary["env_steps"]), np.append(y, y[-1])
     return x, y
@@ -87,7 +130,7 @@ def metric_curve(run_dir: str, column: str, window: int = 1, hold_to_end: bool =
 
 def plot_band(ax, curves, label: str, color: str, linestyle: str = "-", nonnegative: bool = False):
     """Mean line and ± std band over seeds; ``nonnegative`` clips the band's lower edge at 0."""
-    grid, mean, std, count = common.band(curves)
+    grid, mean, std, count = band(curves)
     if not len(grid):
         return False
     lo = np.maximum(mean - std, 0.0) if nonnegative else mean - std
@@ -99,7 +142,7 @@ def plot_band(ax, curves, label: str, color: str, linestyle: str = "-", nonnegat
 
 
 def runs_by_method(main_dir: str) -> dict:
-    return {"HACO": common.seed_dirs(main_dir, "haco"), "SAC-RS": common.seed_dirs(main_dir, "sac")}
+    return {"HACO": seed_dirs(main_dir, "haco"), "SAC-RS": seed_dirs(main_dir, "sac")}
 
 
 def save_figure(fig, title: str, out: str, name: str, dpi: int = 120) -> str:
@@ -142,7 +185,7 @@ def fig_test_success(main_dir: str, ablation_dir, out: str, budget: int) -> str:
     ]
     if ablation_dir:
         bands += [
-            ([eval_curve(d) for d in common.seed_dirs(ablation_dir, variant)], f"HACO ablation: {variant}", color, "--")
+            ([eval_curve(d) for d in seed_dirs(ablation_dir, variant)], f"HACO ablation: {variant}", color, "--")
             for variant, color in ABLATION_COLORS.items()
         ]
     fig, axes = two_panels("Test success rate vs training steps (mean ± std over seeds)")
@@ -170,7 +213,7 @@ def fig_violations(main_dir: str, out: str, budget: int) -> str:
 
 
 def fig_takeover(main_dir: str, out: str, window: int = 10) -> str:
-    dirs = common.seed_dirs(main_dir, "haco")
+    dirs = seed_dirs(main_dir, "haco")
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     plot_band(axes[0], [metric_curve(d, "takeover_rate", window) for d in dirs], "HACO", COLORS["HACO"])
     axes[0].set_ylim(-0.03, 1.03)
@@ -193,13 +236,13 @@ def fig_table1(main_dir: str, out: str):
     families = [
         (
             title,
-            [(label, dirs, color) for label, prefix, color in methods if (dirs := common.seed_dirs(main_dir, prefix))],
+            [(label, dirs, color) for label, prefix, color in methods if (dirs := seed_dirs(main_dir, prefix))],
         )
         for title, methods in TABLE1_FAMILIES
     ]
     if not any(methods for _, methods in families):
         return None
-    haco = ("HACO", common.seed_dirs(main_dir, "haco"), COLORS["HACO"])
+    haco = ("HACO", seed_dirs(main_dir, "haco"), COLORS["HACO"])
     fig, axes = plt.subplots(2, len(families), figsize=(6 * len(families), 8.5), squeeze=False)
     for col, (title, methods) in enumerate(families):
         top, bottom = axes[0, col], axes[1, col]

@@ -41,10 +41,42 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root
 
-import common  # noqa: E402
+from experiments.check_expert import run_expert
+from experiments.common.jobs import (
+    TINY_BC,
+    TINY_DEMO_LEARNERS,
+    TINY_HACO,
+    TINY_IL,
+    TINY_NO_HUMAN,
+    TINY_RUN,
+    TINY_SAC,
+    add_runner_args,
+    bc_job,
+    demos_job,
+    haco_job,
+    haco_run_dir,
+    sac_job,
+    seeds_from_args,
+    split_flags,
+    train_job,
+)
+from experiments.common.log import run_and_log
+from experiments.common.paper import PAPER_TABLE1
+from experiments.common.paths import DEFAULT_DEMOS, repo_path, section
+from experiments.common.tables import (
+    TABLE1_COLUMNS,
+    Row,
+    aggregate,
+    load_summary,
+    paper_row,
+    read_json,
+    sac_report_view,
+    write_table,
+)
 
 # The RL and safe-RL baselines without a human (issue 13): method -> (Table 1 label, the
 # argparse attribute of its env-step budget, env steps between periodic evaluations).
@@ -63,7 +95,7 @@ ON_DEMOS = {
 }
 METHODS = ("expert", "sac", "bc", "haco", "pvp", "hg-dagger", "iwr", *NO_HUMAN, *ON_DEMOS)
 #: PVP's tiny-run flags (the smoke tests).
-TINY_PVP = ["--pvp.hidden_sizes", "16,16", "--pvp.batch_size", "16", "--pvp.learning_starts", "50", *common.TINY_RUN]
+TINY_PVP = ["--pvp.hidden_sizes", "16,16", "--pvp.batch_size", "16", "--pvp.learning_starts", "50", *TINY_RUN]
 DEFAULT_ONLY = ("expert", "sac", "bc", "haco")
 
 
@@ -80,7 +112,7 @@ def parse_args(argv=None):
     p.add_argument(
         "--cql-steps", type=int, default=300_000, help="CQL gradient steps (the first 200K: the paper's BC warm-up)"
     )
-    p.add_argument("--demos", default=common.DEFAULT_DEMOS, help="expert demo buffer (.npz); collected if missing")
+    p.add_argument("--demos", default=DEFAULT_DEMOS, help="expert demo buffer (.npz); collected if missing")
     p.add_argument("--eval-episodes", type=int, default=50, help="final test scenes per run")
     p.add_argument(
         "--il-steps", type=int, default=20_000, help="HG-DAgger / IWR env steps after the warm-up (paper: 4 x 5K)"
@@ -92,7 +124,7 @@ def parse_args(argv=None):
         help="HG-DAgger / IWR warm-up: the first N expert demos, behaviour-cloned first (paper: 30K; 0: none)",
     )
     p.add_argument("--only", default=",".join(DEFAULT_ONLY), help=f"comma-separated subset of {METHODS}")
-    common.add_runner_args(p)
+    add_runner_args(p)
     p.add_argument("--out", default="results/main")
     p.add_argument("--extra", default="", help="extra flags for every `haco train` (one quoted string)")
     p.add_argument("--sac-extra", default="", help="extra flags for every SAC-RS run")
@@ -109,34 +141,34 @@ def parse_args(argv=None):
 
 
 def build_jobs(args, seeds) -> list:
-    haco_flags = (common.TINY_HACO if args.tiny else []) + common.split_flags(args.extra)
-    sac_flags = (common.TINY_SAC if args.tiny else []) + common.split_flags(args.sac_extra)
-    bc_flags = (common.TINY_BC if args.tiny else []) + common.split_flags(args.bc_extra)
+    haco_flags = (TINY_HACO if args.tiny else []) + split_flags(args.extra)
+    sac_flags = (TINY_SAC if args.tiny else []) + split_flags(args.sac_extra)
+    bc_flags = (TINY_BC if args.tiny else []) + split_flags(args.bc_extra)
     eval_episodes = None if args.tiny else args.eval_episodes
     jobs = []
     if "haco" in args.only:
-        jobs += [common.haco_job(args.out, "haco", s, args.steps, haco_flags, eval_episodes) for s in seeds]
+        jobs += [haco_job(args.out, "haco", s, args.steps, haco_flags, eval_episodes) for s in seeds]
     if "pvp" in args.only:  # PVP (Peng et al. 2023): the same human, budget and evaluation as HACO
-        flags = ["--method", "pvp", *(TINY_PVP if args.tiny else []), *common.split_flags(args.extra)]
-        jobs += [common.train_job(args.out, f"pvp-s{s}", s, args.steps, flags, eval_episodes) for s in seeds]
+        flags = ["--method", "pvp", *(TINY_PVP if args.tiny else []), *split_flags(args.extra)]
+        jobs += [train_job(args.out, f"pvp-s{s}", s, args.steps, flags, eval_episodes) for s in seeds]
     if "sac" in args.only:
-        jobs += [common.sac_job(args.out, s, args.sac_steps, [args.steps], sac_flags, eval_episodes) for s in seeds]
+        jobs += [sac_job(args.out, s, args.sac_steps, [args.steps], sac_flags, eval_episodes) for s in seeds]
     il_warmup = args.il_warmup_rows > 0
     for method in ("hg-dagger", "iwr"):
         if method in args.only:
-            section = common.section(method)
-            demos, rows = common.repo_path(args.demos), str(args.il_warmup_rows)
-            warmup = [f"--{section}.warmup_demos", demos, f"--{section}.warmup_rows", rows] if il_warmup else []
+            sec = section(method)
+            demos, rows = repo_path(args.demos), str(args.il_warmup_rows)
+            warmup = [f"--{sec}.warmup_demos", demos, f"--{sec}.warmup_rows", rows] if il_warmup else []
             flags = [
                 "--method",
                 method,
                 *warmup,
-                *(common.TINY_IL[method] if args.tiny else []),
-                *common.split_flags(args.extra),
+                *(TINY_IL[method] if args.tiny else []),
+                *split_flags(args.extra),
             ]
             after = ("demos",) if il_warmup else ()
             jobs += [
-                common.train_job(args.out, f"{method}-s{s}", s, args.il_steps, flags, eval_episodes, after=after)
+                train_job(args.out, f"{method}-s{s}", s, args.il_steps, flags, eval_episodes, after=after)
                 for s in seeds
             ]
     for method, (_, budget, eval_every) in NO_HUMAN.items():
@@ -148,13 +180,13 @@ def build_jobs(args, seeds) -> list:
                 str(eval_every),
                 "--run.report_at",
                 str(args.steps),
-                *(common.TINY_NO_HUMAN[method] if args.tiny else []),
-                *common.split_flags(args.extra),
+                *(TINY_NO_HUMAN[method] if args.tiny else []),
+                *split_flags(args.extra),
             ]
             steps = getattr(args, budget)
-            jobs += [common.train_job(args.out, f"{method}-s{s}", s, steps, flags, eval_episodes) for s in seeds]
+            jobs += [train_job(args.out, f"{method}-s{s}", s, steps, flags, eval_episodes) for s in seeds]
     if any(m in args.only for m in ("bc", *ON_DEMOS)) or (il_warmup and {"hg-dagger", "iwr"} & set(args.only)):
-        jobs.append(common.demos_job(args.demos, args.demo_steps, os.path.join(args.out, "runs")))
+        jobs.append(demos_job(args.demos, args.demo_steps, os.path.join(args.out, "runs")))
     for method, (_, budget, eval_every) in ON_DEMOS.items():
         if method in args.only:
             report = ["--run.report_at", str(args.steps)] if method == "gail" else []
@@ -162,37 +194,35 @@ def build_jobs(args, seeds) -> list:
                 "--method",
                 method,
                 f"--{method}.demos",
-                common.repo_path(args.demos),
+                repo_path(args.demos),
                 "--run.eval_every",
                 str(eval_every),
                 *report,
-                *(common.TINY_DEMO_LEARNERS[method] if args.tiny else []),
-                *common.split_flags(args.extra),
+                *(TINY_DEMO_LEARNERS[method] if args.tiny else []),
+                *split_flags(args.extra),
             ]
             steps = getattr(args, budget)
             jobs += [
-                common.train_job(args.out, f"{method}-s{s}", s, steps, flags, eval_episodes, after=("demos",))
-                for s in seeds
+                train_job(args.out, f"{method}-s{s}", s, steps, flags, eval_episodes, after=("demos",)) for s in seeds
             ]
     if "bc" in args.only:
         jobs += [
-            common.bc_job(args.out, s, args.demos, args.bc_steps, bc_flags, eval_episodes, after=("demos",))
-            for s in seeds
+            bc_job(args.out, s, args.demos, args.bc_steps, bc_flags, eval_episodes, after=("demos",)) for s in seeds
         ]
     return jobs
 
 
 def summaries(out: str, prefix: str, seeds) -> list:
     """The finished runs' summaries."""
-    found = [common.load_summary(common.haco_run_dir(out, prefix, s)) for s in seeds]
+    found = [load_summary(haco_run_dir(out, prefix, s)) for s in seeds]
     return [s for s in found if s is not None]
 
 
 def report_views(out: str, prefix: str, seeds, step: int) -> list:
     """Every run's report at env step ``step`` (a 50-scene evaluation with the training counters
     at that step), also of runs interrupted after it: a report does not change when the run goes on."""
-    found = [common.read_json(os.path.join(common.haco_run_dir(out, prefix, s), "summary.json")) for s in seeds]
-    views = [common.sac_report_view(s, step) for s in found if s is not None]
+    found = [read_json(os.path.join(haco_run_dir(out, prefix, s), "summary.json")) for s in seeds]
+    views = [sac_report_view(s, step) for s in found if s is not None]
     return [v for v in views if v is not None]
 
 
@@ -201,66 +231,64 @@ def il_summaries(out: str, method: str, seeds) -> list:
     warm-up demo rows too (``config.json``: ``warmup_rows`` when ``warmup_demos`` is set)."""
     found = []
     for seed in seeds:
-        run_dir = common.haco_run_dir(out, method, seed)
-        summary = common.load_summary(run_dir)
+        run_dir = haco_run_dir(out, method, seed)
+        summary = load_summary(run_dir)
         if summary is not None:
-            section = (common.read_json(os.path.join(run_dir, "config.json")) or {}).get(common.section(method)) or {}
-            warmup = int(section.get("warmup_rows", 0)) if section.get("warmup_demos") else 0
+            sec = (read_json(os.path.join(run_dir, "config.json")) or {}).get(section(method)) or {}
+            warmup = int(sec.get("warmup_rows", 0)) if sec.get("warmup_demos") else 0
             found.append({**summary, "env_steps": summary.get("env_steps", 0) + warmup})
     return found
 
 
 def build_rows(args, seeds) -> list:
     rows = []
-    expert = common.load_summary(os.path.join(args.out, "runs", "expert"))
+    expert = load_summary(os.path.join(args.out, "runs", "expert"))
     expert = {k: v for k, v in expert.items() if k != "wall_min"} if expert else None  # not trained
     rows.append(
-        common.Row(
+        Row(
             "Expert",
             "ours",
-            common.aggregate([expert] if expert else []),
+            aggregate([expert] if expert else []),
             int(bool(expert)),
             "rule-based, simulated human",
         )
     )
-    rows.append(common.paper_row("Expert", common.PAPER_TABLE1, "Human expert"))
+    rows.append(paper_row("Expert", PAPER_TABLE1, "Human expert"))
     sac = summaries(args.out, "sac", seeds)
     at = report_views(args.out, "sac", seeds, args.steps)
-    rows.append(common.Row("SAC-RS", "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
-    rows.append(common.Row("SAC-RS", "ours", common.aggregate(sac), len(sac), "end of training"))
-    rows.append(common.paper_row("SAC-RS", common.PAPER_TABLE1))
+    rows.append(Row("SAC-RS", "ours", aggregate(at), len(at), f"at {args.steps:,} steps"))
+    rows.append(Row("SAC-RS", "ours", aggregate(sac), len(sac), "end of training"))
+    rows.append(paper_row("SAC-RS", PAPER_TABLE1))
     for method, (label, _, _) in NO_HUMAN.items():
         found, at = summaries(args.out, method, seeds), report_views(args.out, method, seeds, args.steps)
         if found or at:
-            rows.append(common.Row(label, "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
-            rows.append(common.Row(label, "ours", common.aggregate(found), len(found), "end of training"))
-            rows.append(common.paper_row(label, common.PAPER_TABLE1))
+            rows.append(Row(label, "ours", aggregate(at), len(at), f"at {args.steps:,} steps"))
+            rows.append(Row(label, "ours", aggregate(found), len(found), "end of training"))
+            rows.append(paper_row(label, PAPER_TABLE1))
     # an offline run's training data is its demonstration rows (it takes no env step)
     cql = [{**s, "env_steps": (s.get("offline") or {}).get("demo_rows", 0)} for s in summaries(args.out, "cql", seeds)]
     if cql:
-        rows.append(common.Row("CQL", "ours", common.aggregate(cql), len(cql), "offline"))
-        rows.append(common.paper_row("CQL", common.PAPER_TABLE1))
+        rows.append(Row("CQL", "ours", aggregate(cql), len(cql), "offline"))
+        rows.append(paper_row("CQL", PAPER_TABLE1))
     bc = summaries(args.out, "bc", seeds)
-    rows.append(common.Row("BC", "ours", common.aggregate(bc), len(bc)))
-    rows.append(common.paper_row("BC", common.PAPER_TABLE1))
+    rows.append(Row("BC", "ours", aggregate(bc), len(bc)))
+    rows.append(paper_row("BC", PAPER_TABLE1))
     gail, at = summaries(args.out, "gail", seeds), report_views(args.out, "gail", seeds, args.steps)
     if gail or at:
-        rows.append(common.Row("GAIL", "ours", common.aggregate(at), len(at), f"at {args.steps:,} steps"))
-        rows.append(common.Row("GAIL", "ours", common.aggregate(gail), len(gail), "end of training"))
-        rows.append(common.paper_row("GAIL", common.PAPER_TABLE1))
+        rows.append(Row("GAIL", "ours", aggregate(at), len(at), f"at {args.steps:,} steps"))
+        rows.append(Row("GAIL", "ours", aggregate(gail), len(gail), "end of training"))
+        rows.append(paper_row("GAIL", PAPER_TABLE1))
     for method, label in (("hg-dagger", "HG-DAgger"), ("iwr", "IWR")):
         found = il_summaries(args.out, method, seeds)
         if found:
-            rows.append(common.Row(label, "ours", common.aggregate(found), len(found)))
-            rows.append(common.paper_row(label, common.PAPER_TABLE1))
+            rows.append(Row(label, "ours", aggregate(found), len(found)))
+            rows.append(paper_row(label, PAPER_TABLE1))
     haco = summaries(args.out, "haco", seeds)
-    rows.append(common.Row("HACO", "ours", common.aggregate(haco), len(haco)))
-    rows.append(common.paper_row("HACO", common.PAPER_TABLE1))
+    rows.append(Row("HACO", "ours", aggregate(haco), len(haco)))
+    rows.append(paper_row("HACO", PAPER_TABLE1))
     pvp = summaries(args.out, "pvp", seeds)
     if pvp:
-        rows.append(
-            common.Row("PVP", "ours", common.aggregate(pvp), len(pvp), "Peng et al. 2023; not in the paper's Table 1")
-        )
+        rows.append(Row("PVP", "ours", aggregate(pvp), len(pvp), "Peng et al. 2023; not in the paper's Table 1"))
     return rows
 
 
@@ -277,22 +305,16 @@ steps; the paper reports no safe success."""
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    seeds = common.seeds_from_args(args.seeds, args.seed_start)
+    seeds = seeds_from_args(args.seeds, args.seed_start)
     os.makedirs(os.path.join(args.out, "runs"), exist_ok=True)
     jobs = build_jobs(args, seeds)
     notes = []
-    if (
-        not args.table_only
-        and "expert" in args.only
-        and common.load_summary(os.path.join(args.out, "runs", "expert")) is None
-    ):
-        s = common.run_expert(os.path.join(args.out, "runs", "expert"), 2 if args.tiny else args.eval_episodes)
+    if not args.table_only and "expert" in args.only and load_summary(os.path.join(args.out, "runs", "expert")) is None:
+        s = run_expert(os.path.join(args.out, "runs", "expert"), 2 if args.tiny else args.eval_episodes)
         print(f"expert: success {s['test']['success_rate']:.2f}, cost {s['test']['mean_cost']:.2f}")
         notes.append(f"ran: the expert row in-process (`{args.out}/runs/expert`)")
-    common.run_and_log(jobs, args, args.out, "experiments/main.py", argv, args.table_only, notes)
-    md = common.write_table(
-        args.out, build_rows(args, seeds), common.TABLE1_COLUMNS, "Table 1: SafeDriving, simulated human", FOOTER
-    )
+    run_and_log(jobs, args, args.out, "experiments/main.py", argv, args.table_only, notes)
+    md = write_table(args.out, build_rows(args, seeds), TABLE1_COLUMNS, "Table 1: SafeDriving, simulated human", FOOTER)
     print(md)
     return 0
 

@@ -1,4 +1,4 @@
-"""experiments/common.py aggregation and job running; main.py / ablations.py / figures.py smoke."""
+"""experiments/common/ aggregation and job running; main.py / ablations.py / figures.py and the probes, smoke."""
 
 import csv
 import json
@@ -8,9 +8,19 @@ import sys
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
-
-import common  # noqa: E402
+from experiments.common.jobs import haco_job, make_job, run_jobs
+from experiments.common.log import log_invocation
+from experiments.common.paper import PAPER_TABLE1
+from experiments.common.tables import (
+    TABLE1_COLUMNS,
+    Row,
+    aggregate,
+    format_cell,
+    paper_row,
+    sac_report_view,
+    write_table,
+)
+from experiments.figures import band
 
 
 def _fake_summary(violations, steps, takeover, ret, cost, success):
@@ -29,17 +39,17 @@ def test_aggregate_mean_std():
         _fake_summary(20, 30000, 9000, 340.0, 0.5, 0.9),
         _fake_summary(30, 30000, 7000, 380.0, 0.0, 1.0),
     ]
-    agg = common.aggregate(summaries)
+    agg = aggregate(summaries)
     assert agg["train_violations"]["mean"] == pytest.approx(20.0)
     assert agg["train_violations"]["std"] == pytest.approx(np.std([10, 20, 30]))
     assert agg["test_return"]["mean"] == pytest.approx(340.0)
     assert agg["test_success"]["std"] == pytest.approx(np.std([0.8, 0.9, 1.0]))
     assert agg["takeover_steps"]["n"] == 3 and agg["env_steps"]["std"] == 0.0
-    assert common.format_cell(agg["test_return"], ".2f") == f"340.00 ± {np.std([300, 340, 380]):.2f}"
+    assert format_cell(agg["test_return"], ".2f") == f"340.00 ± {np.std([300, 340, 380]):.2f}"
     # missing values are skipped; an empty column prints "-"
-    agg = common.aggregate([{**summaries[0], "takeover_steps": None}])
-    assert agg["takeover_steps"]["n"] == 0 and common.format_cell(agg["takeover_steps"], ".0f") == "-"
-    assert common.format_cell(agg["test_return"], ".2f") == "300.00"  # one seed: no ± part
+    agg = aggregate([{**summaries[0], "takeover_steps": None}])
+    assert agg["takeover_steps"]["n"] == 0 and format_cell(agg["takeover_steps"], ".0f") == "-"
+    assert format_cell(agg["test_return"], ".2f") == "300.00"  # one seed: no ± part
 
 
 def test_sac_report_view_and_table(tmp_path):
@@ -53,14 +63,14 @@ def test_sac_report_view_and_table(tmp_path):
             }
         },
     }
-    view = common.sac_report_view(s, 30000)
+    view = sac_report_view(s, 30000)
     assert view["env_steps"] == 30000 and view["total_safety_violations"] == 900.0
-    assert common.sac_report_view(s, 12345) is None and common.sac_report_view(s, None) is s
+    assert sac_report_view(s, 12345) is None and sac_report_view(s, None) is s
     rows = [
-        common.Row("SAC-RS", "ours", common.aggregate([view]), 1, "at 30,000 steps"),
-        common.paper_row("HACO", common.PAPER_TABLE1),
+        Row("SAC-RS", "ours", aggregate([view]), 1, "at 30,000 steps"),
+        paper_row("HACO", PAPER_TABLE1),
     ]
-    md = common.write_table(str(tmp_path), rows, common.TABLE1_COLUMNS, "T")
+    md = write_table(str(tmp_path), rows, TABLE1_COLUMNS, "T")
     assert "| SAC-RS (at 30,000 steps) | ours | 1 | 900.00 | 30,000 | 0 | 100.00 | 2.00 | 0.10 | - |" in md
     assert "Test success rate | Test safe success rate |" in md  # the safe-success column, after success
     assert "30.14 ± 11.36" in md and "8,316 ± 498" in md and "0.83 ± 0.04" in md
@@ -69,7 +79,7 @@ def test_sac_report_view_and_table(tmp_path):
 
 
 def test_band_interpolates_and_ignores_out_of_range():
-    grid, mean, std, count = common.band([([0, 10], [0, 10]), ([0, 5], [2, 2])], grid=np.array([0, 5, 10]))
+    grid, mean, std, count = band([([0, 10], [0, 10]), ([0, 5], [2, 2])], grid=np.array([0, 5, 10]))
     np.testing.assert_allclose(mean, [1.0, 3.5, 10.0])
     np.testing.assert_allclose(std, [1.0, 1.5, 0.0])
     np.testing.assert_array_equal(count, [2, 2, 1])
@@ -81,30 +91,28 @@ def test_run_jobs_skip_dependencies_and_failures(tmp_path):
     skip = tmp_path / "skip.done"
     skip.write_text("")
     jobs = [
-        common.make_job(
+        make_job(
             "b",
             [py, "-c", f"import os; assert os.path.exists({str(done_a)!r}); open({str(done_b)!r}, 'w')"],
             str(done_b),
             str(tmp_path / "b.log"),
             after=("a",),
         ),
-        common.make_job("a", [py, "-c", f"open({str(done_a)!r}, 'w')"], str(done_a), str(tmp_path / "a.log")),
-        common.make_job("skip", [py, "-c", "raise SystemExit(1)"], str(skip), str(tmp_path / "s.log")),
-        common.make_job("bad", [py, "-c", "raise SystemExit(3)"], str(tmp_path / "never"), str(tmp_path / "bad.log")),
-        common.make_job(
-            "after-bad", [py, "-c", "pass"], str(tmp_path / "never2"), str(tmp_path / "ab.log"), after=("bad",)
-        ),
+        make_job("a", [py, "-c", f"open({str(done_a)!r}, 'w')"], str(done_a), str(tmp_path / "a.log")),
+        make_job("skip", [py, "-c", "raise SystemExit(1)"], str(skip), str(tmp_path / "s.log")),
+        make_job("bad", [py, "-c", "raise SystemExit(3)"], str(tmp_path / "never"), str(tmp_path / "bad.log")),
+        make_job("after-bad", [py, "-c", "pass"], str(tmp_path / "never2"), str(tmp_path / "ab.log"), after=("bad",)),
     ]
     from haco_jax.sweep import SequentialExecutor
 
     executor = SequentialExecutor()  # the fallback without Ray; the Ray executor: tests/test_sweep.py
     try:
-        status = common.run_jobs(jobs, executor, poll_s=0.05, echo=lambda _: None)
+        status = run_jobs(jobs, executor, poll_s=0.05, echo=lambda _: None)
     finally:
         executor.close()
     assert status["a"] == "ok" and status["b"] == "ok" and status["skip"] == "skipped"
     assert status["bad"].startswith("failed (rc 3") and status["after-bad"] == "blocked"
-    common.log_invocation(str(tmp_path / "commands.md"), "experiments/x.py", ["--seeds", "2"], jobs, status)
+    log_invocation(str(tmp_path / "commands.md"), "experiments/x.py", ["--seeds", "2"], jobs, status)
     log = (tmp_path / "commands.md").read_text()
     assert "python experiments/x.py --seeds 2" in log
     assert "- skipped: `" in log and "- blocked: `" in log and "- failed (rc 3" in log and log.count("- ran: `") == 2
@@ -124,7 +132,7 @@ def _write_fake_run(run_dir, steps, success, with_takeover=True):
 
 
 def test_figures_from_fake_runs(tmp_path):
-    import figures
+    from experiments import figures
 
     root = tmp_path / "main"
     for seed in range(2):
@@ -144,7 +152,7 @@ def test_figures_from_fake_runs(tmp_path):
 
 
 def test_figure_curves_hold_cumulative_counts_and_prefer_the_final_eval(tmp_path):
-    import figures
+    from experiments import figures
 
     run_dir = str(tmp_path / "runs" / "haco-s0")
     _write_fake_run(run_dir, [100, 200, 300], [0.1, 0.4, 0.5])
@@ -179,7 +187,7 @@ def _write_fake_haco_run(run_dir, gaps, td, success, final_success):
 
 
 def test_stability_table_reads_gap_td_and_success_per_arm(tmp_path):
-    import stability
+    from experiments.probes import stability
 
     runs = tmp_path / "runs"
     _write_fake_haco_run(str(runs / "a-s0"), [1, 5, 50, 20], [10, 80, 900, 30], [0.2, 0.6], 0.4)
@@ -223,8 +231,8 @@ def test_stability_table_reads_gap_td_and_success_per_arm(tmp_path):
 
 
 def test_main_expert_only_and_ablation_table(tmp_path):
-    import ablations
-    import main as main_script
+    from experiments import ablations
+    from experiments import main as main_script
 
     out = tmp_path / "main"
     assert main_script.main(["--only", "expert", "--tiny", "--seeds", "1", "--out", str(out)]) == 0
@@ -286,7 +294,7 @@ def test_main_expert_only_and_ablation_table(tmp_path):
 
 @pytest.mark.slow
 def test_main_haco_tiny_smoke(tmp_path):
-    import main as main_script
+    from experiments import main as main_script
 
     out = tmp_path / "main"
     assert main_script.main(["--steps", "200", "--seeds", "1", "--only", "haco", "--tiny", "--out", str(out)]) == 0
@@ -302,16 +310,16 @@ def test_an_interrupted_run_is_resumed_not_skipped(tmp_path):
     run_dir.mkdir(parents=True)
     (run_dir / "metrics.csv").write_text("episode\n")
     (run_dir / "summary.json").write_text(json.dumps({"interrupted": True}))  # e.g. SIGTERM at a session's end
-    job = common.haco_job(str(tmp_path), "haco", 0, 100)
+    job = haco_job(str(tmp_path), "haco", 0, 100)
     assert not job.done() and "--resume" in job.cmd
     (run_dir / "summary.json").write_text(json.dumps({"interrupted": False}))
-    assert common.haco_job(str(tmp_path), "haco", 0, 100).done()
+    assert haco_job(str(tmp_path), "haco", 0, 100).done()
 
 
 def test_main_iwr_tiny_smoke(tmp_path):
     import signal
 
-    import main as main_script
+    from experiments import main as main_script
 
     out = tmp_path / "main"
     argv = ["--il-steps", "150", "--il-warmup-rows", "0", "--seeds", "1", "--only", "iwr", "--tiny", "--out", str(out)]
@@ -332,7 +340,7 @@ def test_main_iwr_tiny_smoke(tmp_path):
 def test_main_builds_il_jobs_with_the_papers_warm_up(tmp_path):
     """HG-DAgger / IWR: 30K warm-up demo rows (after the demos job) + 20K env steps by default;
     ``--il-warmup-rows 0``: neither the flags nor the wait; the table counts the warm-up rows."""
-    import main as main_script
+    from experiments import main as main_script
 
     demos = str(tmp_path / "demos.npz")
     args = main_script.parse_args(["--only", "hg-dagger,iwr", "--out", str(tmp_path / "m"), "--demos", demos])
@@ -357,7 +365,7 @@ def test_main_builds_il_jobs_with_the_papers_warm_up(tmp_path):
 def test_main_builds_every_table1_baseline_job(tmp_path):
     """The six baselines of issue 13: one `haco train --method M` job per seed with its own budget,
     reported at --steps where it interacts; GAIL and CQL read the demos and wait for them."""
-    import main as main_script
+    from experiments import main as main_script
 
     out = str(tmp_path / "main")
     demos = str(tmp_path / "demos.npz")
@@ -395,7 +403,7 @@ def test_main_builds_every_table1_baseline_job(tmp_path):
 
 def test_main_table_rows_of_offline_and_no_human_baselines(tmp_path):
     """CQL's training data is its demo rows; the no-human rows are read at --steps and at the end."""
-    import main as main_script
+    from experiments import main as main_script
 
     runs = tmp_path / "main" / "runs"
     cql = {**_fake_summary(None, 0, 0, 150.0, 2.0, 0.2), "offline": {"demos": "d.npz", "demo_rows": 36000}}
@@ -416,7 +424,7 @@ def test_main_table_rows_of_offline_and_no_human_baselines(tmp_path):
 
 
 def test_failure_modes_classify_how_an_episode_ended(tmp_path):
-    import failure_modes as fm
+    from experiments.probes import failure_modes as fm
 
     still, moving = np.r_[np.full(50, 8.0), np.zeros(100)], np.full(150, 3.0)
     brake, push, none = np.full(150, -0.8), np.full(150, 0.5), np.zeros(150)
@@ -446,7 +454,7 @@ def test_failure_modes_classify_how_an_episode_ended(tmp_path):
 
 
 def test_takeover_reasons_tally_the_trigger_of_each_takeover_start():
-    import takeover_reasons as tr
+    from experiments.probes import takeover_reasons as tr
 
     assert tr.start_reason("start:danger:collision:urgent") == ("danger:collision", True)
     assert tr.start_reason("start:deviation") == ("deviation", False)
@@ -474,8 +482,7 @@ def test_takeover_reasons_tally_the_trigger_of_each_takeover_start():
 
 
 def test_deviation_anatomy_takes_a_deviation_start_apart():
-    import deviation_anatomy as da
-
+    from experiments.probes import deviation_anatomy as da
     from haco_jax.envs import EnvConfig, make_env
     from haco_jax.human.expert import ExpertDriver
 
@@ -509,8 +516,7 @@ def test_deviation_anatomy_takes_a_deviation_start_apart():
 
 
 def test_expert_posture_measures_the_experts_own_lane_keeping(tmp_path):
-    import deviation_anatomy as da
-
+    from experiments.probes import deviation_anatomy as da
     from haco_jax.envs import EnvConfig, make_env
 
     env = make_env(EnvConfig(split="train", horizon=40, lidar_beams=16, traffic_density=0.0, obstacle_probability=0.0))
@@ -528,7 +534,7 @@ def test_expert_posture_measures_the_experts_own_lane_keeping(tmp_path):
 
 
 def test_check_expert_takes_the_experts_range(tmp_path):
-    import check_expert
+    from experiments import check_expert
 
     out = check_expert.main(["--scenes", "1", "--perception-m", "50", "--quiet", "--out", str(tmp_path / "e.json")])
     assert out["expert"]["perception_m"] == 50.0 and len(out["episodes"]) == 1
@@ -538,8 +544,7 @@ def test_check_expert_takes_the_experts_range(tmp_path):
 
 
 def test_dagger_ceiling_writes_its_rounds_policy_and_curve_and_skips_when_finished(tmp_path, capsys):
-    import dagger_ceiling
-
+    from experiments import dagger_ceiling
     from haco_jax.policy_file import load_policy, stored_env_config
 
     out = tmp_path / "v1"

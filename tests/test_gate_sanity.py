@@ -1,11 +1,7 @@
-"""The P1-P5 verdicts of experiments/gate_sanity.py on hand-made rows (no env needed)."""
+"""The verdicts of experiments/probes/gate_sanity.py (``gate_checks.py``) on hand-made rows (no env needed)."""
 
-import os
-import sys
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "experiments"))
-
-import gate_sanity  # noqa: E402
+from experiments.probes import gate_sanity
+from experiments.probes.gate_checks import checks
 
 
 def row(agent, style="frequent-short", takeover=0.0, starts=0.0, length=0.0, viol=0.0, latencies=()):
@@ -24,7 +20,7 @@ def row(agent, style="frequent-short", takeover=0.0, starts=0.0, length=0.0, vio
 
 
 def verdict(rows, **match):
-    return next(c for c in gate_sanity.checks(rows) if all(c.get(k) == v for k, v in match.items()))
+    return next(c for c in checks(rows) if all(c.get(k) == v for k, v in match.items()))
 
 
 def test_verdicts_pass_and_fail_on_the_bars():

@@ -17,6 +17,7 @@ import time
 
 import pytest
 
+from experiments.common.jobs import TINY_HACO
 from haco_jax import cli
 from haco_jax.run_lock import LOCK_NAME, RunLock
 from haco_jax.sweep import SpecError, Trial, load_spec, parse_spec, train_trial
@@ -25,13 +26,10 @@ from haco_jax.sweep.worker import TrialFailed, wait_for_lock
 from tests.run_helpers import WALL_CLOCK_COLUMNS, eval_record, metrics_rows
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(REPO, "experiments"))
-
-import common  # noqa: E402
 
 # The tiny HACO flags of the experiment smoke tests, 200 steps in episodes of at most 50 steps
 # (so metrics.csv has rows), a checkpoint every 100 steps, no periodic evaluation.
-TINY = [*common.TINY_HACO, "--run.total_steps", "200", "--env.horizon", "50", "--run.checkpoint_every", "100"]
+TINY = [*TINY_HACO, "--run.total_steps", "200", "--env.horizon", "50", "--run.checkpoint_every", "100"]
 TINY += ["--run.eval_every", "0", "--run.final_eval_episodes", "1"]
 ENV = {**os.environ, "JAX_PLATFORMS": "cpu", "SDL_VIDEODRIVER": "offscreen", "SDL_AUDIODRIVER": "dummy"}
 

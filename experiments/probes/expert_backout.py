@@ -10,6 +10,10 @@ expert drives. Counts the scenes where the car then gets 6 m past the obstacle a
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
 
 import numpy as np
 

@@ -1,6 +1,6 @@
 """Proxy-Q stability of HACO arms: the human-minus-agent gap, the TD loss and test success.
 
-    python experiments/stability.py --arm "clip 10 (default)=results/paper-protocol/main/runs/haco-s*" \
+    python experiments/probes/stability.py --arm "clip 10 (default)=results/paper-protocol/main/runs/haco-s*" \
         --arm "Huber 20=results/paper-protocol/stability/runs/huber20-s*" \
         --out results/paper-protocol/stability
 
@@ -34,18 +34,19 @@ import itertools
 import json
 import os
 import sys
+from pathlib import Path
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
 
-import matplotlib  # noqa: E402
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+
+from experiments import figures
+from experiments.common.tables import format_cell, load_summary, mean_std
+from haco_jax.plotting import read_eval, read_metrics
 
 matplotlib.use("Agg")
-import common  # noqa: E402
-import figures  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from haco_jax.plotting import read_eval, read_metrics  # noqa: E402
 
 GAP, TD = "proxy_q/human_minus_agent", "proxy_q/td_loss"
 # The intervention-Q diagnostics read from ``eval.json`` and their int_q.md column headers.
@@ -98,7 +99,7 @@ def run_stats(run_dir: str, at: tuple, late: int, int_from: int = 20000) -> dict
         raise ValueError(f"{run_dir}: no {GAP} column in metrics.csv (not a HACO run, or no episode yet)")
     steps, gap, td = m["env_steps"], m[GAP], m[TD]
     history = read_eval(run_dir).get("history") or []
-    summary = common.load_summary(run_dir) or {}
+    summary = load_summary(run_dir) or {}
     test = summary.get("test") or {}
     steps_done = summary.get("env_steps")
     return {
@@ -142,8 +143,8 @@ def markdown(arms: dict, at: tuple, late: int) -> str:
             )
         )
         cells.append(" / ".join(fmt(r["final_test_success"], ".2f") for r in runs))
-        cells.append(common.format_cell(arm["final_test_success"], ".2f"))
-        cells.append(common.format_cell(arm["takeover"], ".1%"))
+        cells.append(format_cell(arm["final_test_success"], ".2f"))
+        cells.append(format_cell(arm["takeover"], ".1%"))
         cells.append(" / ".join(fmt(r["train_violations"], ".0f") for r in runs))
         lines.append(f"| {label} | {len(runs)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -201,8 +202,8 @@ def main(argv=None) -> int:
             runs = [run_stats(d, tuple(args.at), args.late, args.int_from) for d in dirs]
             arms[label] = {
                 "runs": runs,
-                "final_test_success": common.mean_std(r["final_test_success"] for r in runs),
-                "takeover": common.mean_std(r["takeover"] for r in runs),
+                "final_test_success": mean_std(r["final_test_success"] for r in runs),
+                "takeover": mean_std(r["takeover"] for r in runs),
             }
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -23,7 +23,7 @@ one row per episode) and prints a table. About 1.5 minutes per policy here.
 
 Usage::
 
-    .venv/bin/python experiments/failure_modes.py results/paper-protocol/main/runs/haco-s*/policy.msgpack
+    .venv/bin/python experiments/probes/failure_modes.py results/paper-protocol/main/runs/haco-s*/policy.msgpack
 """
 
 from __future__ import annotations
@@ -32,9 +32,13 @@ import argparse
 import collections
 import os
 import sys
+from pathlib import Path
 
-import common
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
+
 import numpy as np
+
+from experiments.common.tables import write_probe_report
 
 STOPPED = ("stopped, braking", "stopped, pinned", "stopped, idle")  # time-outs at rest
 CLASSES = ("arrived", "off-road", *STOPPED, "slow")
@@ -191,7 +195,7 @@ def main(argv=None) -> int:
         cells.append("-" if freed is None else f"{freed} of {sum(r['counts'][c] for c in STOPPED)}")
         rows.append(cells)
     config = {k: v for k, v in vars(args).items() if k != "policies"}
-    common.write_probe_report(os.path.join(args.out, "failure_modes.json"), header, rows, config, results)
+    write_probe_report(os.path.join(args.out, "failure_modes.json"), header, rows, config, results)
     return 0
 
 

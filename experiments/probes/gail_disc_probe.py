@@ -18,8 +18,8 @@ Writes ``--out``/probe.json (config, command line, one row per (lr, update)) and
 
 Usage::
 
-    .venv/bin/python experiments/gail_disc_probe.py                       # 5e-3, 1e-3, 3e-4
-    .venv/bin/python experiments/gail_disc_probe.py --lrs 5e-3 --updates 1000
+    .venv/bin/python experiments/probes/gail_disc_probe.py                       # 5e-3, 1e-3, 3e-4
+    .venv/bin/python experiments/probes/gail_disc_probe.py --lrs 5e-3 --updates 1000
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ import dataclasses
 import os
 import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
 
 import numpy as np
 

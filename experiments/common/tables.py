@@ -1,6 +1,6 @@
 """Run summaries to tables: the columns, reading ``summary.json`` (and the SAC-RS report view),
 mean ± std over seeds, markdown / JSON writing. Standard deviations are population std
-(``ddof=0``). Part of :mod:`common`."""
+(``ddof=0``); the report of a probe script."""
 
 from __future__ import annotations
 

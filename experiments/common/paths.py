@@ -1,17 +1,14 @@
-"""Where the reproduction scripts run from: this checkout's ``haco_jax`` on ``sys.path``, the
-repository root (the jobs' working directory), the default demonstrations, a method's config
-section. Part of :mod:`common`."""
+"""Where the reproduction scripts run from: the repository root (the jobs' working directory), the
+interpreter, the default demonstrations, a method's config section."""
 
 from __future__ import annotations
 
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # this checkout's haco_jax
+from haco_jax.config import METHODS as LEARNER_METHODS
 
-from haco_jax.config import METHODS as LEARNER_METHODS  # noqa: E402
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PY = sys.executable
 
 

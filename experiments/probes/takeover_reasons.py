@@ -26,7 +26,7 @@ one row per episode) and prints a table. About 2-5 minutes per policy here.
 
 Usage::
 
-    .venv/bin/python experiments/takeover_reasons.py results/paper-protocol/main/runs/haco-s*/policy.msgpack
+    .venv/bin/python experiments/probes/takeover_reasons.py results/paper-protocol/main/runs/haco-s*/policy.msgpack
 """
 
 from __future__ import annotations
@@ -36,10 +36,14 @@ import collections
 import dataclasses
 import os
 import sys
+from pathlib import Path
 
-import common
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
+
 import numpy as np
-from deviation_anatomy import DeviationWatch, summarise_starts
+
+from experiments.common.tables import write_probe_report
+from experiments.probes.deviation_anatomy import DeviationWatch, summarise_starts
 
 REASONS = ("danger:collision", "danger:out_of_road", "heading", "lane", "slow", "deviation")
 
@@ -201,7 +205,7 @@ def main(argv=None) -> int:
         rows.append(cells + [f"{r['reflex_share']:.0%}", f"{r['arrival_rate']:.2f}", *anatomy_cells(r)])
     config = {k: v for k, v in vars(args).items() if k not in ("policies", "gate") and not k.startswith("gate.")}
     config["gate"] = dataclasses.asdict(args.gate)
-    common.write_probe_report(os.path.join(args.out, "takeover_reasons.json"), header, rows, config, results)
+    write_probe_report(os.path.join(args.out, "takeover_reasons.json"), header, rows, config, results)
     return 0
 
 

@@ -1,7 +1,8 @@
 """Sanity check of the simulated human's intervention policy (no learning): properties P1-P7.
 
 Fixed agents drive train and test scenes through the simulated human, for each judge
-(``behaviour``, the default, and ``proposal``, the first simulated human) and each style:
+(``person``, the default; ``behaviour``, the copilot of the v1 results; ``proposal``, the first
+simulated human) and each style:
 
 * ``expert``: the expert's own action (expect ~0 takeover);
 * ``expert-noise`` (P1, noise floor): the expert's action with HACO's exploration noise,
@@ -26,10 +27,12 @@ longer takeovers than frequent-short), and the measured reaction delay of the ta
 (P4: 0.2-0.3 s except reflexes to imminent danger). Writes ``--json`` (default
 ``results/gate_sanity.json``) with every row, the checks and the command line.
 
+The verdicts against the bars: :mod:`experiments.probes.gate_checks`.
+
 Usage::
 
-    PYTHONPATH=. .venv/bin/python experiments/gate_sanity.py                # all, ~5 min
-    PYTHONPATH=. .venv/bin/python experiments/gate_sanity.py --judges behaviour --styles rare-long \\
+    .venv/bin/python experiments/probes/gate_sanity.py                # all, ~5 min
+    .venv/bin/python experiments/probes/gate_sanity.py --judges behaviour --styles rare-long \\
         --agents random --episodes 2
 """
 
@@ -40,20 +43,19 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
 
 import numpy as np
+
+from experiments.probes.gate_checks import checks
 
 AGENTS = ("expert", "expert-noise", "stop", "crawl", "random", "lane-keeper", "static-blind")
 #: HACO's exploration noise (pre-tanh std of [accel, steer]) measured in the training runs.
 EXPLORATION_STD = np.array([0.10, 0.22])
 SLOW_FRACTION = 0.3  # P2: "below 30% of the expert's speed"
-P2_LIMIT_STEPS = 30
-P1_MAX_TAKEOVER = 0.10
-P3_MIN_TAKEOVER = 0.70
-P3_MAX_VIOLATIONS_PER_1000 = 1.0
-P6_MAX_TAKEOVER = 0.05
 P6_LANE_CHANGE_GAIN = 2.0  # [m/s^2] the lane-keeper's MOBIL gain threshold (the expert's: 0.15)
-P7_MIN_LEAD_S = 2.0
 P7_RANGE_M = 100.0  # a takeover start counts for P7 when a static object is in the path this close
 
 
@@ -195,71 +197,6 @@ def run_case(judge: str, style: str, split: str, agent: str, args) -> dict:
     )
 
 
-def checks(rows: list[dict]) -> list[dict]:
-    """The P1-P3/P5 verdicts per (judge, style, split)."""
-    out = []
-    keys = sorted({(r["judge"], r["style"], r["split"]) for r in rows})
-    for judge, style, split in keys:
-        by = {r["agent"]: r for r in rows if (r["judge"], r["style"], r["split"]) == (judge, style, split)}
-        c = dict(judge=judge, style=style, split=split)
-        if "expert-noise" in by:
-            c["P1_noise_floor_takeover"] = by["expert-noise"]["takeover_rate"]
-            c["P1_ok"] = c["P1_noise_floor_takeover"] <= P1_MAX_TAKEOVER
-        for a in ("stop", "crawl"):
-            if a in by:
-                lat = [e["p2_latency"] for e in by[a]["per_episode"] if e["slow_at"] is not None]
-                c[f"P2_{a}_latency_steps"] = lat
-                c[f"P2_{a}_ok"] = bool(lat) and all(x is not None and x <= P2_LIMIT_STEPS for x in lat)
-        if "random" in by:
-            r = by["random"]
-            c["P3_random_takeover"] = r["takeover_rate"]
-            c["P3_violations_per_1000"] = r["violations_per_1000"]
-            c["P3_ok"] = (
-                r["takeover_rate"] >= P3_MIN_TAKEOVER and r["violations_per_1000"] <= P3_MAX_VIOLATIONS_PER_1000
-            )
-        if "lane-keeper" in by:
-            c["P6_lane_keeper_takeover"] = by["lane-keeper"]["takeover_rate"]
-            c["P6_ok"] = c["P6_lane_keeper_takeover"] <= P6_MAX_TAKEOVER
-        if "static-blind" in by:
-            leads = by["static-blind"]["static_leads_s"]
-            c["P7_static_takeovers"] = len(leads)
-            c["P7_median_lead_s"] = float(np.median(leads)) if leads else None
-            c["P7_ok"] = bool(leads) and float(np.median(leads)) >= P7_MIN_LEAD_S
-        out.append(c)
-    for judge in sorted({r["judge"] for r in rows}):
-        for split in sorted({r["split"] for r in rows}):
-            for agent in ("expert-noise", "random"):
-                fs = [
-                    r
-                    for r in rows
-                    if (r["judge"], r["split"], r["agent"], r["style"]) == (judge, split, agent, "frequent-short")
-                ]
-                rl = [
-                    r
-                    for r in rows
-                    if (r["judge"], r["split"], r["agent"], r["style"]) == (judge, split, agent, "rare-long")
-                ]
-                if fs and rl:
-                    out.append(
-                        dict(
-                            judge=judge,
-                            split=split,
-                            agent=agent,
-                            P5_starts_per_100=[fs[0]["starts_per_100"], rl[0]["starts_per_100"]],
-                            P5_mean_length=[fs[0]["mean_takeover_length"], rl[0]["mean_takeover_length"]],
-                            # fewer starts, and longer takeovers where rare-long took over at all
-                            P5_ok=(
-                                rl[0]["starts_per_100"] < fs[0]["starts_per_100"]
-                                and (
-                                    rl[0]["starts_per_100"] == 0
-                                    or rl[0]["mean_takeover_length"] > fs[0]["mean_takeover_length"]
-                                )
-                            ),
-                        )
-                    )
-    return out
-
-
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--agents", default=",".join(AGENTS), help=f"comma list of {AGENTS}")
@@ -313,7 +250,7 @@ def main(argv=None) -> None:
 
 
 def write_report(rows: list[dict], args) -> None:
-    """Print the P1-P5 verdicts of ``rows`` and write them with the rows to ``args.json``."""
+    """Print the verdicts of ``rows`` (``gate_checks.checks``) and write them with the rows to ``args.json``."""
     verdicts = checks(rows)
     for c in verdicts:
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in c.items()})

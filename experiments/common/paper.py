@@ -1,5 +1,5 @@
 """The paper's reference numbers: Table 1 (:data:`PAPER_TABLE1`) and Table 2 (:data:`PAPER_TABLE2`),
-as ``{row: {column key: (mean, std)}}`` with ``None`` for the paper's "-". Part of :mod:`common`."""
+as ``{row: {column key: (mean, std)}}`` with ``None`` for the paper's "-"."""
 
 # Table 1 (mean, std); None = "-" in the paper. Training data usage in env steps.
 PAPER_TABLE1 = {

@@ -1,5 +1,5 @@
 """``commands.md``: the history of a results folder, one entry per script invocation with each
-job's command and status (:func:`run_and_log` runs the jobs and appends it). Part of :mod:`common`."""
+job's command and status (:func:`run_and_log` runs the jobs and appends it)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import sys
 import time
 from typing import Optional, Sequence
 
-from common_jobs import Job, make_executor, run_jobs
-from common_paths import REPO
+from experiments.common.jobs import Job, make_executor, run_jobs
+from experiments.common.paths import REPO
 
 COMMANDS_HEADER = """# Commands that produced this folder
 

@@ -1,7 +1,6 @@
 """The scripts' jobs: sweep trials run from the repository (``run_jobs``: ``haco_jax.sweep`` on Ray
 when it is installed, else one after another), their runner flags, the HACO / SAC-RS / BC /
-train / demos command builders and the ``--tiny`` flag sets of the smoke tests. Part of
-:mod:`common`."""
+train / demos command builders and the ``--tiny`` flag sets of the smoke tests."""
 
 from __future__ import annotations
 
@@ -9,8 +8,7 @@ import os
 import shlex
 from typing import Callable, Optional, Sequence
 
-from common_paths import PY, REPO, repo_path, section
-
+from experiments.common.paths import PY, REPO, repo_path, section
 from haco_jax.sweep.trials import Trial, resumable
 
 # A job is a sweep trial (haco_jax/sweep/trials.py: the skip / resume rules live there, in one place).

@@ -20,7 +20,7 @@ each deviation start, records what the rule saw and what the car was doing:
 the starts with an expert lane change). Run as a script, it gives the reference: the same posture
 measures for the expert driving alone, on its lane-keeping steps::
 
-    .venv/bin/python experiments/deviation_anatomy.py --episodes 10 --out results/paper-protocol/takeover-reasons
+    .venv/bin/python experiments/probes/deviation_anatomy.py --episodes 10 --out results/paper-protocol/takeover-reasons
 """
 
 from __future__ import annotations
@@ -31,6 +31,9 @@ import json
 import math
 import os
 import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
 
 import numpy as np
 
