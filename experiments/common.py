@@ -26,7 +26,6 @@ from typing import Optional, Sequence
 
 import numpy as np
 from common_jobs import (  # noqa: E402, F401
-    TINY_BC,
     TINY_DEMO_LEARNERS,
     TINY_HACO,
     TINY_IL,
@@ -36,7 +35,6 @@ from common_jobs import (  # noqa: E402, F401
     TINY_SAC,
     Job,
     add_runner_args,
-    bc_job,
     demos_job,
     haco_job,
     haco_run_dir,

@@ -77,8 +77,8 @@ TINY_DEMO_LEARNERS = {
              "--gail.learning_starts", "50", *TINY_RUN],
     "cql": ["--cql.hidden_sizes", "16,16", "--cql.batch_size", "16", "--cql.bc_iterations", "50",
             "--cql.num_sampled_actions", "2", *TINY_RUN],
+    "bc": ["--bc.hidden_sizes", "16,16", "--bc.update_block", "50", *TINY_RUN],
 }  # fmt: skip
-TINY_BC = ["--bc.hidden_sizes", "16,16", "--eval-episodes", "2", "--no-progress"]
 
 
 def haco_run_dir(root: str, variant: str, seed: int) -> str:
@@ -161,35 +161,6 @@ def demos_job(path: str, steps: int, log_dir: str) -> Job:
         "--no-progress",
     ]
     return make_job("demos", cmd, path, os.path.join(log_dir, "demos.log"))
-
-
-def bc_job(
-    root: str,
-    seed: int,
-    demos: str,
-    steps: int,
-    flags: Sequence[str] = (),
-    eval_episodes: Optional[int] = None,
-    after: tuple = (),
-) -> Job:
-    run_dir = os.path.join(root, "runs", f"bc-s{seed}")
-    eval_flags = [] if eval_episodes is None else ["--eval-episodes", str(eval_episodes)]
-    cmd = [
-        PY,
-        "-m",
-        "haco_jax.baselines.bc",
-        "--demos",
-        repo_path(demos),
-        "--out",
-        repo_path(run_dir),
-        "--seed",
-        str(seed),
-        "--bc.steps",
-        str(steps),
-        *eval_flags,
-        *flags,
-    ]
-    return make_job(f"bc-s{seed}", cmd, os.path.join(run_dir, "summary.json"), run_dir + ".log", after)
 
 
 def split_flags(text: Optional[str]) -> list:

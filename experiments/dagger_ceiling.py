@@ -217,7 +217,7 @@ def run(args) -> dict:
     os.makedirs(out, exist_ok=True)
     env = make_env(env_config.replace(split="train"))
     expert = ExpertDriver(perception_m=args.expert_perception_m)
-    cfg = BCConfig(lr=3e-4, batch_size=256, loss="mse", scan_block=1000)
+    cfg = BCConfig(lr=3e-4, batch_size=256, loss="mse", update_block=1000)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     state = bc.create(cfg, obs_dim, act_dim, args.seed)
     rng = np.random.default_rng(args.seed)

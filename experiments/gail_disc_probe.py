@@ -152,11 +152,12 @@ def plot(rows: list[dict], path: str) -> None:
 
 def main(argv=None) -> int:
     from haco_jax.baselines import gail
+    from haco_jax.buffer import load_demos
     from haco_jax.run_dir import write_json_atomic
 
     args = parse_args(argv)
     t0 = time.time()
-    demos = gail.load_demos(args.demos)
+    demos = gail.demo_pairs(load_demos(args.demos, flag="--demos"))
     agent = random_agent_pairs(args.agent_steps, args.seed)
     print(f"{'disc_lr':>8} {'update':>7} {'bce':>7} {'gp':>7} {'D_e':>6} {'D_a':>6} {'sat':>6}")
     rows = [row for lr in args.lrs for row in probe(lr, demos, agent, args)]

@@ -11,7 +11,8 @@ Rows (mean ± std over seeds, population std):
 * **SAC-RS**: ``haco train --method sac-rs`` per seed, ``--sac-steps`` env steps; reported at
   ``--steps`` (30K, HACO's budget) and at the end (the issue asks for both).
 * **BC**: expert demos (``experiments/collect_demos.py``, ``--demo-steps`` 36K, collected once
-  to ``--demos``), ``haco_jax.baselines.bc`` per seed, evaluated on the 50 test scenes.
+  to ``--demos``), ``haco train --method bc`` per seed (offline, ``--bc-steps`` gradient steps),
+  evaluated on the 50 test scenes.
 * **HACO**: ``haco train`` per seed with the paper's defaults, ``--steps`` env steps, final eval
   on all 50 test scenes.
 * **HG-DAgger**, **IWR**: ``haco train --method hg-dagger|iwr`` per seed with the same simulated
@@ -56,12 +57,13 @@ NO_HUMAN = {
 }
 # The methods trained on the expert demonstrations in the one trainer (they wait for the demos):
 # method -> (Table 1 label, the argparse attribute of its budget, steps between periodic evaluations).
-# GAIL interacts (env steps, reported at --steps as SAC-RS); CQL is offline (gradient steps).
+# GAIL interacts (env steps, reported at --steps as SAC-RS); CQL and BC are offline (gradient steps).
 ON_DEMOS = {
     "gail": ("GAIL", "gail_steps", 5_000),
     "cql": ("CQL", "cql_steps", 10_000),
+    "bc": ("BC", "bc_steps", 20_000),
 }
-METHODS = ("expert", "sac", "bc", "haco", "pvp", "hg-dagger", "iwr", *NO_HUMAN, *ON_DEMOS)
+METHODS = ("expert", "sac", "haco", "pvp", "hg-dagger", "iwr", *NO_HUMAN, *ON_DEMOS)
 #: PVP's tiny-run flags (the smoke tests).
 TINY_PVP = ["--pvp.hidden_sizes", "16,16", "--pvp.batch_size", "16", "--pvp.learning_starts", "50", *common.TINY_RUN]
 DEFAULT_ONLY = ("expert", "sac", "bc", "haco")
@@ -111,7 +113,6 @@ def parse_args(argv=None):
 def build_jobs(args, seeds) -> list:
     haco_flags = (common.TINY_HACO if args.tiny else []) + common.split_flags(args.extra)
     sac_flags = (common.TINY_SAC if args.tiny else []) + common.split_flags(args.sac_extra)
-    bc_flags = (common.TINY_BC if args.tiny else []) + common.split_flags(args.bc_extra)
     eval_episodes = None if args.tiny else args.eval_episodes
     jobs = []
     if "haco" in args.only:
@@ -153,7 +154,7 @@ def build_jobs(args, seeds) -> list:
             ]
             steps = getattr(args, budget)
             jobs += [common.train_job(args.out, f"{method}-s{s}", s, steps, flags, eval_episodes) for s in seeds]
-    if any(m in args.only for m in ("bc", *ON_DEMOS)) or (il_warmup and {"hg-dagger", "iwr"} & set(args.only)):
+    if any(m in args.only for m in ON_DEMOS) or (il_warmup and {"hg-dagger", "iwr"} & set(args.only)):
         jobs.append(common.demos_job(args.demos, args.demo_steps, os.path.join(args.out, "runs")))
     for method, (_, budget, eval_every) in ON_DEMOS.items():
         if method in args.only:
@@ -167,18 +168,13 @@ def build_jobs(args, seeds) -> list:
                 str(eval_every),
                 *report,
                 *(common.TINY_DEMO_LEARNERS[method] if args.tiny else []),
-                *common.split_flags(args.extra),
+                *common.split_flags(args.bc_extra if method == "bc" else args.extra),
             ]
             steps = getattr(args, budget)
             jobs += [
                 common.train_job(args.out, f"{method}-s{s}", s, steps, flags, eval_episodes, after=("demos",))
                 for s in seeds
             ]
-    if "bc" in args.only:
-        jobs += [
-            common.bc_job(args.out, s, args.demos, args.bc_steps, bc_flags, eval_episodes, after=("demos",))
-            for s in seeds
-        ]
     return jobs
 
 
@@ -240,8 +236,15 @@ def build_rows(args, seeds) -> list:
     if cql:
         rows.append(common.Row("CQL", "ours", common.aggregate(cql), len(cql), "offline"))
         rows.append(common.paper_row("CQL", common.PAPER_TABLE1))
-    bc = summaries(args.out, "bc", seeds)
-    rows.append(common.Row("BC", "ours", common.aggregate(bc), len(bc)))
+    # BC's training data: its demonstration rows, every one an expert (takeover) action (the
+    # summaries of BC's former own command hold them already: no "offline" entry)
+    bc = [
+        {**s, "env_steps": s["offline"]["demo_rows"], "takeover_steps": s["offline"]["demo_rows"]}
+        if "offline" in s
+        else s
+        for s in summaries(args.out, "bc", seeds)
+    ]
+    rows.append(common.Row("BC", "ours", common.aggregate(bc), len(bc), "offline"))
     rows.append(common.paper_row("BC", common.PAPER_TABLE1))
     gail, at = summaries(args.out, "gail", seeds), report_views(args.out, "gail", seeds, args.steps)
     if gail or at:

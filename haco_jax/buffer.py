@@ -255,3 +255,26 @@ class ReplayBuffer:
         """Inverse of :meth:`save`: the same rows, pointer and counters."""
         with np.load(os.fspath(path)) as f:
             return cls.from_state_arrays({k: f[k] for k in f.files})
+
+
+def load_demos(path: str, obs_dim: Optional[int] = None, act_dim: Optional[int] = None, flag: str = "demos"):
+    """The demonstration buffer at ``path`` (a :meth:`ReplayBuffer.save` ``.npz``, written by
+    ``experiments/collect_demos.py``): the one loader of demonstrations (BC, CQL, GAIL, the
+    HG-DAgger / IWR warm-up). ``FileNotFoundError`` / ``ValueError`` with one line naming
+    ``flag`` when none is named, it is missing, not a buffer, empty or (given ``obs_dim`` and
+    ``act_dim``) of other dimensions than the env."""
+    if not path:
+        raise ValueError(f"{flag} is required: the expert demonstrations, a ReplayBuffer .npz "
+                         "(experiments/collect_demos.py writes runs/demos/expert_36k.npz)")  # fmt: skip
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{flag} {path}: not found (make one with experiments/collect_demos.py)")
+    try:
+        buffer = ReplayBuffer.load(path)
+    except Exception as err:  # noqa: BLE001 -- zip / npz / missing-field errors of a wrong file
+        raise ValueError(f"{flag} {path}: not a ReplayBuffer .npz ({err})") from None
+    if len(buffer) == 0:
+        raise ValueError(f"{flag} {path}: holds no transitions")
+    if obs_dim is not None and (buffer.obs_dim, buffer.act_dim) != (obs_dim, act_dim):
+        raise ValueError(f"{flag} {path}: demonstrations have obs dim {buffer.obs_dim} and action dim "
+                         f"{buffer.act_dim}, the env has {obs_dim} and {act_dim}")  # fmt: skip
+    return buffer

@@ -37,7 +37,7 @@ from __future__ import annotations
 import os
 import shutil
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import jax
@@ -52,6 +52,7 @@ from haco_jax.checkpoint_io import (
     ArraysSave,
     CheckpointError,
     CheckpointMismatchError,
+    _phase,
     backup_path,
     build_manifest,
     check_shapes,
@@ -71,15 +72,6 @@ _ArraysHandler, _ArraysSave, _ArraysRestore = ArraysHandler, ArraysSave, ArraysR
 __all__ = ["ITEMS", "CheckpointError", "CheckpointMismatchError", "Checkpointer"]
 
 ITEMS = ("state", "meta", "arrays", "manifest")
-
-# Test hook: called with a phase name at each point of a save ("begin", "replace_moved",
-# "arrays_partial", "arrays_written", "committed"); tests set it to kill the process there.
-_PHASE_HOOK: Callable[[str], None] | None = None
-
-
-def _phase(name: str) -> None:
-    if _PHASE_HOOK is not None:
-        _PHASE_HOOK(name)
 
 
 class Checkpointer:

@@ -23,7 +23,7 @@ import os
 import shutil
 import sys
 import zlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
@@ -69,11 +69,14 @@ def leaf_paths(tree: Any) -> list[tuple[str, Any]]:
     return [(jax.tree_util.keystr(p), x) for p, x in jax.tree_util.tree_flatten_with_path(tree)[0]]
 
 
-def _phase(name: str) -> None:
-    # The test hook lives in haco_jax.checkpoint (tests set ``checkpoint._PHASE_HOOK``).
-    from haco_jax import checkpoint
+# Test hook: called with a phase name at each point of a save ("begin", "replace_moved",
+# "arrays_partial", "arrays_written", "committed"); tests set it to kill the process there.
+_PHASE_HOOK: Callable[[str], None] | None = None
 
-    checkpoint._phase(name)
+
+def _phase(name: str) -> None:
+    if _PHASE_HOOK is not None:
+        _PHASE_HOOK(name)
 
 
 # -- the "arrays" item: flat dict of numpy arrays as .npy files ---------------------------------

@@ -43,6 +43,7 @@ from haco_jax.flags import (  # noqa: F401 (the public flag API, re-exported)
     CLIError,
     Parser,
     add_config_flags,
+    add_method_flag,
     config_from_args,
     config_from_flags,
     parse_flag_value,
@@ -182,16 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
         exit_codes.HELP,
     )
     train.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run")
-    train.add_argument(
-        "--method",
-        choices=tuple(METHODS),
-        default=None,
-        help="the learner: haco (default); with the simulated human: hg-dagger, iwr (imitation of the "
-        "takeovers), pvp (proxy value propagation, TD3); without a human (gate none, its default): sac-rs, "
-        "ppo-rs (reward shaping), sac-lag, ppo-lag (Lagrangian), cpo (Constrained Policy Optimization), gail "
-        "(--gail.demos required); offline on demos: cql (--cql.demos required). Each method's settings are the "
-        "flags of its section (--sac.*, --ppo_rs.*, ...)",
-    )
+    add_method_flag(train)
     add_config_flags(train)
     drive = command(
         "drive",

@@ -120,6 +120,7 @@ METHODS = {
     "gail": ("gail", False),
     "cpo": ("cpo", False),
     "pvp": ("pvp", True),
+    "bc": ("bc", False),
 }
 
 
@@ -166,6 +167,7 @@ class ExperimentConfig:
     cql: CQLConfig = dataclasses.field(default_factory=CQLConfig)
     gail: GAILConfig = dataclasses.field(default_factory=GAILConfig)  # GAIL, SAC generator (--gail.demos)
     pvp: PVPConfig = dataclasses.field(default_factory=PVPConfig)  # PVP (Peng et al. 2023), TD3
+    bc: BCConfig = dataclasses.field(default_factory=BCConfig)  # BC, offline on demos (--bc.demos)
 
     def __post_init__(self) -> None:
         EnvConfig, GateConfig = _lazy_env_gate()
@@ -221,7 +223,7 @@ class ExperimentConfig:
         EnvConfig, GateConfig = _lazy_env_gate()
         return {"haco": HACOConfig, "sac": SACConfig, "hg_dagger": ILConfig, "iwr": ILConfig, "ppo_rs": PPOConfig,
                 "ppo_lag": PPOConfig, "cpo": CPOConfig, "sac_lag": SACLagConfig, "cql": CQLConfig, "gail": GAILConfig,
-                "pvp": PVPConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
+                "pvp": PVPConfig, "bc": BCConfig, "env": EnvConfig, "gate": GateConfig, "run": RunConfig}  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: dict) -> "ExperimentConfig":

@@ -16,7 +16,7 @@ from typing import Any, Mapping, Optional
 
 from haco_jax.flag_help import field_help, flag_metavar
 
-SECTIONS = ("haco", "sac", "hg_dagger", "iwr", "ppo_rs", "ppo_lag", "cpo", "sac_lag", "cql", "gail", "pvp", "env",
+SECTIONS = ("haco", "sac", "hg_dagger", "iwr", "ppo_rs", "ppo_lag", "cpo", "sac_lag", "cql", "gail", "pvp", "bc", "env",
             "gate", "run")  # fmt: skip
 METHODS = (
     "haco",
@@ -30,6 +30,7 @@ METHODS = (
     "cql",
     "gail",
     "pvp",
+    "bc",
 )  # haco_jax.config.METHODS (not imported here: keeps `haco --help` fast)
 
 
@@ -109,6 +110,29 @@ def add_config_flags(
                 metavar=flag_metavar(cls, f),
                 help=field_help(cls, f, show_defaults),
             )
+
+
+def add_method_flag(parser: argparse.ArgumentParser) -> None:
+    """``haco train``'s ``--method`` flag (default ``None``: HACO, or a resumed run's method)."""
+    parser.add_argument(
+        "--method",
+        choices=tuple(METHODS),
+        default=None,
+        help="the learner: haco (default); with the simulated human: hg-dagger, iwr (imitation of the "
+        "takeovers), pvp (proxy value propagation, TD3); without a human (gate none, its default): sac-rs, "
+        "ppo-rs (reward shaping), sac-lag, ppo-lag (Lagrangian), cpo (Constrained Policy Optimization), gail "
+        "(--gail.demos required); offline on demos: cql (--cql.demos required), bc (--bc.demos required). "
+        "Each method's settings are the flags of its section (--sac.*, --ppo_rs.*, ...)",
+    )
+
+
+def train_flag_parser(prog: str = "haco train") -> Parser:
+    """A parser of ``haco train``'s learning flags (``--method`` and every ``--<section>.<field>``),
+    without the command line's own (``--resume``, ``--debug``): the sweep checks its trials with it."""
+    parser = Parser(prog=prog)
+    add_method_flag(parser)
+    add_config_flags(parser)
+    return parser
 
 
 def section_changes(args: argparse.Namespace, section: str, cls: type, base: Any = None) -> dict:

@@ -33,46 +33,67 @@ CHOICES: dict[str, dict[str, tuple]] = {
 
 @dataclasses.dataclass(frozen=True)
 class BCConfig:
-    """BC hyper-parameters (paper appendix "BC" table; network as HACO's actor).
+    """BC hyper-parameters (paper appendix "BC" table: dataset 36K transitions, batch 32, learning
+    rate 1e-4, 200K SGD steps; network as HACO's actor).
+
+    Trained by the one trainer without env interaction (``--method bc``, offline as CQL): its
+    buffer is the demo file ``demos`` and ``run.total_steps`` counts gradient steps (the paper's
+    200K: ``--run.total_steps 200000``; :mod:`haco_jax.offline`).
 
     ``initial_alpha`` is unused by BC; it is there so that ``train_state.networks`` (which
     :func:`haco_jax.train_state.act` calls) can build the modules from this config.
 
     Attributes:
+        demos: path of the demonstration buffer (a ``ReplayBuffer`` ``.npz``, e.g.
+            ``runs/demos/expert_36k.npz``); required for ``--method bc``.
         lr: Adam learning rate.
         batch_size: demonstration rows per gradient step.
-        steps: gradient steps (the paper: 200K).
         loss: ``"mle"`` (negative log-likelihood of the expert action under the tanh-Gaussian)
             or ``"mse"`` (squared error of the mode ``tanh(mu)``); see :mod:`haco_jax.baselines.bc`.
         hidden_sizes: hidden widths of the actor MLP.
         log_std_min, log_std_max: clip range of the actor's log standard deviation.
         initial_alpha: unused by BC (it lets ``train_state.networks`` build the modules).
-        scan_block: gradient steps per jitted ``lax.scan`` call.
+        update_block: gradient steps per jitted ``lax.scan`` block (``run.total_steps``,
+            ``run.eval_every`` and ``run.checkpoint_every`` best multiples of it).
         matmul_dtype: dtype of the operands of every matrix product in the actor (as in
             :class:`HACOConfig`; float32 by default).
     """
 
+    demos: str = ""
     lr: float = 1e-4
     batch_size: int = 32
-    steps: int = 200_000
     loss: str = "mle"
     hidden_sizes: tuple[int, ...] = (256, 256)
     log_std_min: float = -20.0
     log_std_max: float = 2.0
     initial_alpha: float = 1.0
-    scan_block: int = 1000
+    update_block: int = 1000
     matmul_dtype: str = "float32"
+
+    # the trainer's update schedule offline: every tick one update, from the first
+    learning_starts = 0
+    updates_per_step = 1
+    buffer_capacity = 1
 
     def __post_init__(self) -> None:
         coerce_widths(self)
         if not (0.0 < self.lr < 1.0):
             raise ValueError(f"BCConfig.lr={self.lr!r} is invalid: expected a number in (0, 1)")
-        if self.batch_size < 1 or self.steps < 0 or self.scan_block < 1:
-            raise ValueError("BCConfig.batch_size and scan_block must be >= 1, steps >= 0")
+        if self.batch_size < 1 or self.update_block < 1:
+            raise ValueError("BCConfig.batch_size and update_block must be >= 1")
         _check_choice(self, "loss", BC_LOSSES)
         if not self.hidden_sizes or min(self.hidden_sizes) < 1:
             raise ValueError("BCConfig.hidden_sizes must be a non-empty tuple of positive widths")
         check_matmul_dtype(self)
+
+    def check_selected(self) -> None:
+        """Raise ``ValueError`` unless this section can train a run (a demo file is named); the
+        BC learner calls it, as CQL's (:meth:`CQLConfig.check_selected`)."""
+        if not self.demos:
+            raise ValueError(
+                "method 'bc' trains offline on demonstrations: set --bc.demos PATH "
+                "(e.g. runs/demos/expert_36k.npz, made by experiments/collect_demos.py)"
+            )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,8 +28,8 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from haco_jax import train_state as ts
-from haco_jax.baselines import cpo_learner, cql, gail, hil, ppo, pvp, sac, sac_lag
-from haco_jax.buffer import ReplayBuffer
+from haco_jax.baselines import bc, cpo_learner, cql, gail, hil, ppo, pvp, sac, sac_lag
+from haco_jax.buffer import ReplayBuffer, load_demos
 from haco_jax.config import METHODS
 
 
@@ -166,25 +166,37 @@ class SACLagLearner(Learner):
                    "policy/loss", "policy/log_prob", "alpha/value")  # fmt: skip
 
 
-class CQLLearner(Learner):
-    """CQL(H), offline on the demo buffer ``config.demos`` (:mod:`haco_jax.baselines.cql`)."""
+class _OfflineLearner(Learner):
+    """A learner on the demo buffer ``config.demos`` alone, without env steps (the trainer's
+    offline mode, :mod:`haco_jax.offline`)."""
 
-    method = "cql"
     needs_human = False
-    impl = cql
     offline = True
-    metric_keys = ("cql/td_loss", "cql/conservative", "cql/q_data", "cql/soft_max", "cql/bc_phase", "policy/loss",
-                   "policy/log_prob", "policy/data_nll", "alpha/value")  # fmt: skip
 
     def __init__(self, config):
         config.check_selected()  # a demo path is named (before the trainer makes a run folder)
         super().__init__(config)
 
     def initial_buffer(self, obs_dim, act_dim, total_steps):
-        """The demonstrations of ``config.demos`` (:func:`haco_jax.offline.load_demos`)."""
-        from haco_jax.offline import load_demos
+        """The demonstrations of ``config.demos`` (:func:`haco_jax.buffer.load_demos`)."""
+        return load_demos(self.config.demos, obs_dim, act_dim, flag=f"--{self.method}.demos")
 
-        return load_demos(self.config.demos, obs_dim, act_dim)
+
+class CQLLearner(_OfflineLearner):
+    """CQL(H), offline on the demo buffer ``config.demos`` (:mod:`haco_jax.baselines.cql`)."""
+
+    method = "cql"
+    impl = cql
+    metric_keys = ("cql/td_loss", "cql/conservative", "cql/q_data", "cql/soft_max", "cql/bc_phase", "policy/loss",
+                   "policy/log_prob", "policy/data_nll", "alpha/value")  # fmt: skip
+
+
+class BCLearner(_OfflineLearner):
+    """Behaviour cloning, offline on the demo buffer ``config.demos`` (:mod:`haco_jax.baselines.bc`)."""
+
+    method = "bc"
+    impl = bc
+    metric_keys = ("bc/loss", "bc/mse")
 
 
 class _ImitationLearner(Learner):
@@ -216,9 +228,8 @@ class _ImitationLearner(Learner):
         if not self.config.warmup_demos:
             return None
         if self._warmup_rows is None:
-            from haco_jax.offline import load_demos
-
-            demos, n = load_demos(self.config.warmup_demos, obs_dim, act_dim), self.config.warmup_rows
+            flag = f"--{self.method.replace('-', '_')}.warmup_demos"
+            demos, n = load_demos(self.config.warmup_demos, obs_dim, act_dim, flag), self.config.warmup_rows
             if len(demos) < n:
                 raise ValueError(
                     f"--{self.method.replace('-', '_')}.warmup_rows {n}: {self.config.warmup_demos} holds "
@@ -310,7 +321,8 @@ class GAILLearner(Learner):
 
     def __init__(self, config):
         super().__init__(config)
-        self.demos = gail.load_demos(config.demos)  # host arrays until create() checks the dims
+        # host arrays until create() checks the dims
+        self.demos = gail.demo_pairs(load_demos(config.demos, flag="--gail.demos"))
         if config.absorbing:  # the absorbing state's D, a column only where it exists
             self.metric_keys = (*type(self).metric_keys, "gail/d_absorbing")
 
@@ -366,6 +378,7 @@ LEARNERS: dict[str, type[Learner]] = {
     "gail": GAILLearner,
     "cpo": CPOLearner,
     "pvp": PVPLearner,
+    "bc": BCLearner,
 }
 assert set(LEARNERS) == set(METHODS), "config.METHODS and learners.LEARNERS must name the same methods"
 

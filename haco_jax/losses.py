@@ -25,7 +25,14 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from haco_jax.networks import CriticEnsemble, TanhGaussianActor, sample_tanh_gaussian
+from haco_jax.networks import (
+    ACTION_CLIP,
+    CriticEnsemble,
+    TanhGaussianActor,
+    gaussian_log_prob,
+    sample_tanh_gaussian,
+    tanh_log_det,
+)
 
 Params = Any
 Batch = Mapping[str, jax.Array]
@@ -66,6 +73,19 @@ def policy_action(
     """
     mean, log_std = actor.apply(actor_params, obs)
     return sample_tanh_gaussian(mean, log_std, noise)
+
+
+def bc_row_losses(params: Params, actor: TanhGaussianActor, obs: jax.Array, action: jax.Array, loss: str):
+    """Behaviour cloning per row: losses ``(B,)`` and squared errors of the mode ``(B,)``; the loss
+    is ``-log pi(a|s)`` (``"mle"``, ``a`` clipped to ``±ACTION_CLIP``, with the tanh log-det) or the
+    squared error of ``tanh(mu)`` (``"mse"``). obs (B, O), action (B, A)."""
+    mean, log_std = actor.apply(params, obs)
+    target = jnp.clip(action, -ACTION_CLIP, ACTION_CLIP)
+    sq_err = jnp.sum((jnp.tanh(mean) - target) ** 2, axis=-1)
+    if loss == "mse":
+        return sq_err, sq_err
+    u = jnp.arctanh(target)
+    return -(gaussian_log_prob(u, mean, log_std) - tanh_log_det(u)), sq_err
 
 
 def _proxy_terms(

@@ -54,6 +54,10 @@ def sample_tanh_gaussian(mean: jax.Array, log_std: jax.Array, noise: jax.Array) 
     return jnp.tanh(pre_tanh), gauss - tanh_log_det(pre_tanh)
 
 
+#: ``|a|`` bound of an executed action before ``atanh`` (its pre-tanh value stays finite).
+ACTION_CLIP = 1.0 - 1e-6
+
+
 # ------------------------------------------------------------------------------ modules
 class Dense(nn.Module):
     """Feature-major dense layer (:func:`haco_jax.layers.dense`): ``x (in, N)`` (or ``(N, in)``

@@ -1,7 +1,7 @@
-"""The trainer's offline loop: a learner with ``offline = True`` (CQL) trains on a demo buffer
+"""The trainer's offline loop: a learner with ``offline = True`` (CQL, BC) trains on a demo buffer
 without stepping the env, through the same :class:`~haco_jax.loop.Trainer` and run folder.
 
-* The buffer is the demo file (:func:`load_demos`, the learner's ``initial_buffer``); it is not
+* The buffer is the demo file (:func:`haco_jax.buffer.load_demos`, the learner's ``initial_buffer``); it is not
   copied into checkpoints (a resume reloads it from the same path).
 * ``run.total_steps`` counts **gradient steps**: the loop ticks the update schedule
   (:class:`~haco_jax.schedule.UpdateScheduler`, one update per tick from the first, in blocks of
@@ -16,24 +16,6 @@ without stepping the env, through the same :class:`~haco_jax.loop.Trainer` and r
 """
 
 from __future__ import annotations
-
-import os
-
-from haco_jax.buffer import ReplayBuffer
-
-
-def load_demos(path: str, obs_dim: int, act_dim: int) -> ReplayBuffer:
-    """The demo buffer at ``path`` (a :meth:`ReplayBuffer.save` ``.npz``); ``FileNotFoundError``
-    or ``ValueError`` (one line) when it is missing, empty or of other dimensions than the env."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"demo buffer {path!r} not found (make one with experiments/collect_demos.py)")
-    buffer = ReplayBuffer.load(path)
-    if (buffer.obs_dim, buffer.act_dim) != (obs_dim, act_dim) or len(buffer) == 0:
-        raise ValueError(
-            f"demo buffer {path!r} has {len(buffer)} rows of obs dim {buffer.obs_dim}, action dim "
-            f"{buffer.act_dim}; the env needs obs dim {obs_dim}, action dim {act_dim}"
-        )
-    return buffer
 
 
 def log_row(trainer) -> None:

@@ -7,6 +7,7 @@ import pytest
 
 from haco_jax.baselines.bc import BCConfig, bc_loss, create, train_bc
 from haco_jax.evaluate import TEST_KEYS, haco_policy
+from haco_jax.learners import make_learner
 
 
 def _demo_rows(obs, action):
@@ -28,8 +29,8 @@ def _synthetic(n=2000, obs_dim=8, seed=0):
 def test_bc_loss_decreases_and_imitates(loss):
     obs, action, w = _synthetic()
     history = []
-    config = BCConfig(hidden_sizes=(32, 32), lr=1e-3, loss=loss, scan_block=500)
-    state = train_bc({"obs": obs, "action": action}, config, steps=1500, seed=0, history=history)
+    config = BCConfig(hidden_sizes=(32, 32), lr=1e-3, loss=loss, update_block=500)
+    state = train_bc(obs, action, config, steps=1500, seed=0, history=history)
     assert history[-1]["bc/loss"] < history[0]["bc/loss"] - 0.05
     test_obs = np.random.default_rng(1).normal(size=(200, obs.shape[1])).astype(np.float32)
     pred = haco_policy(state)(test_obs)
@@ -39,19 +40,31 @@ def test_bc_loss_decreases_and_imitates(loss):
     assert int(state.step) == 1500
 
 
-def test_bc_deterministic_and_buffer_input(tmp_path):
-    from haco_jax.buffer import ReplayBuffer
+def test_bc_deterministic_and_its_trainer_update(tmp_path):
+    """``train_bc`` is deterministic given the seed; the trainer's ``update_many`` over ``K``
+    batches of a demo buffer equals ``K`` single updates and lowers the loss."""
+    import chex
+
+    from haco_jax.baselines import bc
+    from haco_jax.buffer import ReplayBuffer, load_demos
 
     obs, action, _ = _synthetic(n=64)
+    config = BCConfig(hidden_sizes=(8,), update_block=50)
+    a, b = train_bc(obs, action, config, steps=100, seed=3), train_bc(obs, action, config, steps=100, seed=3)
+    np.testing.assert_array_equal(haco_policy(a)(obs[:4]), haco_policy(b)(obs[:4]))
     buf = ReplayBuffer(64, obs.shape[1], 2)
     buf.add_batch(_demo_rows(obs, action))
-    path = str(tmp_path / "demos.npz")
-    buf.save(path)
-    config = BCConfig(hidden_sizes=(8,), scan_block=50)
-    a = train_bc(path, config, steps=100, seed=3)
-    b = train_bc(buf, config, steps=100, seed=3)
-    pa, pb = haco_policy(a)(obs[:4]), haco_policy(b)(obs[:4])
-    np.testing.assert_array_equal(pa, pb)
+    buf.save(str(tmp_path / "demos.npz"))
+    demos = load_demos(str(tmp_path / "demos.npz"), obs.shape[1], 2)
+    idx = np.random.default_rng(0).integers(0, len(demos), (5, 16))
+    state = create(config, obs.shape[1], 2, 0)
+    many, metrics = bc.update_many(state, demos.gather(idx, bc.BATCH_KEYS))
+    one = state
+    for k in range(5):
+        one, _ = bc.update(one, demos.gather(idx[k], bc.BATCH_KEYS))
+    chex.assert_trees_all_close(many, one, rtol=1e-5, atol=1e-6)
+    assert int(many.step) == 5 and metrics["bc/loss"].shape == (5,)
+    assert float(metrics["bc/loss"][-1]) < float(metrics["bc/loss"][0])
 
 
 def test_bc_mle_loss_handles_saturated_targets():
@@ -188,9 +201,12 @@ def test_haco_eval_works_on_a_sac_rs_run_folder(tmp_path):
     assert json.loads(out.read_text())["episodes"] == 1
 
 
-def test_bc_cli_writes_its_policy(tmp_path):
-    from haco_jax.baselines import bc
+def test_bc_trains_through_the_one_trainer(tmp_path):
+    """``haco train --method bc``: offline on the demo buffer, as CQL; its summary, evaluation
+    and policy file are every run's."""
     from haco_jax.buffer import ReplayBuffer
+    from haco_jax.checkpoint import Checkpointer
+    from haco_jax.cli import main
     from haco_jax.envs.observation import observation_dim
 
     rng = np.random.default_rng(0)
@@ -200,28 +216,20 @@ def test_bc_cli_writes_its_policy(tmp_path):
     buf = ReplayBuffer(n, obs_dim, 2)
     buf.add_batch(_demo_rows(obs, action))
     buf.save(str(tmp_path / "demos.npz"))
+    argv = ["train", "--method", "bc", "--bc.demos", str(tmp_path / "demos.npz"), "--bc.batch_size", "8",
+            "--bc.hidden_sizes", "8", "--bc.update_block", "10", "--run.total_steps", "20", "--run.eval_every", "0",
+            "--run.final_eval_episodes", "1", "--run.progress", "false", "--run.tensorboard", "false",
+            "--run.run_root", str(tmp_path), "--run.name", "bc"]  # fmt: skip
+    assert main(argv) == 0
     out = tmp_path / "bc"
-    assert (
-        bc.main(
-            [
-                "--demos",
-                str(tmp_path / "demos.npz"),
-                "--out",
-                str(out),
-                "--bc.steps",
-                "20",
-                "--bc.batch_size",
-                "8",
-                "--bc.hidden_sizes",
-                "8",
-                "--eval-episodes",
-                "1",
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
     summary = json.loads((out / "summary.json").read_text())
+    assert summary["method"] == "bc" and summary["updates"] == 20 and summary["env_steps"] == 0
+    assert summary["offline"]["demo_rows"] == n and summary["total_safety_violations"] is None
     assert {"success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode"} <= set(summary["test"])
-    state = bc.train_bc({"obs": obs, "action": action}, bc.BCConfig(batch_size=8, hidden_sizes=(8,)), steps=20, seed=0)
+    config = json.loads((out / "config.json").read_text())
+    from haco_jax.config import ExperimentConfig
+
+    template = make_learner(ExperimentConfig.from_dict(config)).create(obs_dim, 2, 0)
+    _, state, _, _ = Checkpointer(out / "checkpoints").restore_latest(template)
+    assert int(state.step) == 20
     _check_policy_file(out / "policy.msgpack", state, "bc")

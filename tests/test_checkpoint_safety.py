@@ -184,7 +184,7 @@ KILLER = textwrap.dedent(
     """
     import os, sys
     import numpy as np
-    from haco_jax import checkpoint
+    from haco_jax import checkpoint, checkpoint_io
     from tests.test_checkpoint_safety import small_state, small_arrays
 
     directory, phase = sys.argv[1], sys.argv[2]
@@ -197,7 +197,7 @@ KILLER = textwrap.dedent(
         if name == phase:
             os.kill(os.getpid(), 9)
 
-    checkpoint._PHASE_HOOK = die
+    checkpoint_io._PHASE_HOOK = die
     if phase == "before_rename":  # every item written, commit_success.txt too, not renamed
         from orbax.checkpoint._src.path import async_path
 

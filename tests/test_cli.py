@@ -104,9 +104,9 @@ def test_parse_flag_value():
 def test_add_config_flags_takes_any_sections():
     parser = cli.Parser(prog="p")
     cli.add_config_flags(parser, {"bc": BCConfig})
-    args = parser.parse_args(["--bc.steps", "20", "--bc.hidden_sizes", "8", "--bc.loss", "mse"])
+    args = parser.parse_args(["--bc.update_block", "20", "--bc.hidden_sizes", "8", "--bc.loss", "mse"])
     config = cli.config_from_flags(args, "bc", BCConfig)
-    assert (config.steps, config.hidden_sizes, config.loss) == (20, (8,), "mse")
+    assert (config.update_block, config.hidden_sizes, config.loss) == (20, (8,), "mse")
     assert cli.config_from_flags(parser.parse_args([]), "bc", BCConfig) == BCConfig()
     with pytest.raises(cli.CLIError, match="BCConfig.loss='l1' is invalid: expected one of"):
         cli.config_from_flags(parser.parse_args(["--bc.loss", "l1"]), "bc", BCConfig)
@@ -115,26 +115,23 @@ def test_add_config_flags_takes_any_sections():
 @pytest.mark.parametrize(
     "argv,message",
     [
-        (["--bc.batch_size", "0"], "batch_size"),
-        (["--bc.loss", "l1"], "loss"),
-        (["--batch-size", "8"], "unrecognized"),
-        ([], "required"),
+        (["--bc.demos", "d.npz", "--bc.batch_size", "0"], "batch_size"),
+        (["--bc.demos", "d.npz", "--bc.loss", "l1"], "loss"),
+        (["--bc.demos", "d.npz", "--batch-size", "8"], "unrecognized"),
+        ([], "--bc.demos"),
+        (["--bc.demos", "/nonexistent/d.npz"], "not found"),
     ],
 )
-def test_bc_cli_errors_are_one_line(argv, message, capsys):
-    from haco_jax.baselines import bc
-
-    base = [] if message == "required" else ["--demos", "d.npz", "--out", "o"]
-    assert bc.main(base + argv) == 2
+def test_bc_train_errors_are_one_line(argv, message, capsys, tmp_path):
+    argv = ["train", "--method", "bc", "--run.run_root", str(tmp_path), *argv]
+    assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err and "Traceback" not in err
 
 
-def test_bc_help_lists_the_bc_flags(capsys):
-    from haco_jax.baselines import bc
-
+def test_train_help_lists_the_bc_flags(capsys):
     with pytest.raises(SystemExit):
-        bc.main(["--help"])
+        cli.main(["train", "--help"])
     out = capsys.readouterr().out
     assert "--bc.loss {mle,mse}" in out and "Adam learning rate. (default: 0.0001)" in out
 

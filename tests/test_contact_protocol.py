@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from haco_jax.envs import EnvConfig, make_env
-from haco_jax.envs.vehicles import BrokenDownCar, Cone, TrafficVehicle
+from haco_jax.envs.traffic import TrafficVehicle
+from haco_jax.envs.vehicles import BrokenDownCar, Cone
 from haco_jax.evaluate import run_episode, summarize
 
 EMPTY = dict(traffic_density=0.0, obstacle_probability=0.0)

@@ -289,14 +289,21 @@ def test_update_is_deterministic_ignores_env_reward_and_equals_its_scan():
 
 
 def test_demos_errors_are_one_line(tmp_path):
+    from haco_jax.buffer import load_demos
+
+    def load(path):
+        return gail.demo_pairs(load_demos(path, flag="--gail.demos"))
+
     with pytest.raises(ValueError, match="--gail.demos is required"):
-        gail.load_demos("")
-    with pytest.raises(FileNotFoundError, match="no such file"):
-        gail.load_demos(str(tmp_path / "missing.npz"))
+        load("")
+    with pytest.raises(FileNotFoundError, match="--gail.demos .*missing.npz: not found"):
+        load(str(tmp_path / "missing.npz"))
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not a ReplayBuffer"):
-        gail.load_demos(str(tmp_path / "bad.npz"))
-    demos = gail.load_demos(write_demos(tmp_path / "d.npz"))
+        load(str(tmp_path / "bad.npz"))
+    with pytest.raises(ValueError, match="obs dim 3 and action dim 2, the env has 260 and 2"):
+        load_demos(write_demos(tmp_path / "d.npz"), 260, 2, "--gail.demos")
+    demos = load(write_demos(tmp_path / "d.npz"))
     assert demos["obs"].shape == (N_DEMOS, 3) and demos["action"].shape == (N_DEMOS, ACT)
     assert demos["terminated"].shape == (N_DEMOS,) and demos["terminated"].dtype == np.float32
     with pytest.raises(ValueError, match="obs dim 3 and action dim 2, the env has 260 and 2"):
@@ -401,7 +408,7 @@ def test_cli_parses_gail_and_refuses_bad_demos_in_one_line(tmp_path, capsys):
         and GAILConfig().reward == "softplus"
         and GAILConfig().actor_lr == 1e-4
     )
-    for flags, message in (([], "--gail.demos is required"), (["--gail.demos", str(tmp_path / "no.npz")], "no such")):
+    for flags, message in (([], "--gail.demos is required"), (["--gail.demos", str(tmp_path / "no.npz")], "not found")):
         assert main(_train_args(str(tmp_path), flags)) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1

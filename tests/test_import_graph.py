@@ -140,7 +140,7 @@ RULES = [
 
 
 #: rules still broken while the layout moves in (issue 31); each step that mends one removes it
-PENDING = {"cycles", "1: nothing below cli/ imports it", "2: config/ imports nothing of the package", "8"}
+PENDING = {"2: config/ imports nothing of the package", "8"}
 
 
 def pending(name: str):

@@ -51,11 +51,10 @@ from flax.training.train_state import TrainState
 
 from haco_jax.baselines import trust_region as tr
 from haco_jax.learner_config import CPOConfig
-from haco_jax.networks import gaussian_log_prob, tanh_log_det
+from haco_jax.networks import ACTION_CLIP, gaussian_log_prob, tanh_log_det
 
 BATCH_KEYS = ("obs", "actions", "old_log_prob", "advantages", "cost_advantages")
 EPS = 1e-8
-ACTION_CLIP = 1.0 - 1e-6
 #: ``case`` metric values (see the module doc).
 RECOVERY, INFEASIBLE, ACTIVE, INACTIVE = 0, 1, 2, 3
 

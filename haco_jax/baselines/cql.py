@@ -32,8 +32,8 @@ import numpy as np
 
 from haco_jax import losses
 from haco_jax.baselines import sac
-from haco_jax.baselines.bc import bc_row_losses
 from haco_jax.config import CQLConfig
+from haco_jax.losses import bc_row_losses
 from haco_jax.networks import sample_tanh_gaussian
 from haco_jax.train_state import apply_all_gradients, jitted_updates, networks, trainable
 

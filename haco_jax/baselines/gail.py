@@ -54,7 +54,6 @@ them again from ``GAILConfig.demos``. The state has HACO's actor layout (``actor
 from __future__ import annotations
 
 import functools
-import os
 from typing import Mapping, Sequence
 
 import flax.linen as nn
@@ -249,30 +248,12 @@ update, update_many = jitted_updates(_update_step, BATCH_KEYS)
 
 
 # ------------------------------------------------------------------------- the demonstrations
-def load_demos(path: str) -> dict[str, np.ndarray]:
-    """The expert pairs of a ``ReplayBuffer`` ``.npz``: ``{"obs": (N, O), "action": (N, A),
-    "terminated": (N,)}`` float32 (its ``behavior_action``, via
-    :func:`haco_jax.baselines.bc.dataset_arrays`; ``terminated`` for the absorbing states).
-    Raises ``ValueError`` / ``FileNotFoundError`` with a one-line message naming ``--gail.demos``."""
-    from haco_jax.baselines.bc import dataset_arrays
-    from haco_jax.buffer import ReplayBuffer
-
-    if not path:
-        raise ValueError(
-            "--gail.demos is required: the expert demonstrations, a ReplayBuffer .npz "
-            "(experiments/collect_demos.py writes runs/demos/expert_36k.npz)"
-        )
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"--gail.demos {path}: no such file")
-    try:
-        buffer = ReplayBuffer.load(path)
-        obs, action = dataset_arrays(buffer)
-        terminated = buffer.data["terminated"][: buffer.size].astype(np.float32)
-    except Exception as err:  # noqa: BLE001 -- zip / npz / missing-field errors of a wrong file
-        raise ValueError(f"--gail.demos {path}: not a ReplayBuffer .npz ({err})") from None
-    if len(obs) == 0:
-        raise ValueError(f"--gail.demos {path}: holds no transitions")
-    return {"obs": obs, "action": action, "terminated": terminated}
+def demo_pairs(buffer) -> dict[str, np.ndarray]:
+    """The expert pairs of a demonstration buffer (:func:`haco_jax.buffer.load_demos`):
+    ``{"obs": (N, O), "action": (N, A), "terminated": (N,)}`` float32 (its ``behavior_action``;
+    ``terminated`` for the absorbing states)."""
+    rows = buffer.gather(np.arange(len(buffer)), ("obs", "behavior_action", "terminated"))
+    return {"obs": rows["obs"], "action": rows["behavior_action"], "terminated": rows["terminated"]}
 
 
 def device_demos(demos: Mapping[str, np.ndarray], obs_dim: int, act_dim: int, path: str = "") -> dict:

@@ -1,6 +1,6 @@
 """Human-in-the-loop imitation: HG-DAgger and IWR, trained online by the one trainer.
 
-Both learn only HACO's tanh-Gaussian actor by behaviour cloning (:func:`haco_jax.baselines.bc.bc_row_losses`,
+Both learn only HACO's tanh-Gaussian actor by behaviour cloning (:func:`haco_jax.losses.bc_row_losses`,
 ``ILConfig.loss``) of the executed action ``behavior_action``, which on a takeover row is the
 human's action, on the rows of the replay buffer (the aggregated data set):
 
@@ -42,8 +42,8 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from haco_jax.baselines.bc import bc_row_losses
 from haco_jax.config import ILConfig
+from haco_jax.losses import bc_row_losses
 from haco_jax.train_state import jitted_updates, networks, train_state
 
 BATCH_KEYS = ("obs", "behavior_action", "takeover")

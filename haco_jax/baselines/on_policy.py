@@ -43,11 +43,10 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from haco_jax.networks import DTYPES, MLP, gaussian_log_prob, tanh_log_det
+from haco_jax.networks import ACTION_CLIP, DTYPES, MLP, gaussian_log_prob, tanh_log_det
 from haco_jax.train_state import actor_module, jitted_updates, train_state
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated", "truncated")
-ACTION_CLIP = 1.0 - 1e-6  # as haco_jax.baselines.bc: atanh of the executed action stays finite
 
 
 @struct.dataclass

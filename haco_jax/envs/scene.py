@@ -12,8 +12,10 @@ import math
 import numpy as np
 
 from haco_jax.envs.env_config import EnvConfig
+from haco_jax.envs.fast_road import FastRoad
 from haco_jax.envs.route import Route
-from haco_jax.envs.vehicles import BrokenDownCar, Cone, DestinationMarker, EgoVehicle, FastRoad, TrafficVehicle
+from haco_jax.envs.traffic import TrafficVehicle
+from haco_jax.envs.vehicles import BrokenDownCar, Cone, DestinationMarker, EgoVehicle
 
 __all__ = ["EGO_START_S", "SLOT", "build_scene", "pick_scene_seed"]
 

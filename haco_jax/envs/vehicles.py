@@ -24,7 +24,7 @@ from highway_env.vehicle.objects import Landmark, Obstacle
 
 from haco_jax.envs.route import Route
 
-__all__ = ["FastRoad", "EgoVehicle", "TrafficVehicle", "BrokenDownCar", "Cone", "DestinationMarker"]
+__all__ = ["EgoVehicle", "BrokenDownCar", "Cone", "DestinationMarker"]
 
 
 class _RouteMixin:
@@ -167,8 +167,3 @@ class EgoVehicle(_RouteMixin, Vehicle):
     def on_state_update(self) -> None:
         if self.road is not None:
             self._update_route_coords()
-
-
-# Re-exported (they were defined here). Imported last: traffic.py imports _RouteMixin from here.
-from haco_jax.envs.fast_road import FastRoad  # noqa: E402
-from haco_jax.envs.traffic import DriverMixin, TrafficVehicle  # noqa: E402, F401

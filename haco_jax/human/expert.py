@@ -37,7 +37,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Obstacle
 
 from haco_jax.envs.forecast import nearest_in_path, stands_against
-from haco_jax.envs.vehicles import DriverMixin
+from haco_jax.envs.traffic import DriverMixin
 
 __all__ = ["ExpertDriver", "BACK_OUT_M", "BACK_OUT_MAX_S"]
 

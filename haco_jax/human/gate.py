@@ -254,17 +254,11 @@ class HumanGate:
         self.close()
 
 
-# Re-exported here (they were defined in this module); imported last because scripted.py
-# imports HumanGate from here. The package ``haco_jax.human`` imports this module first.
-from haco_jax.human.scripted import NullGate, ScriptedGate  # noqa: E402
-
 __all__ = [
     "STATE_VERSION",
     "STAT_KEYS",
     "GateDecision",
     "HumanGate",
-    "NullGate",
-    "ScriptedGate",
     "as_action",
     "rng_state_from_json",
     "rng_state_to_json",

@@ -142,13 +142,12 @@ def parse_spec(data: dict, source: str = "spec") -> SweepSpec:
 
 def check_trials(spec: SweepSpec, source: str) -> None:
     """Parse every trial's ``haco train`` flags (and build its config) now, not in the workers."""
-    from haco_jax.cli import build_parser
-    from haco_jax.flags import CLIError, config_from_args
+    from haco_jax.flags import CLIError, config_from_args, train_flag_parser
 
-    parser = build_parser()
+    parser = train_flag_parser()
     for trial in spec.trials():
-        argv = trial.cmd[3:]  # train --run.name N --run.run_root R --run.seed S --method M <the spec's flags>
-        reserved = sorted({a.split("=")[0] for a in argv[9:]} & set(RESERVED))
+        argv = trial.cmd[4:]  # (train) --run.name N --run.run_root R --run.seed S --method M <the spec's flags>
+        reserved = sorted({a.split("=")[0] for a in argv[8:]} & set(RESERVED))
         if reserved:
             raise SpecError(f"{source}: trial {trial.name}: flags {reserved} are set by the sweep")
         try:
