@@ -5,7 +5,7 @@ interleaved over ``--rounds`` rounds so that a slow spell of the machine hits ev
 
   * updates/s of one jitted ``update`` per call and of ``update_many`` (K updates per call) for
     HACO with ``matmul_dtype`` bfloat16 and float32, the unfused HACO update (the four separate
-    losses, f32) and the SAC(-RS) update on the same networks (f32, ``haco_jax.baselines.sac``);
+    losses, f32) and the SAC(-RS) update on the same networks (f32, ``haco_jax.learners.sac``);
   * sbx's SAC (``pip install -e '.[bench]'``) at the same network sizes and batch, in the same
     process, when ``sbx`` is importable (its jitted ``_train`` on pre-sampled data);
   * ``train_state.act`` latency on one observation, next to a jit that takes the whole state,
@@ -43,8 +43,6 @@ import jax.numpy as jnp
 import numpy as np
 from report import command_line, write_json
 
-from haco_jax import train_state as haco
-from haco_jax.baselines import cql, gail, hil, pvp, sac, sac_lag
 from haco_jax.config import (
     CQLConfig,
     GAILConfig,
@@ -56,6 +54,8 @@ from haco_jax.config import (
     detect_matmul_dtype,
     to_dict,
 )
+from haco_jax.learners import cql, gail, hil, pvp, sac, sac_lag
+from haco_jax.learners import haco as haco_learner
 
 #: CQL's gradient steps in the paper's schedule (200K BC iterations, then 100K CQL steps).
 CQL_STEPS = 300_000
@@ -151,13 +151,15 @@ class Runner:
 def haco_runners(batch_size, obs_dim, act_dim, k, one, many):
     for dtype in ("bfloat16", "float32"):
         cfg = HACOConfig(batch_size=batch_size, matmul_dtype=dtype)
-        state = haco.create(cfg, obs_dim, act_dim, seed=0)
-        yield Runner(f"HACO {dtype}", "update", 1, state, lambda s, b=one: haco.update(s, b), "HACO", dtype)
-        yield Runner(f"HACO {dtype}", f"update_many(K={k})", k, state, lambda s, b=many: haco.update_many(s, b),
+        state = haco_learner.create(cfg, obs_dim, act_dim, seed=0)
+        yield Runner(f"HACO {dtype}", "update", 1, state, lambda s, b=one: haco_learner.update(s, b), "HACO", dtype)
+        yield Runner(f"HACO {dtype}", f"update_many(K={k})", k, state, lambda s, b=many: haco_learner.update_many(s, b),
                      "HACO", dtype)  # fmt: skip
     cfg = HACOConfig(batch_size=batch_size, matmul_dtype="float32")
-    state = haco.create(cfg, obs_dim, act_dim, seed=0)
-    yield Runner("HACO-unfused float32", "update", 1, state, lambda s, b=one: _separate_jit(s, haco.select_batch(b, 0)))
+    state = haco_learner.create(cfg, obs_dim, act_dim, seed=0)
+    yield Runner(
+        "HACO-unfused float32", "update", 1, state, lambda s, b=one: _separate_jit(s, haco_learner.select_batch(b, 0))
+    )
 
 
 def sac_runners(batch_size, obs_dim, act_dim, k, one, many):
@@ -243,13 +245,13 @@ def sbx_runners(batch_size, obs_dim, act_dim, k, rng):
 ACT_CODE = """
 import functools, json, sys, time
 import jax, jax.numpy as jnp, numpy as np
-from haco_jax.cli import configure_dispatch
+from haco_jax.jax_setup import configure_dispatch
 if sys.argv[1] == "inline":
     configure_dispatch()  # what the haco CLI does
 from haco_jax import train_state as haco
 from haco_jax.config import HACOConfig
 obs_dim, act_dim, calls = int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
-state = haco.create(HACOConfig(), obs_dim, act_dim, seed=0)
+state = haco_learner.create(HACOConfig(), obs_dim, act_dim, seed=0)
 obs = np.random.default_rng(1).normal(size=obs_dim).astype(np.float32)
 
 @functools.partial(jax.jit, static_argnames=("deterministic",))

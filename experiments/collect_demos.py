@@ -23,7 +23,7 @@ import numpy as np
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.envs import EnvConfig, make_env
 from haco_jax.human.expert import ExpertDriver
-from haco_jax.loop_state import episode_seed
+from haco_jax.training.loop_state import episode_seed
 
 DEFAULT_OUT = "runs/demos/expert_36k_v2.npz"  # observation v2 (the v1 demos: expert_36k.npz)
 

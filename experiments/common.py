@@ -85,7 +85,7 @@ def run_expert(out_dir: str, episodes: int = 50) -> dict:
     """The rule-based expert on test scenes (the same seeds ``evaluate`` uses); writes
     ``<out_dir>/summary.json``."""
     from haco_jax.envs import EnvConfig, make_env
-    from haco_jax.evaluate import TEST_KEYS, evaluate
+    from haco_jax.evaluation.rollout import TEST_KEYS, evaluate
     from haco_jax.human.expert import ExpertDriver
 
     env = make_env(EnvConfig(split="test"))

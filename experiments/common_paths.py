@@ -28,4 +28,4 @@ DEFAULT_DEMOS = os.path.join("runs", "demos", "expert_36k_v2.npz")  # observatio
 def section(method: str) -> str:
     """The ``haco train`` config section (its ``--<section>.*`` flags, its ``config.json`` key)
     of ``method``, e.g. ``"hg_dagger"`` for ``"hg-dagger"`` (:data:`haco_jax.config.METHODS`)."""
-    return LEARNER_METHODS[method][0]
+    return LEARNER_METHODS[method].section

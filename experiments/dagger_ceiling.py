@@ -63,8 +63,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument(
         "--plot-only", default=None, metavar="ROOT", help="only draw ROOT/curve.png from ROOT/*/summary.json"
     )
+    from haco_jax.config.flags import add_config_flags
     from haco_jax.envs import EnvConfig
-    from haco_jax.flags import add_config_flags
 
     add_config_flags(p, {"env": EnvConfig}, titles={"env": "env config (the train split is used for data)"})
     args = p.parse_args(argv)
@@ -130,7 +130,7 @@ def train_steps(state, obs: np.ndarray, labels: np.ndarray, steps: int, block: i
     """``steps`` BC gradient steps on the aggregated data; returns ``(state, last block's metrics)``."""
     import jax.numpy as jnp
 
-    from haco_jax.baselines import bc
+    from haco_jax.learners import bc
 
     obs_d, labels_d = jnp.asarray(obs), jnp.asarray(labels)
     metrics = {}
@@ -145,7 +145,7 @@ def train_steps(state, obs: np.ndarray, labels: np.ndarray, steps: int, block: i
 def test_metrics(state, env_config, episodes: int) -> dict:
     """The deterministic actor alone on ``episodes`` test scenes (``haco eval --policy``'s protocol)."""
     from haco_jax.envs import make_env
-    from haco_jax.evaluate import evaluate, haco_policy
+    from haco_jax.evaluation.rollout import evaluate, haco_policy
 
     env = make_env(env_config.replace(split="test", scene_seeds=None))
     result = evaluate(haco_policy(state), env, episodes)
@@ -197,12 +197,12 @@ def run(args) -> dict:
     """The whole probe (module docstring); returns the summary it writes."""
     import jax
 
-    from haco_jax.baselines import bc
     from haco_jax.config import BCConfig
+    from haco_jax.config.flags import config_from_flags
     from haco_jax.envs import EnvConfig, make_env
-    from haco_jax.flags import config_from_flags
     from haco_jax.human.expert import ExpertDriver
-    from haco_jax.policy_file import save_policy
+    from haco_jax.learners import bc
+    from haco_jax.runs.policy_file import save_policy
     from haco_jax.train_state import act
 
     env_config = config_from_flags(args, "env", EnvConfig, EnvConfig(split="train"))
@@ -292,7 +292,7 @@ def main(argv=None) -> int:
             return 2
         print(plot_curves(paths, os.path.join(args.plot_only, "curve.png")))
         return 0
-    from haco_jax.flags import CLIError
+    from haco_jax.config.flags import CLIError
 
     try:
         run(args)

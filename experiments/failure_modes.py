@@ -137,10 +137,10 @@ def expert_progress(policy_fn, env, seed: int, handover_step: int, steps: int) -
 
 
 def analyse(path: str, args) -> dict:
+    from haco_jax.config.env import EnvConfig
     from haco_jax.envs import make_env
-    from haco_jax.envs.env_config import EnvConfig
-    from haco_jax.evaluate import haco_policy
-    from haco_jax.policy_file import load_policy, stored_env_config
+    from haco_jax.evaluation.rollout import haco_policy
+    from haco_jax.runs.policy_file import load_policy, stored_env_config
 
     policy = load_policy(path)
     env = make_env((stored_env_config(policy) or EnvConfig()).replace(split="test"))

@@ -34,7 +34,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
-from haco_jax.plotting import read_eval, read_metrics, smooth  # noqa: E402
+from haco_jax.evaluation.plotting import read_eval, read_metrics, smooth  # noqa: E402
 
 COLORS = {"HACO": "tab:blue", "SAC-RS": "tab:orange"}
 #: (family title, ((label, run-name prefix, colour), ...)) of the Table 1 figure's columns.

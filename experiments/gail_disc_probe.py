@@ -4,7 +4,7 @@ A GAIL run at the paper's discriminator learning rate (5e-3, one discriminator s
 step) lost its discriminator after ~1K updates: ``D`` = 0.5 on every pair, BCE ``log 4``,
 gradient penalty 1, so the generator's reward was 0 from then on
 (``results/paper-protocol/gail-disc-lr-5e-3/``). This probe isolates the discriminator: it
-trains :func:`haco_jax.baselines.gail.discriminator_step` (the learner's own step, the default
+trains :func:`haco_jax.learners.gail.discriminator_step` (the learner's own step, the default
 ``GAILConfig`` but for ``disc_lr``) on the expert demonstrations against a fixed agent data set,
 ``--agent-steps`` transitions of uniform random actions on the train scenes (what the replay
 buffer holds at ``learning_starts``), batch ``GAILConfig.batch_size`` of each, for every
@@ -62,7 +62,7 @@ def parse_args(argv=None):
 def random_agent_pairs(steps: int, seed: int) -> dict:
     """``steps`` (obs, action) pairs of uniform random actions on the train scenes."""
     from haco_jax.envs import EnvConfig, make_env
-    from haco_jax.loop_state import episode_seed
+    from haco_jax.training.loop_state import episode_seed
 
     rng = np.random.default_rng(seed)
     env = make_env(EnvConfig(split="train"))
@@ -91,8 +91,8 @@ def saturated_share(params, obs: np.ndarray, act_dim: int) -> float:
 def probe(lr: float, demos: dict, agent: dict, args) -> list[dict]:
     import jax
 
-    from haco_jax.baselines import gail
     from haco_jax.config import GAILConfig
+    from haco_jax.learners import gail
 
     config = dataclasses.replace(GAILConfig(), disc_lr=lr)
     act_dim = agent["action"].shape[1]
@@ -151,9 +151,9 @@ def plot(rows: list[dict], path: str) -> None:
 
 
 def main(argv=None) -> int:
-    from haco_jax.baselines import gail
     from haco_jax.buffer import load_demos
-    from haco_jax.run_dir import write_json_atomic
+    from haco_jax.learners import gail
+    from haco_jax.runs.folder import write_json_atomic
 
     args = parse_args(argv)
     t0 = time.time()

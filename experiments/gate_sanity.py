@@ -91,7 +91,7 @@ def make_agent(name: str, rng: np.random.Generator, target_speed: float, percept
 def case_gate_config(judge: str, style: str, args):
     """The case's ``GateConfig``: ``judge``, ``style``, ``args.seed`` and the ``--gate.<field>``
     overrides given on the command line (other fields); ``CLIError`` for a bad value."""
-    from haco_jax.flags import config_from_flags
+    from haco_jax.config.flags import config_from_flags
     from haco_jax.human import GateConfig
 
     return config_from_flags(args, "gate", GateConfig, GateConfig(judge=judge, style=style, seed=args.seed))
@@ -271,7 +271,7 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scene-offset", type=int, default=0, help="first reset seed")
     p.add_argument("--json", default="results/gate_sanity.json")
-    from haco_jax.flags import add_config_flags
+    from haco_jax.config.flags import add_config_flags
     from haco_jax.human import GateConfig
 
     add_config_flags(p, {"gate": GateConfig}, show_defaults=False, titles={"gate": "GateConfig overrides"})
@@ -281,7 +281,7 @@ def main(argv=None) -> None:
             p.error(f"--gate.{field}: use --judges / --styles / --seed")
 
     split_list = lambda s: [x.strip() for x in s.split(",") if x.strip()]  # noqa: E731
-    from haco_jax.flags import CLIError
+    from haco_jax.config.flags import CLIError
 
     try:  # a bad --gate.<field> value stops here, before any case runs
         for judge in split_list(args.judges):

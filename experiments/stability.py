@@ -45,7 +45,7 @@ import figures  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from haco_jax.plotting import read_eval, read_metrics  # noqa: E402
+from haco_jax.evaluation.plotting import read_eval, read_metrics  # noqa: E402
 
 GAP, TD = "proxy_q/human_minus_agent", "proxy_q/td_loss"
 # The intervention-Q diagnostics read from ``eval.json`` and their int_q.md column headers.

@@ -45,7 +45,7 @@ REASONS = ("danger:collision", "danger:out_of_road", "heading", "lane", "slow", 
 
 
 def parse_args(argv=None):
-    from haco_jax.flags import CLIError, add_config_flags, config_from_flags
+    from haco_jax.config.flags import CLIError, add_config_flags, config_from_flags
     from haco_jax.human import GateConfig
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -150,11 +150,11 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def analyse(path: str, args) -> dict:
+    from haco_jax.config.env import EnvConfig
     from haco_jax.envs import make_env
-    from haco_jax.envs.env_config import EnvConfig
-    from haco_jax.evaluate import haco_policy
+    from haco_jax.evaluation.rollout import haco_policy
     from haco_jax.human import make_gate
-    from haco_jax.policy_file import load_policy, stored_env_config
+    from haco_jax.runs.policy_file import load_policy, stored_env_config
 
     policy = load_policy(path)
     env = make_env((stored_env_config(policy) or EnvConfig()).replace(split=args.split))

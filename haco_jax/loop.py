@@ -1,9 +1,9 @@
 """The one training loop (DESIGN §2): policy -> human gate -> env.step -> cost -> buffer -> update.
 
 :class:`Trainer` drives one run of any learner (:mod:`haco_jax.learners`: HACO, SAC-RS,
-HG-DAgger, IWR, PPO-RS, PPO-Lag, SAC-Lag; CQL offline, :mod:`haco_jax.offline`) with any gate
+HG-DAgger, IWR, PPO-RS, PPO-Lag, SAC-Lag; CQL offline, :mod:`haco_jax.training.offline`) with any gate
 (:mod:`haco_jax.human`; ``NullGate`` when the agent drives alone) and owns its run folder
-(:mod:`haco_jax.run_dir`: ``config.json``, ``metrics.csv``, ``eval.json``,
+(:mod:`haco_jax.runs.folder`: ``config.json``, ``metrics.csv``, ``eval.json``,
 ``summary.json``, TensorBoard, ``curves.png``, ``checkpoints/<step>/``, ``policy.msgpack``,
 HACO's ``critics.msgpack``).
 
@@ -13,12 +13,12 @@ jitted ``update_many`` (a ``lax.scan``) every ``K`` env steps. The ``K`` batches
 drawn right after the previous block is dispatched, so they miss the last ``K`` env steps'
 transitions, and the policy acts with parameters at most ``K - 1`` env steps old. On-policy
 learners (PPO-RS, PPO-Lag) update once every rollout on exactly its rows
-(:class:`~haco_jax.schedule.OnPolicyScheduler`). The driver of this mode (progress bar, signals,
-finish) is :mod:`haco_jax.simulated`.
+(:class:`~haco_jax.training.schedule.OnPolicyScheduler`). The driver of this mode (progress bar, signals,
+finish) is :mod:`haco_jax.training.drive`.
 
-Resume (``Trainer(..., resume=True)``, :mod:`haco_jax.resume`) continues from the newest intact
+Resume (``Trainer(..., resume=True)``, :mod:`haco_jax.training.resume`) continues from the newest intact
 checkpoint and reproduces exactly the metrics an uninterrupted run would have. Real-time mode
-(``run.realtime``, a person at the keyboard / gamepad) is :mod:`haco_jax.realtime`. SIGTERM,
+(``run.realtime``, a person at the keyboard / gamepad) is :mod:`haco_jax.training.realtime`. SIGTERM,
 SIGHUP and Ctrl-C end a run like an interruption, at the end of a step: checkpoint, summary and
 policy are saved (the exit status of each: :mod:`haco_jax.exit_codes`).
 """
@@ -33,15 +33,16 @@ from typing import Optional
 import jax
 import numpy as np
 
-from haco_jax import offline, simulated, tb_updates
-from haco_jax import resume as resume_lib
 from haco_jax.config import ExperimentConfig
-from haco_jax.eval_log import EvalLog
 from haco_jax.learners import Learner, make_learner
-from haco_jax.loop_state import METRIC_COLUMNS, Counters, episode_seed, run_summary
-from haco_jax.policy_file import CRITICS_FILE, POLICY_FILE, env_config_of, has_critics, save_critics, save_policy
-from haco_jax.run_dir import RunDir
-from haco_jax.schedule import make_scheduler
+from haco_jax.runs.folder import RunDir
+from haco_jax.runs.policy_file import CRITICS_FILE, POLICY_FILE, env_config_of, has_critics, save_critics, save_policy
+from haco_jax.training import drive as simulated
+from haco_jax.training import offline, tb_updates
+from haco_jax.training import resume as resume_lib
+from haco_jax.training.eval_log import EvalLog
+from haco_jax.training.loop_state import METRIC_COLUMNS, Counters, episode_seed, run_summary
+from haco_jax.training.schedule import make_scheduler
 
 
 class Trainer:
@@ -170,7 +171,7 @@ class Trainer:
         if self.learner.offline:
             return offline.run_offline(self, stop_at)
         if run.realtime:
-            from haco_jax.realtime import run_realtime
+            from haco_jax.training.realtime import run_realtime
 
             return run_realtime(self, stop_at)
         return simulated.run_simulated(self, stop_at)
@@ -234,7 +235,7 @@ class Trainer:
         self.run_dir.close()
 
     def render(self, row: Optional[dict] = None) -> None:
-        from haco_jax.realtime import render
+        from haco_jax.training.realtime import render
 
         render(self, row)
 

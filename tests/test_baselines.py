@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from haco_jax.baselines.bc import BCConfig, bc_loss, create, train_bc
-from haco_jax.evaluate import TEST_KEYS, haco_policy
+from haco_jax.evaluation.rollout import TEST_KEYS, haco_policy
 from haco_jax.learners import make_learner
+from haco_jax.learners.bc import BCConfig, bc_loss, create, train_bc
 
 
 def _demo_rows(obs, action):
@@ -45,8 +45,8 @@ def test_bc_deterministic_and_its_trainer_update(tmp_path):
     batches of a demo buffer equals ``K`` single updates and lowers the loss."""
     import chex
 
-    from haco_jax.baselines import bc
     from haco_jax.buffer import ReplayBuffer, load_demos
+    from haco_jax.learners import bc
 
     obs, action, _ = _synthetic(n=64)
     config = BCConfig(hidden_sizes=(8,), update_block=50)
@@ -70,7 +70,7 @@ def test_bc_deterministic_and_its_trainer_update(tmp_path):
 def test_bc_mle_loss_handles_saturated_targets():
     import jax.numpy as jnp
 
-    from haco_jax.baselines.bc import _actor
+    from haco_jax.learners.bc import _actor
 
     config = BCConfig(hidden_sizes=(8,))
     state = create(config, 4, 2, 0)
@@ -89,7 +89,7 @@ def test_bc_config_validation():
 
 def _check_policy_file(path, state, method):
     """The committed actor of a run acts as the run's final train state."""
-    from haco_jax.policy_file import load_policy
+    from haco_jax.runs.policy_file import load_policy
     from haco_jax.train_state import act
 
     policy = load_policy(str(path))
@@ -107,9 +107,9 @@ def _check_policy_file(path, state, method):
 
 def test_sac_rs_runs_through_the_one_trainer_and_resumes(tmp_path):
     from haco_jax.config import ExperimentConfig, RunConfig, SACConfig
+    from haco_jax.evaluation.plotting import read_metrics
     from haco_jax.loop import Trainer
-    from haco_jax.loop_state import METRIC_COLUMNS
-    from haco_jax.plotting import read_metrics
+    from haco_jax.training.loop_state import METRIC_COLUMNS
 
     def config(total_steps):
         run = RunConfig(
@@ -205,9 +205,9 @@ def test_bc_trains_through_the_one_trainer(tmp_path):
     """``haco train --method bc``: offline on the demo buffer, as CQL; its summary, evaluation
     and policy file are every run's."""
     from haco_jax.buffer import ReplayBuffer
-    from haco_jax.checkpoint import Checkpointer
     from haco_jax.cli import main
     from haco_jax.envs.observation import observation_dim
+    from haco_jax.runs.checkpoint import Checkpointer
 
     rng = np.random.default_rng(0)
     n, obs_dim = 64, observation_dim(240)

@@ -1,4 +1,3 @@
-import importlib
 import json
 import os
 import shutil
@@ -6,10 +5,10 @@ import shutil
 import jax
 import numpy as np
 
-from haco_jax import checkpoint_io
-from haco_jax import train_state as ts
-from haco_jax.checkpoint import Checkpointer
 from haco_jax.config import HACOConfig
+from haco_jax.learners import haco as haco_learner
+from haco_jax.runs import checkpoint_io
+from haco_jax.runs.checkpoint import Checkpointer
 from tests.conftest import make_batch
 
 OBS, ACT, B = 7, 2, 16
@@ -25,26 +24,26 @@ def leaves_equal(a, b):
 
 def test_round_trip_keeps_last_n_and_continues_bit_identically(tmp_path, rng):
     batches = [make_batch(rng, B, OBS, ACT) for _ in range(4)]
-    state = ts.create(CONFIG, OBS, ACT, seed=0)
+    state = haco_learner.create(CONFIG, OBS, ACT, seed=0)
     ckpt = Checkpointer(tmp_path / "ckpt", max_to_keep=2)
     for i in range(2):
-        state, _ = ts.update(state, batches[i])
+        state, _ = haco_learner.update(state, batches[i])
         ckpt.save(i + 1, state, {"env_steps": 10 * (i + 1), "note": "x"})
     ckpt.save(3, state, {"env_steps": 30})
     assert ckpt.steps() == [2, 3] and ckpt.latest_step() == 3
 
-    template = ts.create(CONFIG, OBS, ACT, seed=99)  # different values, same structure
+    template = haco_learner.create(CONFIG, OBS, ACT, seed=99)  # different values, same structure
     restored, counters, arrays = ckpt.restore(template)
     assert arrays == {}
     assert counters == {"env_steps": 30}
-    assert isinstance(restored, ts.HACOState) and restored.config == CONFIG
+    assert isinstance(restored, haco_learner.HACOState) and restored.config == CONFIG
     assert leaves_equal(restored, state)
     assert int(restored.step) == 2
 
     a, b = state, restored
     for batch in batches[2:]:
-        a, _ = ts.update(a, batch)
-        b, _ = ts.update(b, batch)
+        a, _ = haco_learner.update(a, batch)
+        b, _ = haco_learner.update(b, batch)
     assert leaves_equal(a, b)
 
     older, counters, _ = ckpt.restore(template, step=2)
@@ -57,14 +56,15 @@ FIXTURE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fixtures", "
 
 def test_restores_a_checkpoint_written_before_the_checkpoint_io_split(tmp_path):
     """``tests/fixtures/checkpoint_pre_split`` was saved by the code before the ``arrays`` handler
-    moved to ``haco_jax.checkpoint_io``; its ``_CHECKPOINT_METADATA`` names the handler
-    ``haco_jax.checkpoint._ArraysHandler``. It restores, and new checkpoints name the same class."""
+    moved to ``haco_jax.runs.checkpoint_io``; its ``_CHECKPOINT_METADATA`` names the handler
+    ``haco_jax.checkpoint._ArraysHandler`` (the module's name before ``runs/``). It restores (orbax
+    finds the handler by that type string in its registry, not by importing it), and new
+    checkpoints name the same type string."""
     directory = tmp_path / "ck"
     shutil.copytree(FIXTURE, directory)
     old_name = json.loads((directory / "5" / "_CHECKPOINT_METADATA").read_text())["item_handlers"]["arrays"]
     assert old_name == "haco_jax.checkpoint._ArraysHandler"
-    module, _, name = old_name.rpartition(".")
-    assert getattr(importlib.import_module(module), name) is checkpoint_io.ArraysHandler
+    assert checkpoint_io.ArraysHandler.typestr() == old_name
 
     template = {"b": np.zeros(3, np.float32), "w": np.zeros((2, 3), np.float32)}
     ckpt = Checkpointer(directory)

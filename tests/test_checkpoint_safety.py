@@ -12,10 +12,10 @@ import jax
 import numpy as np
 import pytest
 
-from haco_jax import train_state as ts
 from haco_jax.buffer import ReplayBuffer
-from haco_jax.checkpoint import Checkpointer, CheckpointError, CheckpointMismatchError
 from haco_jax.config import HACOConfig
+from haco_jax.learners import haco as haco_learner
+from haco_jax.runs.checkpoint import Checkpointer, CheckpointError, CheckpointMismatchError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -148,10 +148,10 @@ def test_other_network_shape_raises_mismatch_naming_the_leaf(tmp_path):
     big = HACOConfig(hidden_sizes=(16, 16), batch_size=4)
     small = HACOConfig(hidden_sizes=(8, 8), batch_size=4)
     ckpt = Checkpointer(tmp_path / "ck")
-    ckpt.save(1, ts.create(big, 5, 2, seed=0), {"step": 1})
-    ckpt.save(2, ts.create(big, 5, 2, seed=1), {"step": 2})
+    ckpt.save(1, haco_learner.create(big, 5, 2, seed=0), {"step": 1})
+    ckpt.save(2, haco_learner.create(big, 5, 2, seed=1), {"step": 2})
     with pytest.raises(CheckpointMismatchError) as info:
-        ckpt.restore_latest(ts.create(small, 5, 2, seed=0))
+        ckpt.restore_latest(haco_learner.create(small, 5, 2, seed=0))
     message = str(info.value)
     assert "\n" not in message and "other network settings" in message
     assert "checkpoint 2 " in message  # the newest: no silent fallback
@@ -184,7 +184,8 @@ KILLER = textwrap.dedent(
     """
     import os, sys
     import numpy as np
-    from haco_jax import checkpoint, checkpoint_io
+    from haco_jax.runs import checkpoint
+    from haco_jax.runs import checkpoint_io
     from tests.test_checkpoint_safety import small_state, small_arrays
 
     directory, phase = sys.argv[1], sys.argv[2]
@@ -246,7 +247,7 @@ def test_kill_at_each_phase_of_a_save_leaves_an_intact_checkpoint(tmp_path, phas
 
 
 HOLDER = (
-    "import sys, time; from haco_jax.run_lock import RunLock; RunLock(sys.argv[1]).acquire(); "
+    "import sys, time; from haco_jax.runs.lock import RunLock; RunLock(sys.argv[1]).acquire(); "
     "print('held', flush=True); time.sleep(60)"
 )
 

@@ -7,11 +7,11 @@ import sys
 
 import pytest
 
-from haco_jax import cli, flag_help
-from haco_jax.config import BCConfig, HACOConfig, ILConfig, RunConfig, SACConfig
-from haco_jax.envs.env_config import EnvConfig
-from haco_jax.human.gate_config import GateConfig
-from haco_jax.validation import field_choices
+from haco_jax.cli import commands as cli
+from haco_jax.config import BCConfig, HACOConfig, ILConfig, RunConfig, SACConfig, flag_help, flags
+from haco_jax.config.env import EnvConfig
+from haco_jax.config.gate import GateConfig
+from haco_jax.config.validation import field_choices
 
 CONFIG_CLASSES = (HACOConfig, SACConfig, BCConfig, ILConfig, RunConfig, EnvConfig, GateConfig)
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -19,12 +19,12 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.mark.parametrize("cls", CONFIG_CLASSES, ids=lambda c: c.__name__)
 def test_every_config_field_has_a_one_line_description(cls):
-    descriptions = cli.field_descriptions(cls)
+    descriptions = flag_help.field_descriptions(cls)
     for f in dataclasses.fields(cls):
         text = descriptions.get(f.name, "")
         assert text.strip(), f"{cls.__name__}.{f.name} has no docstring entry"
         assert "\n" not in text and "``" not in text and ":class:" not in text, text
-        help_line = cli.field_help(cls, f)
+        help_line = flag_help.field_help(cls, f)
         assert help_line.startswith(text) and "(default: " in help_line
 
 
@@ -44,14 +44,16 @@ def test_docstring_entries_with_several_names_continuations_and_markup():
 
     entries = flag_help._docstring_entries(Doc.__doc__, {"a", "b", "c", "d", "e"})
     assert entries["a"] == entries["b"] == "shared text continued here. Second sentence."
-    assert cli.first_sentence(cli.plain_text(entries["c"])) == "with literal and Thing, e.g. a bold 2.0 value."
-    assert cli.first_sentence(cli.plain_text(entries["e"])) == '"x" | "y" (the first; see CHOICES).'
+    assert (
+        flag_help.first_sentence(flag_help.plain_text(entries["c"])) == "with literal and Thing, e.g. a bold 2.0 value."
+    )
+    assert flag_help.first_sentence(flag_help.plain_text(entries["e"])) == '"x" | "y" (the first; see CHOICES).'
     assert set(entries) == {"a", "b", "c", "d", "e"}
     # The shapes used by the real configs.
-    assert cli.field_descriptions(HACOConfig)["critic_lr"] == "Adam learning rates."
-    assert cli.field_descriptions(HACOConfig)["cost_fn"].startswith('Intervention cost, "cosine" = 1 - cos(')
-    assert cli.field_descriptions(GateConfig)["joy_invert_brake"] == "Negate the raw axis value."
-    assert cli.field_descriptions(EnvConfig)["lidar_range"] == "Lidar range [m]."
+    assert flag_help.field_descriptions(HACOConfig)["critic_lr"] == "Adam learning rates."
+    assert flag_help.field_descriptions(HACOConfig)["cost_fn"].startswith('Intervention cost, "cosine" = 1 - cos(')
+    assert flag_help.field_descriptions(GateConfig)["joy_invert_brake"] == "Negate the raw axis value."
+    assert flag_help.field_descriptions(EnvConfig)["lidar_range"] == "Lidar range [m]."
 
 
 def test_choice_fields_list_exactly_what_the_validators_accept():
@@ -94,22 +96,22 @@ def test_help_shows_descriptions_choices_and_defaults_without_rst(capsys):
 
 
 def test_parse_flag_value():
-    assert cli.parse_flag_value("64,64", "tuple[int, ...]", (256, 256), "--x") == (64, 64)
-    assert cli.parse_flag_value("none", "Optional[float]", 10.0, "--x") is None
-    assert cli.parse_flag_value("off", "bool", True, "--x") is False
-    with pytest.raises(cli.CLIError, match="--x: expected a float"):
-        cli.parse_flag_value("abc", "float", 1.0, "--x")
+    assert flags.parse_flag_value("64,64", "tuple[int, ...]", (256, 256), "--x") == (64, 64)
+    assert flags.parse_flag_value("none", "Optional[float]", 10.0, "--x") is None
+    assert flags.parse_flag_value("off", "bool", True, "--x") is False
+    with pytest.raises(flags.CLIError, match="--x: expected a float"):
+        flags.parse_flag_value("abc", "float", 1.0, "--x")
 
 
 def test_add_config_flags_takes_any_sections():
-    parser = cli.Parser(prog="p")
-    cli.add_config_flags(parser, {"bc": BCConfig})
+    parser = flags.Parser(prog="p")
+    flags.add_config_flags(parser, {"bc": BCConfig})
     args = parser.parse_args(["--bc.update_block", "20", "--bc.hidden_sizes", "8", "--bc.loss", "mse"])
-    config = cli.config_from_flags(args, "bc", BCConfig)
+    config = flags.config_from_flags(args, "bc", BCConfig)
     assert (config.update_block, config.hidden_sizes, config.loss) == (20, (8,), "mse")
-    assert cli.config_from_flags(parser.parse_args([]), "bc", BCConfig) == BCConfig()
-    with pytest.raises(cli.CLIError, match="BCConfig.loss='l1' is invalid: expected one of"):
-        cli.config_from_flags(parser.parse_args(["--bc.loss", "l1"]), "bc", BCConfig)
+    assert flags.config_from_flags(parser.parse_args([]), "bc", BCConfig) == BCConfig()
+    with pytest.raises(flags.CLIError, match="BCConfig.loss='l1' is invalid: expected one of"):
+        flags.config_from_flags(parser.parse_args(["--bc.loss", "l1"]), "bc", BCConfig)
 
 
 @pytest.mark.parametrize(

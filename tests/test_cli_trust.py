@@ -12,8 +12,9 @@ import textwrap
 
 import pytest
 
-from haco_jax import cli, exit_codes
-from haco_jax.flags import SECTIONS
+from haco_jax import exit_codes
+from haco_jax.cli import commands as cli
+from haco_jax.config.flags import SECTIONS
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ENV = {**os.environ, "PYTHONPATH": REPO + os.pathsep + os.environ.get("PYTHONPATH", "")}

@@ -60,7 +60,8 @@ def test_matmul_dtype_auto_resolves_once_and_is_recorded():
 
 
 def test_stability_switches_parse_from_the_cli_and_round_trip_through_json():
-    from haco_jax.cli import build_parser, config_from_args
+    from haco_jax.cli import build_parser
+    from haco_jax.config.flags import config_from_args
 
     args = build_parser().parse_args(
         ["train", "--haco.grad_clip_norm", "10", "--haco.td_loss", "huber", "--haco.huber_delta", "2.5"]

@@ -12,7 +12,7 @@ import pytest
 from haco_jax.envs import EnvConfig, make_env
 from haco_jax.envs.traffic import TrafficVehicle
 from haco_jax.envs.vehicles import BrokenDownCar, Cone
-from haco_jax.evaluate import run_episode, summarize
+from haco_jax.evaluation.rollout import run_episode, summarize
 
 EMPTY = dict(traffic_density=0.0, obstacle_probability=0.0)
 FULL = np.array([1.0, 0.0])

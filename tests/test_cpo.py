@@ -12,9 +12,9 @@ import pytest
 from jax.flatten_util import ravel_pytree
 from scipy import optimize
 
-from haco_jax.baselines import cpo
-from haco_jax.baselines import trust_region as tr
-from haco_jax.learner_config import CPOConfig
+from haco_jax.config import CPOConfig
+from haco_jax.learners import cpo
+from haco_jax.learners import trust_region as tr
 from haco_jax.networks import TanhGaussianActor, sample_tanh_gaussian
 from haco_jax.train_state import train_state
 

@@ -12,10 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from haco_jax import cli
-from haco_jax.baselines import cpo, cpo_learner, on_policy
-from haco_jax.config import CPOConfig, ExperimentConfig, RunConfig
-from haco_jax.learners import CPOLearner, make_learner
+from haco_jax.cli import commands as cli
+from haco_jax.config import CPOConfig, ExperimentConfig, RunConfig, flags
+from haco_jax.learners import cpo, cpo_learner, make_learner, on_policy
+from haco_jax.learners.cpo_learner import CPOLearner
 from tests.run_helpers import full_and_resumed, metrics_rows, run_with_update_spy
 from tests.test_baselines import _check_policy_file
 from tests.test_ppo import RecordingEnv, gae_reference, rows, trainer
@@ -116,12 +116,12 @@ def test_config_names_follow_ppo_and_fix_cpos_constants():
 def test_cli_parses_cpo():
     parser = cli.build_parser()
     args = parser.parse_args(["train", "--method", "cpo", "--cpo.rollout_length", "200", "--cpo.cost_horizon", "none"])
-    cfg = cli.config_from_args(args)
+    cfg = flags.config_from_args(args)
     assert cfg.method == "cpo" and isinstance(cfg.learner, CPOConfig) and cfg.gate.kind == "none"
     assert cfg.learner.rollout_length == 200 and cfg.learner.cost_horizon is None
     assert isinstance(make_learner(cfg), CPOLearner) and make_learner(cfg).on_policy
-    with pytest.raises(cli.CLIError, match="does not divide"):
-        cli.config_from_args(parser.parse_args(["train", "--method", "cpo", "--cpo.minibatch_size", "33"]))
+    with pytest.raises(flags.CLIError, match="does not divide"):
+        flags.config_from_args(parser.parse_args(["train", "--method", "cpo", "--cpo.minibatch_size", "33"]))
     saved = ExperimentConfig.for_method("cpo").to_dict()
     assert ExperimentConfig.from_dict(json.loads(json.dumps(saved))) == ExperimentConfig.for_method("cpo")
 

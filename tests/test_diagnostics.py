@@ -7,11 +7,11 @@ import os
 import numpy as np
 import pytest
 
-from haco_jax import diagnostics as diag
-from haco_jax import train_state as ts
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import ExperimentConfig, HACOConfig, RunConfig
+from haco_jax.evaluation import diagnostics as diag
 from haco_jax.human import ScriptedGate
+from haco_jax.learners import haco as haco_learner
 from haco_jax.loop import Trainer
 from tests import reference as ref
 from tests.conftest import make_batch
@@ -120,7 +120,7 @@ def test_recent_episode_indices_selects_whole_recent_episodes(rng):
 @pytest.mark.parametrize("agg", ["min", "max"])
 def test_intervention_q_diagnostics_on_a_tiny_state(rng, agg):
     config = HACOConfig(hidden_sizes=(16, 16), batch_size=8, matmul_dtype="float32", gamma=0.9, q_int_aggregation=agg)
-    state = ts.create(config, OBS, ACT, seed=2)
+    state = haco_learner.create(config, OBS, ACT, seed=2)
     buffer = ReplayBuffer(1000, OBS, ACT)
     fill(buffer, rng, [12, 9, 20])
     rows = buffer.gather(np.arange(buffer.size), diag.DIAGNOSTIC_FIELDS)

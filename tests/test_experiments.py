@@ -540,7 +540,7 @@ def test_check_expert_takes_the_experts_range(tmp_path):
 def test_dagger_ceiling_writes_its_rounds_policy_and_curve_and_skips_when_finished(tmp_path, capsys):
     import dagger_ceiling
 
-    from haco_jax.policy_file import load_policy, stored_env_config
+    from haco_jax.runs.policy_file import load_policy, stored_env_config
 
     out = tmp_path / "v1"
     argv = ["--out", str(out), "--round-steps", "60", "--betas", "1,0.5", "--grad-steps", "20"]

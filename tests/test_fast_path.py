@@ -12,8 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from haco_jax.baselines import cql
 from haco_jax.config import CQLConfig, detect_matmul_dtype
+from haco_jax.learners import cql
 from tests.conftest import make_batch
 
 OBS, ACT = 40, 2
@@ -94,8 +94,8 @@ def _same_metrics(module, config_class, keys, rng, **fields):
 
 
 def test_sac_lag_bf16_update_matches_float32(rng):
-    from haco_jax.baselines import sac_lag
     from haco_jax.config import SACLagConfig
+    from haco_jax.learners import sac_lag
 
     keys = ("sac/q_loss", "sac/q", "cost_q/loss", "cost_q/q", "policy/loss", "policy/log_prob")
     _same_metrics(sac_lag, SACLagConfig, keys, rng)
@@ -103,7 +103,7 @@ def test_sac_lag_bf16_update_matches_float32(rng):
 
 @pytest.mark.parametrize("takeover_only", [True, False], ids=["hg-dagger", "iwr"])
 def test_imitation_bf16_update_matches_float32(rng, takeover_only):
-    from haco_jax.baselines import hil
     from haco_jax.config import ILConfig
+    from haco_jax.learners import hil
 
     _same_metrics(hil, ILConfig, ("il/loss", "il/mse"), rng, takeover_only=takeover_only)

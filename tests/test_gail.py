@@ -11,9 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from haco_jax.baselines import gail
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import ExperimentConfig, GAILConfig, RunConfig
+from haco_jax.learners import gail
 from tests.reference import f64
 from tests.run_helpers import metrics_rows
 from tests.tiny_env import TinyDriveEnv
@@ -342,7 +342,7 @@ def _trainer(cfg, resume=False):
 
 
 def test_tiny_run_writes_outputs_keeps_demos_out_of_checkpoints_and_resumes(tmp_path):
-    from haco_jax.checkpoint import Checkpointer
+    from haco_jax.runs.checkpoint import Checkpointer
     from tests.test_baselines import _check_policy_file
 
     demos = write_demos(tmp_path / "demos.npz")
@@ -395,7 +395,8 @@ def _train_args(root, demos_flags):
 
 
 def test_cli_parses_gail_and_refuses_bad_demos_in_one_line(tmp_path, capsys):
-    from haco_jax.cli import build_parser, config_from_args, main
+    from haco_jax.cli import build_parser, main
+    from haco_jax.config.flags import config_from_args
 
     demos = write_demos(tmp_path / "demos.npz")
     args = build_parser().parse_args(_train_args(str(tmp_path), ["--gail.demos", demos, "--gail.reward", "logit"]))

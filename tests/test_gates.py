@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from haco_jax.config.presets import PRESETS_BY_JUDGE
 from haco_jax.human import STYLE_PRESETS, GateConfig, GateDecision, ScriptedGate
 from haco_jax.human.costs import cosine_cost
-from haco_jax.human.gate_config import PRESETS_BY_JUDGE
 
 A_N = np.array([0.5, 0.5], np.float32)
 A_H = np.array([1.0, 0.0], np.float32)

@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from haco_jax.baselines import hil
 from haco_jax.config import ExperimentConfig, ILConfig, RunConfig
+from haco_jax.learners import hil
 from haco_jax.train_state import networks
 from tests.reference import actor_forward
 from tests.run_helpers import SCHEDULE, metrics_rows, scripted_trainer
@@ -200,7 +200,7 @@ def test_cli_refuses_no_gate_and_lists_the_section_flags(tmp_path, capsys):
 
 
 def test_resume_refuses_another_hidden_size(tmp_path):
-    from haco_jax.resume import ResumeError
+    from haco_jax.training.resume import ResumeError
 
     t = scripted_trainer(_config(tmp_path, "iwr", "run", total_steps=20))
     t.run(max_steps=10)

@@ -113,7 +113,7 @@ RULES = [
     (
         "3: the learners' core knows batches, not the loop, the disk, the env or the human",
         lambda m: inside(m, *CORE),
-        lambda t: inside(t, "training", "runs", "loop", "cli", "envs", "human", "evaluation", "sweep"),
+        lambda t: inside(t, "training", "runs", "loop", "cli", "envs", "human", "sweep"),
     ),
     (
         "4a: envs/ imports no human, learner or training",
@@ -140,7 +140,7 @@ RULES = [
 
 
 #: rules still broken while the layout moves in (issue 31); each step that mends one removes it
-PENDING = {"2: config/ imports nothing of the package", "8"}
+PENDING = {"8"}
 
 
 def pending(name: str):

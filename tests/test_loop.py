@@ -109,7 +109,7 @@ def test_keyboard_escape_saves_and_quits(tmp_path):
     pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_ESCAPE, mod=0, unicode="", scancode=0))
     summary = trainer.run()
     assert summary["interrupted"] and summary["env_steps"] < 50
-    from haco_jax.resume import checkpointer
+    from haco_jax.training.resume import checkpointer
 
     assert checkpointer(trainer).latest_step() == summary["env_steps"]
     trainer.close()
@@ -253,7 +253,8 @@ def test_cli_errors_are_one_line(argv, message, capsys):
 
 
 def test_cli_crash_terminates_flag_restores_the_strict_protocol():
-    from haco_jax.cli import build_parser, config_from_args
+    from haco_jax.cli import build_parser
+    from haco_jax.config.flags import config_from_args
 
     parser = build_parser()
     assert not config_from_args(parser.parse_args(["train"])).env.crash_terminates  # the default

@@ -9,6 +9,7 @@ import pytest
 from haco_jax import losses
 from haco_jax import train_state as ts
 from haco_jax.config import HACOConfig
+from haco_jax.learners import haco as haco_learner
 from haco_jax.networks import tanh_log_det
 from tests import reference as ref
 from tests.conftest import make_batch
@@ -26,7 +27,7 @@ def perturbed(tree, rng, scale=0.3):
 
 @pytest.fixture
 def setup(rng):
-    state = ts.create(CONFIG, OBS, ACT, seed=3)
+    state = haco_learner.create(CONFIG, OBS, ACT, seed=3)
     actor, critic, _ = ts.networks(CONFIG, ACT)
     params = {
         "actor": perturbed(state.actor.params, rng),

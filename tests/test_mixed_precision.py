@@ -25,6 +25,7 @@ from haco_jax import losses
 from haco_jax import train_state as ts
 from haco_jax.config import ExperimentConfig, HACOConfig, RunConfig, detect_matmul_dtype
 from haco_jax.human.gate import HumanGate
+from haco_jax.learners import haco as haco_learner
 from haco_jax.loop import Trainer
 from tests.conftest import make_batch
 
@@ -54,7 +55,7 @@ def rel_l2(a, b) -> float:
 def problem():
     rng = np.random.default_rng(5)
     cfg = configs()["float32"]
-    state = ts.create(cfg, OBS, ACT, seed=1)
+    state = haco_learner.create(cfg, OBS, ACT, seed=1)
     params = {
         "actor": perturbed(state.actor.params, rng),
         "proxy_q": perturbed(state.proxy_q.params, rng),
@@ -130,7 +131,7 @@ def test_bf16_really_changes_the_products(problem):
 def test_whole_update_agrees_with_float32():
     rng = np.random.default_rng(2)
     batch = make_batch(rng, B, OBS, ACT)
-    out = {d: ts.update(ts.create(c, OBS, ACT, seed=4), batch) for d, c in configs().items()}
+    out = {d: haco_learner.update(haco_learner.create(c, OBS, ACT, seed=4), batch) for d, c in configs().items()}
     (_, m32), (_, m16) = out["float32"], out["bfloat16"]
     for key in m32:
         a, b = float(m16[key]), float(m32[key])
@@ -152,9 +153,9 @@ def test_500_updates_track_the_float32_run():
     probe = {k: jnp.asarray(v[:512]) for k, v in data.items()}
     q = {}
     for dtype, cfg in configs(learning_starts=0).items():
-        state = ts.create(cfg, OBS, ACT, seed=0)
+        state = haco_learner.create(cfg, OBS, ACT, seed=0)
         for block in index:
-            state, _ = ts.update_many(state, {k: v[block] for k, v in data.items()})
+            state, _ = haco_learner.update_many(state, {k: v[block] for k, v in data.items()})
         _, critic, _ = ts.networks(cfg, ACT)
         q[dtype] = critic.apply(state.proxy_q.params, probe["obs"], probe["behavior_action"])
         assert int(state.step) == 500
@@ -227,9 +228,9 @@ def test_every_large_product_of_the_update_is_bf16():
     """In the optimized HLO of the bf16 update, forward *and* backward: every product with more
     than 2^16 multiply-adds reads bf16 operands and accumulates to f32."""
     cfg = HACOConfig(batch_size=512, matmul_dtype="bfloat16")
-    state = ts.create(cfg, 260, 2, seed=0)
-    batch = ts.select_batch(make_batch(np.random.default_rng(0), 512, 260, 2), 0)
-    hlo = jax.jit(ts._update_step).lower(state, batch).compile().as_text()
+    state = haco_learner.create(cfg, 260, 2, seed=0)
+    batch = haco_learner.select_batch(make_batch(np.random.default_rng(0), 512, 260, 2), 0)
+    hlo = jax.jit(haco_learner._update_step).lower(state, batch).compile().as_text()
     shape_of = dict(re.findall(r"%([\w.\-]+) = (\w+\[[\d,]*\])", hlo))
     dots = re.findall(r"= (\w+)\[([\d,]*)\]\{[^}]*\} dot\(%([\w.\-]+), %([\w.\-]+)\)", hlo)
     large = 0

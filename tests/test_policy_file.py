@@ -13,8 +13,8 @@ import pytest
 from haco_jax import train_state as ts
 from haco_jax.config import BCConfig, HACOConfig, SACConfig
 from haco_jax.envs.observation import observation_dim
-from haco_jax.evaluate import haco_policy
-from haco_jax.policy_file import PolicyFileError, load_policy, save_policy
+from haco_jax.evaluation.rollout import haco_policy
+from haco_jax.runs.policy_file import PolicyFileError, load_policy, save_policy
 from haco_jax.train_state import actor_module
 
 
@@ -134,7 +134,7 @@ def test_cli_eval_policy_and_its_errors(tmp_path, capsys):
     assert all(e["length"] <= 60 for e in result["episodes_detail"])  # the stored env settings (horizon)
     # the same episodes as the train state's deterministic policy
     from haco_jax.envs import make_env
-    from haco_jax.evaluate import evaluate
+    from haco_jax.evaluation.rollout import evaluate
 
     direct = evaluate(haco_policy(state), make_env(env.replace(split="test", scene_seeds=(100001, 3))), 2)
     assert result["episodes_detail"] == json.loads(json.dumps(direct["episodes_detail"]))
@@ -169,7 +169,7 @@ def test_a_committed_v1_policy_still_evaluates(tmp_path):
     """Policies written before observation v2 record no ``observation`` / ``vehicle``: they
     evaluate on the v1 layout they were trained on (``EnvConfig.LEGACY_DEFAULTS``)."""
     from haco_jax.cli import main
-    from haco_jax.policy_file import stored_env_config
+    from haco_jax.runs.policy_file import stored_env_config
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     path = os.path.join(root, "results", "paper-protocol", "main", "runs", "haco-s0", "policy.msgpack")

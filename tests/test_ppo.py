@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from haco_jax import cli
-from haco_jax.baselines import on_policy, ppo
-from haco_jax.config import ExperimentConfig, PPOConfig, RunConfig
+from haco_jax.cli import commands as cli
+from haco_jax.config import ExperimentConfig, PPOConfig, RunConfig, flags
+from haco_jax.learners import on_policy, ppo
 from haco_jax.loop import Trainer
 from tests.run_helpers import full_and_resumed, metrics_rows, run_with_update_spy
 from tests.test_baselines import _check_policy_file
@@ -173,12 +173,12 @@ def test_bad_ppo_configs_raise_clear_errors():
 def test_cli_parses_ppo_methods():
     parser = cli.build_parser()
     args = parser.parse_args(["train", "--method", "ppo-rs", "--ppo_rs.rollout_length", "200"])
-    cfg = cli.config_from_args(args)
+    cfg = flags.config_from_args(args)
     assert cfg.method == "ppo-rs" and cfg.learner.rollout_length == 200 and cfg.gate.kind == "none"
-    cfg = cli.config_from_args(parser.parse_args(["train", "--method", "ppo-lag"]))
+    cfg = flags.config_from_args(parser.parse_args(["train", "--method", "ppo-lag"]))
     assert cfg.learner.lagrangian and cfg.learner.cost_penalty == 0.0 and cfg.learner.cost_limit == 1.0
-    with pytest.raises(cli.CLIError, match="does not divide"):
-        cli.config_from_args(parser.parse_args(["train", "--method", "ppo-rs", "--ppo_rs.minibatch_size", "33"]))
+    with pytest.raises(flags.CLIError, match="does not divide"):
+        flags.config_from_args(parser.parse_args(["train", "--method", "ppo-rs", "--ppo_rs.minibatch_size", "33"]))
     saved = ExperimentConfig.for_method("ppo-lag").to_dict()
     assert ExperimentConfig.from_dict(json.loads(json.dumps(saved))) == ExperimentConfig.for_method("ppo-lag")
 

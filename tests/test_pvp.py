@@ -1,4 +1,4 @@
-"""PVP (:mod:`haco_jax.baselines.pvp`): each loss against a float64 NumPy reference
+"""PVP (:mod:`haco_jax.learners.pvp`): each loss against a float64 NumPy reference
 (:mod:`tests.reference`), the fused objective against the separate losses, TD3's delayed
 updates, the takeover-start column, the config, a run through the one trainer (resume,
 policy file, ``haco eval``) and closed-loop learning on the one-step copilot task."""
@@ -15,9 +15,9 @@ import numpy as np
 import optax
 import pytest
 
-from haco_jax.baselines import pvp
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import ExperimentConfig, PVPConfig, RunConfig, detect_matmul_dtype
+from haco_jax.learners import pvp
 from haco_jax.loop import Trainer
 from tests import reference as ref
 from tests.conftest import make_batch

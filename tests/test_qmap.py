@@ -7,10 +7,11 @@ import jax
 import numpy as np
 import pytest
 
-from haco_jax import qmap
 from haco_jax.config import HACOConfig
+from haco_jax.evaluation import qmap
 from haco_jax.human import ScriptedGate
-from haco_jax.train_state import create
+from haco_jax.learners.haco import create
+from haco_jax.runs import restore
 from tests.tiny_env import TinyDriveEnv
 
 CONFIG = HACOConfig(hidden_sizes=(16, 16), matmul_dtype="float32")
@@ -71,7 +72,7 @@ def test_q_map_figure_is_written_for_any_haco_state(tmp_path):
     assert result["episode_steps"] == 8 and states["takeover"].sum() == 2
     np.testing.assert_allclose(states["human_action"][states["takeover"]], [[0.5, -0.5]] * 2)
     # the agent's action is the deterministic policy's
-    from haco_jax.evaluate import haco_policy
+    from haco_jax.evaluation.rollout import haco_policy
 
     np.testing.assert_allclose(states["agent_action"][0], haco_policy(state)(states["obs"][0]), atol=1e-6)
 
@@ -91,14 +92,14 @@ def test_parameters_of_an_earlier_checkpoint_layout(tmp_path):
         raw[f"{name}_target"] = {"params": getattr(trained, name).target_params}
     with ocp.StandardCheckpointer() as ckpt:
         ckpt.save(str(tmp_path / "7" / "state"), raw)
-    state = qmap.parameters_from_state_item(template, str(tmp_path / "7"))
+    state = restore.parameters_from_state_item(template, str(tmp_path / "7"))
     for name in ("actor", "proxy_q", "int_q", "temperature"):
         chex.assert_trees_all_equal(getattr(state, name).params, getattr(trained, name).params)
     raw["proxy_q"]["params"] = jax.tree_util.tree_map(lambda x: x[..., :1], raw["proxy_q"]["params"])
     with ocp.StandardCheckpointer() as ckpt:
         ckpt.save(str(tmp_path / "8" / "state"), raw)
     with pytest.raises(ValueError, match="proxy_q"):
-        qmap.parameters_from_state_item(template, str(tmp_path / "8"))
+        restore.parameters_from_state_item(template, str(tmp_path / "8"))
 
 
 def test_cli_q_map_errors_are_one_line(tmp_path, capsys):

@@ -9,14 +9,14 @@ import textwrap
 
 import pytest
 
-from haco_jax.run_lock import RunLock, RunLockedError
+from haco_jax.runs.lock import RunLock, RunLockedError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 SECOND_WRITER = textwrap.dedent(
     """
     import sys
-    from haco_jax.run_lock import RunLock, RunLockedError
+    from haco_jax.runs.lock import RunLock, RunLockedError
     try:
         RunLock(sys.argv[1]).acquire()
     except RunLockedError as e:
@@ -101,7 +101,7 @@ def test_lock_of_another_host_is_not_taken_over(tmp_path):
 RACER = textwrap.dedent(
     """
     import os, sys, time
-    from haco_jax import run_lock
+    from haco_jax.runs import lock as run_lock
 
     judge = run_lock.RunLock._is_stale
 

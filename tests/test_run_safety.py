@@ -81,7 +81,7 @@ def test_a_truncated_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, 
 
 
 def test_a_second_writer_is_refused_in_one_line(tmp_path):
-    from haco_jax.run_lock import RunLockedError
+    from haco_jax.runs.lock import RunLockedError
 
     first = scripted_trainer(config(tmp_path, "run"))
     first.run(max_steps=10)
@@ -94,7 +94,7 @@ def test_a_second_writer_is_refused_in_one_line(tmp_path):
 
 
 def test_resume_refuses_another_network_shape_and_records_other_changes(tmp_path):
-    from haco_jax.resume import ResumeError
+    from haco_jax.training.resume import ResumeError
 
     t = scripted_trainer(config(tmp_path, "run"))
     t.run(max_steps=12)
@@ -129,7 +129,7 @@ def test_resume_of_a_folder_without_checkpoint_starts_it_again(tmp_path, capsys)
 
 def test_cli_second_writer_and_bad_resume_are_one_line_errors(tmp_path, capsys):
     from haco_jax.cli import main
-    from haco_jax.run_lock import RunLock
+    from haco_jax.runs.lock import RunLock
 
     flags = [
         "--run.run_root",
@@ -258,7 +258,7 @@ def test_ctrl_c_and_sigterm_mid_step_resume_to_the_uninterrupted_policy(
 
 
 def test_a_second_ctrl_c_aborts_at_once_without_saving(tmp_path, capfd, ctrl_c):
-    from haco_jax.signals import RunAborted
+    from haco_jax.training.signals import RunAborted
 
     cfg = config(tmp_path, "part", total_steps=80)
     t = signalled_trainer(cfg, at=32, signals=[signal.SIGINT, signal.SIGINT])
@@ -297,7 +297,7 @@ def test_a_refused_resume_changes_nothing_on_disk_and_says_how_to_go_on(tmp_path
     with a changed batch size and TensorBoard on) is refused before config.json, metrics.csv,
     eval.json or tb/ are touched; the plain resume afterwards continues as if nothing happened."""
     from haco_jax.human import ScriptedGate
-    from haco_jax.resume import ResumeError
+    from haco_jax.training.resume import ResumeError
     from tests.run_helpers import HUMAN
 
     full_run(tmp_path)

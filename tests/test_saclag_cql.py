@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from haco_jax.baselines import cql, sac_lag
 from haco_jax.config import CQLConfig, ExperimentConfig, RunConfig, SACLagConfig
-from haco_jax.evaluate import TEST_KEYS
+from haco_jax.evaluation.rollout import TEST_KEYS
+from haco_jax.learners import cql, sac_lag
 from haco_jax.train_state import networks
 from tests import reference as ref
 from tests.run_helpers import eval_record, metrics_rows
@@ -225,7 +225,7 @@ def _check_run_folder(run_dir, method):
 
 @pytest.mark.slow
 def test_sac_lag_runs_through_the_one_trainer(tmp_path):
-    from haco_jax.plotting import read_metrics
+    from haco_jax.evaluation.plotting import read_metrics
 
     sac_cfg = SACLagConfig(hidden_sizes=(16, 16), batch_size=16, learning_starts=30, cost_limit=1.0, horizon=7)
     cfg = ExperimentConfig.for_method("sac-lag", sac_lag=sac_cfg, run=_run(tmp_path, "lag", 120, eval_every=60))
@@ -269,8 +269,8 @@ def _cql_config(tmp_path, name, demos, total_steps=200):
 
 @pytest.mark.slow
 def test_cql_trains_offline_and_resumes_exactly(tmp_path):
-    from haco_jax.checkpoint import Checkpointer
-    from haco_jax.policy_file import load_policy
+    from haco_jax.runs.checkpoint import Checkpointer
+    from haco_jax.runs.policy_file import load_policy
 
     demos = _demo_file(tmp_path)
     whole = _finish(_trainer(_cql_config(tmp_path, "whole", demos)))
@@ -314,8 +314,11 @@ def test_cql_trains_offline_and_resumes_exactly(tmp_path):
 
 # ------------------------------------------------------------------------------ CLI and config
 def test_make_learner_and_cli_flags_accept_the_new_methods(tmp_path):
-    from haco_jax.cli import build_parser, config_from_args
-    from haco_jax.learners import CQLLearner, SACLagLearner, make_learner
+    from haco_jax.cli import build_parser
+    from haco_jax.config.flags import config_from_args
+    from haco_jax.learners import make_learner
+    from haco_jax.learners.cql import CQLLearner
+    from haco_jax.learners.sac_lag import SACLagLearner
 
     parser = build_parser()
     cfg = config_from_args(parser.parse_args(["train", "--method", "sac-lag", "--sac_lag.cost_limit", "2.5"]))

@@ -10,14 +10,14 @@ import threading
 
 import pytest
 
-from haco_jax.signals import RunInterrupted, graceful_shutdown, safe_progress
+from haco_jax.training.signals import RunInterrupted, graceful_shutdown, safe_progress
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 CHILD = textwrap.dedent(
     """
     import os, signal, sys, time
-    from haco_jax.signals import graceful_shutdown, RunInterrupted
+    from haco_jax.training.signals import graceful_shutdown, RunInterrupted
 
     marker, name = sys.argv[1], sys.argv[2]
     sig = getattr(signal, name)
@@ -134,7 +134,7 @@ def test_progress_bar_on_a_closed_file_and_disabled_bar():
 
 
 def test_ctrl_c_is_deferred_like_sigterm_and_a_second_one_aborts(capfd, ctrl_c):
-    from haco_jax.signals import RunAborted
+    from haco_jax.training.signals import RunAborted
 
     steps = []
     with pytest.raises(RunInterrupted) as info:
@@ -159,7 +159,7 @@ def test_ctrl_c_is_deferred_like_sigterm_and_a_second_one_aborts(capfd, ctrl_c):
 DEAD_PIPE_CHILD = textwrap.dedent(
     """
     import sys
-    from haco_jax.signals import protect_stdout
+    from haco_jax.training.signals import protect_stdout
 
     with protect_stdout():
         for k in range(20000):  # far more than a pipe buffer: the writes hit the closed pipe

@@ -1,4 +1,4 @@
-"""The frame shared by the simulated and offline loops (:func:`haco_jax.simulated.drive_to_end`):
+"""The frame shared by the simulated and offline loops (:func:`haco_jax.training.drive.drive_to_end`):
 ticks until done, a finish that is an interruption unless ``total_steps`` is reached, Ctrl-C /
 SIGTERM mid-run, the progress bar's live numbers every ``POSTFIX_EVERY`` ticks."""
 
@@ -6,7 +6,7 @@ import types
 
 import pytest
 
-from haco_jax import simulated
+from haco_jax.training import drive as simulated
 
 
 class FakeTrainer:

@@ -17,8 +17,8 @@ import time
 
 import pytest
 
-from haco_jax import cli
-from haco_jax.run_lock import LOCK_NAME, RunLock
+from haco_jax.cli import commands as cli
+from haco_jax.runs.lock import LOCK_NAME, RunLock
 from haco_jax.sweep import SpecError, Trial, load_spec, parse_spec, train_trial
 from haco_jax.sweep.progress import TrialProgress
 from haco_jax.sweep.worker import TrialFailed, wait_for_lock
@@ -124,7 +124,7 @@ def test_finished_trials_are_skipped_and_interrupted_ones_resumed(tmp_path):
     assert trial.done()
 
 
-HOLD = "import sys, time; from haco_jax.run_lock import RunLock; lock = RunLock(sys.argv[1]).acquire(); print(1)"
+HOLD = "import sys, time; from haco_jax.runs.lock import RunLock; lock = RunLock(sys.argv[1]).acquire(); print(1)"
 
 
 def test_a_retry_waits_for_a_live_writer_and_passes_a_dead_ones_lock(tmp_path):

@@ -7,8 +7,8 @@ import struct
 
 import pytest
 
-from haco_jax import tb_updates
 from haco_jax.config import ExperimentConfig, HACOConfig, RunConfig
+from haco_jax.training import tb_updates
 from tests.run_helpers import scripted_trainer
 
 
@@ -82,7 +82,8 @@ def test_rate_zero_writes_no_update_tags(tmp_path):
 
 
 def test_rate_is_a_validated_run_flag():
-    from haco_jax.cli import build_parser, config_from_args
+    from haco_jax.cli import build_parser
+    from haco_jax.config.flags import config_from_args
 
     args = build_parser().parse_args(["train", "--run.tb_update_every", "0"])
     assert config_from_args(args).run.tb_update_every == 0

@@ -6,9 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from haco_jax import video
-from haco_jax.evaluate import evaluate
-from haco_jax.video import VideoRecorder, VideoSettings
+from haco_jax.evaluation import video
+from haco_jax.evaluation.rollout import evaluate
+from haco_jax.evaluation.video import VideoRecorder, VideoSettings
 from tests.tiny_env import TinyDriveEnv
 
 
@@ -78,8 +78,8 @@ def test_cli_eval_writes_a_video_per_episode(tmp_path, capsys):
     from haco_jax.config import HACOConfig
     from haco_jax.envs import EnvConfig
     from haco_jax.envs.observation import observation_dim
-    from haco_jax.policy_file import save_policy
-    from haco_jax.train_state import create
+    from haco_jax.learners.haco import create
+    from haco_jax.runs.policy_file import save_policy
 
     state = create(HACOConfig(hidden_sizes=(16, 16), matmul_dtype="float32"), observation_dim(8), 2, seed=0)
     path = save_policy(str(tmp_path / "policy.msgpack"), state, "haco", EnvConfig(lidar_beams=8, horizon=12))

@@ -19,7 +19,7 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 from typing import TYPE_CHECKING  # noqa: E402
 
 from haco_jax import ENV_ID, register_envs  # noqa: E402
-from haco_jax.envs.env_config import EnvConfig  # noqa: E402
+from haco_jax.config.env import EnvConfig  # noqa: E402
 
 if TYPE_CHECKING:
     from haco_jax.envs.safe_driving import SafeDrivingEnv
@@ -29,7 +29,7 @@ __all__ = ["SafeDrivingEnv", "EnvConfig", "make_env", "ENV_ID"]
 
 def __getattr__(name):
     # highway-env (about a second to import) only when an env is made: `haco --help` and the
-    # command line's flag checks import haco_jax.envs.env_config, hence this package
+    # command line's flag checks import haco_jax.config.env, hence this package
     if name == "SafeDrivingEnv":
         from haco_jax.envs.safe_driving import SafeDrivingEnv
 

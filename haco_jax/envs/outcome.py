@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from haco_jax.envs.env_config import EnvConfig
+from haco_jax.config.env import EnvConfig
 from haco_jax.envs.route import Route
 
 __all__ = ["ContactEvents", "StepJudgement", "contact_events", "judge_step", "step_info"]

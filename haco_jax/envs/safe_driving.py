@@ -87,7 +87,7 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
 
-from haco_jax.envs.env_config import EnvConfig
+from haco_jax.config.env import EnvConfig
 from haco_jax.envs.observation import (
     N_EGO_NAV,
     Lidar,

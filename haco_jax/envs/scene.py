@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from haco_jax.envs.env_config import EnvConfig
+from haco_jax.config.env import EnvConfig
 from haco_jax.envs.fast_road import FastRoad
 from haco_jax.envs.route import Route
 from haco_jax.envs.traffic import TrafficVehicle

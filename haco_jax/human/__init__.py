@@ -5,10 +5,11 @@ imported lazily so that ``import haco_jax.human`` does not import pygame; submod
 ``haco_jax.human.expert`` import without side effects.
 """
 
+from haco_jax.config.gate import GateConfig
+from haco_jax.config.presets import BEHAVIOUR_STYLE_PRESETS, STYLE_PRESETS
 from haco_jax.human.behaviour import BehaviourHuman  # noqa: E402  (subclass of the above)
 from haco_jax.human.costs import constant_cost, cosine_cost, get_cost_fn
 from haco_jax.human.gate import GateDecision, HumanGate
-from haco_jax.human.gate_config import BEHAVIOUR_STYLE_PRESETS, STYLE_PRESETS, GateConfig
 from haco_jax.human.person import PersonHuman
 from haco_jax.human.scripted import NullGate, ScriptedGate
 from haco_jax.human.simulated import SimulatedHuman, weighted_deviation

@@ -12,7 +12,7 @@ to keep the window responsive; it returns True when the window was closed.
 
 Headless: works with ``SDL_VIDEODRIVER=offscreen``; :attr:`DrivingWindow.surface` holds the
 drawn pixels. ``DrivingWindow(offscreen=True)`` draws into a plain surface without opening a
-display (the HUD of ``haco eval --video``, :mod:`haco_jax.video`); :meth:`DrivingWindow.pixels`
+display (the HUD of ``haco eval --video``, :mod:`haco_jax.evaluation.video`); :meth:`DrivingWindow.pixels`
 reads it.
 """
 

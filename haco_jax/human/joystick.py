@@ -31,8 +31,8 @@ import numpy as np
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402
 
+from haco_jax.config.gate import GateConfig  # noqa: E402
 from haco_jax.human.gate import HumanGate  # noqa: E402
-from haco_jax.human.gate_config import GateConfig  # noqa: E402
 
 DISCONNECTED_MESSAGE = "Joystick disconnected - reconnect it to resume"
 NO_DEVICE_MESSAGE = "No joystick found - connect one to start"

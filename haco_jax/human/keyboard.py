@@ -31,8 +31,8 @@ import numpy as np
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402
 
+from haco_jax.config.gate import GateConfig  # noqa: E402
 from haco_jax.human.gate import HumanGate  # noqa: E402
-from haco_jax.human.gate_config import GateConfig  # noqa: E402
 
 THROTTLE_KEYS = (pygame.K_w, pygame.K_UP)
 BRAKE_KEYS = (pygame.K_s, pygame.K_DOWN)

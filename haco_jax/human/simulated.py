@@ -37,8 +37,8 @@ from typing import Callable, Optional, Tuple
 
 import numpy as np
 
+from haco_jax.config.gate import GateConfig
 from haco_jax.human.gate import HumanGate, as_action
-from haco_jax.human.gate_config import GateConfig
 from haco_jax.human.state import rng_state_from_json, rng_state_to_json
 
 ForecastFn = Callable[..., Tuple[bool, str]]

@@ -6,7 +6,7 @@ import argparse
 import os
 import shlex
 
-from haco_jax.flags import CLIError
+from haco_jax.config.flags import CLIError
 
 SUMMARY = "run a grid of haco train trials (methods x variants x seeds) from a JSON / TOML spec, on Ray"
 

@@ -84,7 +84,7 @@ def _total_steps(flags: list) -> Optional[int]:
 
 def parse_spec(data: dict, source: str = "spec") -> SweepSpec:
     """A :class:`SweepSpec` from the decoded file; :class:`SpecError` on any problem."""
-    from haco_jax.flags import METHODS
+    from haco_jax.config.flags import METHODS
 
     if not isinstance(data, dict):
         raise SpecError(f"{source}: the top level must be a table / object")
@@ -142,7 +142,7 @@ def parse_spec(data: dict, source: str = "spec") -> SweepSpec:
 
 def check_trials(spec: SweepSpec, source: str) -> None:
     """Parse every trial's ``haco train`` flags (and build its config) now, not in the workers."""
-    from haco_jax.flags import CLIError, config_from_args, train_flag_parser
+    from haco_jax.config.flags import CLIError, config_from_args, train_flag_parser
 
     parser = train_flag_parser()
     for trial in spec.trials():

@@ -7,7 +7,7 @@ shut down) the subprocess gets SIGTERM, which ``haco train`` turns into a saved 
 so no orphan keeps writing the folder.
 Ray retries the task (``max_retries``) and the retry resumes the run (:meth:`Trial.command`).
 
-Before it starts, a retry waits for the run folder's lock (:mod:`haco_jax.run_lock`): a live
+Before it starts, a retry waits for the run folder's lock (:mod:`haco_jax.runs.lock`): a live
 writer (the old subprocess still saving) is waited for, never overridden; a lock whose process is
 gone is taken over by ``haco train`` itself (same host). A lock of another host can only be
 judged by Ray: when that host is no live Ray node, the lock is removed with a warning line.
@@ -57,7 +57,7 @@ def wait_for_lock(
     """Return once no other live process holds ``run_dir``'s lock; :class:`TrialFailed` after
     ``timeout_s``. ``dead_hosts()``: hostnames known to be gone (Ray's dead nodes), whose locks
     are removed."""
-    from haco_jax.run_lock import LOCK_NAME, held_by_other
+    from haco_jax.runs.lock import LOCK_NAME, held_by_other
 
     deadline = time.monotonic() + timeout_s
     while True:
