@@ -1,4 +1,4 @@
-"""NumPy ring buffer of HACO transitions with takeover-aware sampling (DESIGN §2, §3).
+"""NumPy ring buffer of HACO transitions with takeover-aware sampling (docs/design.md §2, §3).
 
 Rows (``O`` obs dim, ``A`` action dim):
 
@@ -278,3 +278,15 @@ def load_demos(path: str, obs_dim: Optional[int] = None, act_dim: Optional[int] 
         raise ValueError(f"{flag} {path}: demonstrations have obs dim {buffer.obs_dim} and action dim "
                          f"{buffer.act_dim}, the env has {obs_dim} and {act_dim}")  # fmt: skip
     return buffer
+
+
+def buffer_row(obs, agent_action, executed, decision, next_obs, terminated, truncated, reward, env_cost) -> dict:
+    """One replay-buffer row (:data:`FIELDS`) of an env step: the agent's proposal, the action
+    executed and the gate's ``decision`` (``human_action`` zero unless the human drove the step)."""
+    human = decision.human_action if decision.takeover else np.zeros_like(agent_action)
+    return {
+        "obs": obs, "agent_action": agent_action, "behavior_action": executed, "human_action": human,
+        "takeover": float(decision.takeover), "intervention_cost": decision.cost, "next_obs": next_obs,
+        "terminated": float(terminated), "truncated": float(truncated), "reward": float(reward),
+        "env_cost": env_cost,
+    }  # fmt: skip

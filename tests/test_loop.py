@@ -111,7 +111,7 @@ def test_keyboard_escape_saves_and_quits(tmp_path):
     assert summary["interrupted"] and summary["env_steps"] < 50
     from haco_jax.training.resume import checkpointer
 
-    assert checkpointer(trainer).latest_step() == summary["env_steps"]
+    assert checkpointer(trainer.run_dir, 1).latest_step() == summary["env_steps"]
     trainer.close()
 
 

@@ -244,9 +244,8 @@ def test_sac_lag_runs_through_the_one_trainer(tmp_path):
 
 def _demo_file(tmp_path, rows=120):
     """A demo buffer on TinyDriveEnv: a noisy forward-driving expert, the reward stored."""
-    from haco_jax.buffer import ReplayBuffer
+    from haco_jax.buffer import ReplayBuffer, buffer_row
     from haco_jax.human.gate import GateDecision
-    from haco_jax.loop import buffer_row
 
     env, buf, rng = TinyDriveEnv(7), ReplayBuffer(rows, O, A), np.random.default_rng(0)
     obs, _ = env.reset(seed=0)

@@ -6,7 +6,7 @@ import types
 
 import pytest
 
-from haco_jax.training import drive as simulated
+from haco_jax.training import drive
 
 
 class FakeTrainer:
@@ -28,6 +28,19 @@ class FakeTrainer:
         return {"interrupted": interrupted, "steps": self.steps}
 
 
+def drive_to_end(trainer, tick, more, unit, start=None, postfix=None) -> dict:
+    """:func:`drive.drive_to_end` with the fake trainer's parts, finished as the trainer does:
+    an interruption when a signal ended the ticks or ``total_steps`` is not reached."""
+    run = trainer.config.run
+
+    def finish(signum):
+        return trainer.finish(signum is not None or trainer.progress_steps() < run.total_steps)
+
+    return drive.drive_to_end(
+        run, tick, more, trainer.progress_steps, trainer.wall_seconds(), finish, unit, start, postfix
+    )
+
+
 def tick_of(trainer, interrupt_at=None):
     def tick():
         if trainer.steps == interrupt_at:
@@ -45,7 +58,7 @@ def tick_of(trainer, interrupt_at=None):
 )  # fmt: skip
 def test_drive_to_end_finishes_once_with_the_right_interruption_flag(monkeypatch, stop_at, interrupt_at, expected):
     trainer, started, postfixes = FakeTrainer(total_steps=120), [], []
-    summary = simulated.drive_to_end(
+    summary = drive_to_end(
         trainer,
         tick_of(trainer, interrupt_at),
         more=lambda: trainer.steps < stop_at,
@@ -55,12 +68,12 @@ def test_drive_to_end_finishes_once_with_the_right_interruption_flag(monkeypatch
     )
     assert summary == expected and trainer.finished == [expected["interrupted"]]
     assert started == [0]
-    assert postfixes == [s for s in range(1, expected["steps"] + 1) if s % simulated.POSTFIX_EVERY == 0]
+    assert postfixes == [s for s in range(1, expected["steps"] + 1) if s % drive.POSTFIX_EVERY == 0]
 
 
 def test_drive_to_end_without_start_or_postfix():
     trainer = FakeTrainer(total_steps=5)
-    assert simulated.drive_to_end(trainer, tick_of(trainer), more=lambda: trainer.steps < 5, unit="update") == {
+    assert drive_to_end(trainer, tick_of(trainer), more=lambda: trainer.steps < 5, unit="update") == {
         "interrupted": False,
         "steps": 5,
     }
@@ -71,6 +84,6 @@ def test_a_resumed_runs_progress_bar_counts_the_earlier_sessions_time(capsys):
     trainer = FakeTrainer(total_steps=50)
     trainer.steps, trainer.config.run.progress = 40, True
     trainer.wall_seconds = lambda: 100.0
-    simulated.drive_to_end(trainer, tick_of(trainer), more=lambda: trainer.steps < 50, unit="step")
+    drive_to_end(trainer, tick_of(trainer), more=lambda: trainer.steps < 50, unit="step")
     bar = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
     assert "50/50 [01:40<00:00" in bar, bar

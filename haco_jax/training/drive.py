@@ -1,7 +1,7 @@
-"""The trainer's simulated mode (the default: no person at the controls, single-threaded and
-deterministic), :func:`run_simulated`, and the frame it shares with the offline loop
-(:func:`haco_jax.training.offline.run_offline`), :func:`drive_to_end`: a progress bar, SIGTERM / SIGHUP /
-Ctrl-C turned into an interruption, then :meth:`~haco_jax.loop.Trainer.finish`.
+"""The driver of the trainer's simulated mode (the default: no person at the controls,
+single-threaded and deterministic) and of its offline mode, :func:`drive_to_end`: ticks under a
+progress bar, SIGTERM / SIGHUP / Ctrl-C turned into an interruption, then the finish
+(:meth:`~haco_jax.loop.Trainer.run` passes its steps in; this module never sees the trainer).
 
 The real-time mode (a person at the keyboard / gamepad) has its own driver, :mod:`haco_jax.training.realtime`.
 """
@@ -16,28 +16,30 @@ POSTFIX_EVERY = 50
 
 
 def drive_to_end(
-    trainer,
+    run,
     tick: Callable[[], None],
     more: Callable[[], bool],
+    progress: Callable[[], int],
+    elapsed_s: float,
+    finish: Callable[[Optional[int]], dict],
     unit: str,
     start: Optional[Callable[[], None]] = None,
     postfix: Optional[Callable[[], dict]] = None,
 ) -> dict:
     """Call ``start()`` once (if given), then ``tick()`` while ``more()``, one progress-bar
-    ``unit`` a tick (``postfix()`` its live numbers every :data:`POSTFIX_EVERY` ticks); a
-    ``KeyboardInterrupt`` (Ctrl-C, SIGTERM, SIGHUP: ``signals.RunInterrupted``, taking effect
-    between two ticks) ends the ticks and sets ``trainer.interrupt_signal`` to its number. Then
-    ``trainer.finish``, as an interruption unless ``run.total_steps`` is reached (counted by
-    :meth:`~haco_jax.loop.Trainer.progress_steps`). A second Ctrl-C (``signals.RunAborted``)
-    propagates at once, without the finish. Returns the run summary."""
+    ``unit`` a tick (of ``run.total_steps``, from ``progress()``, what it counts; the bar's clock
+    starts ``elapsed_s`` back, a resumed run's earlier sessions; ``postfix()`` its live numbers
+    every :data:`POSTFIX_EVERY` ticks). A ``KeyboardInterrupt`` (Ctrl-C, SIGTERM, SIGHUP:
+    ``signals.RunInterrupted``, taking effect between two ticks) ends the ticks. Then
+    ``finish(signal number or None)``, still with the signals deferred; its result (the run
+    summary) is returned. A second Ctrl-C (``signals.RunAborted``) propagates at once, without
+    the finish."""
     from haco_jax.training.signals import graceful_shutdown, safe_progress
 
-    run = trainer.config.run
-    initial = trainer.progress_steps()
-    bar = safe_progress(run.total_steps, run.name, run.progress, initial=initial, unit=unit, dynamic_ncols=True)
+    bar = safe_progress(run.total_steps, run.name, run.progress, initial=progress(), unit=unit, dynamic_ncols=True)
     if not bar.disable:  # a resumed run's bar counts its earlier sessions' time too (its rate: this one's)
-        bar.start_t -= trainer.wall_seconds()
-    interrupted = False
+        bar.start_t -= elapsed_s
+    signum: Optional[int] = None
     # Ctrl-C / SIGTERM / SIGHUP take effect between ticks, where the run's state is whole (resume is exact)
     with graceful_shutdown(defer=True) as shutdown:
         try:
@@ -48,35 +50,21 @@ def drive_to_end(
                 tick()
                 shutdown.raise_if_requested()
                 bar.update(1)
-                if postfix is not None and trainer.progress_steps() % POSTFIX_EVERY == 0:
+                if postfix is not None and progress() % POSTFIX_EVERY == 0:
                     bar.set_postfix(postfix(), refresh=False)
         except KeyboardInterrupt as err:
-            interrupted = True
-            trainer.interrupt_signal = getattr(err, "signum", signal.SIGINT)
+            signum = getattr(err, "signum", signal.SIGINT)
         finally:
             bar.close()
-        return trainer.finish(interrupted or trainer.progress_steps() < run.total_steps)
+        return finish(signum)
 
 
-def run_simulated(trainer, stop_at: int) -> dict:
-    """Env steps (:meth:`~haco_jax.loop.Trainer.step_once`, with the updates and evaluations they
-    trigger) until ``stop_at`` env steps or the gate asks to quit; then ``trainer.finish``.
-    Returns the run summary."""
-    return drive_to_end(
-        trainer,
-        tick=lambda: trainer.step_once(),
-        more=lambda: trainer.counters.env_steps < stop_at and not trainer.gate.quit_requested,
-        unit="step",
-        start=trainer.begin_episode if trainer.obs is None else None,
-        postfix=lambda: progress_postfix(trainer),
-    )
-
-
-def progress_postfix(trainer) -> dict:
-    """The progress bar's live numbers."""
-    c = trainer.counters
+def progress_postfix(counters, last_success: float, wall_s: float) -> dict:
+    """The progress bar's live numbers: the run's ``counters``, the last periodic test success
+    rate and its ``wall_s`` seconds."""
+    c = counters
     return {
         "takeover": f"{c.takeover_rate:.2f}", "viol": f"{c.safety_violations:.0f}",
-        "test_success": f"{trainer.evals.last_success():.2f}", "ep": c.episodes,
-        "upd/s": f"{c.updates / max(trainer.wall_seconds(), 1e-9):.1f}",
+        "test_success": f"{last_success:.2f}", "ep": c.episodes,
+        "upd/s": f"{c.updates / max(wall_s, 1e-9):.1f}",
     }  # fmt: skip

@@ -10,7 +10,7 @@ intervention cost, :mod:`haco_jax.evaluation.diagnostics`), also written to Tens
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Callable, Optional
 
 from haco_jax.evaluation.rollout import TEST_KEYS, evaluate
 
@@ -30,15 +30,26 @@ class EvalLog:
         self.reports: dict[str, dict] = {}
         self.final: Optional[dict] = None
 
-    def evaluate(self, trainer, episodes: int, kind: str = "periodic") -> dict:
-        """The deterministic policy of ``trainer.state`` on ``episodes`` test scenes."""
-        c = trainer.counters
-        result = evaluate(trainer.learner.policy(trainer.state), trainer.eval_env, episodes)
+    def evaluate(
+        self,
+        policy: Callable,
+        eval_env,
+        episodes: int,
+        counters,
+        diagnostics: Callable[[], dict],
+        kind: str = "periodic",
+        step: int = 0,
+    ) -> dict:
+        """Evaluate ``policy`` (``obs (O,) -> action (A,)``, deterministic) on ``episodes`` scenes of
+        ``eval_env``, with the training ``counters`` at the evaluation and ``diagnostics()``'s
+        entries (the learner's, on the recent training episodes); a ``"report"`` is recorded at
+        ``step`` (what ``run.total_steps`` counts). Returns the result."""
+        c = counters
+        result = evaluate(policy, eval_env, episodes)
         result.update(env_steps=c.env_steps, updates=c.updates)
         test_prefix, diag_prefix = TB_PREFIX[kind]
         try:  # a failing diagnostic is a warning, never a lost run
-            window = trainer.config.run.eval_every or trainer.buffer.total_added
-            diag = trainer.learner.diagnostics(trainer.state, trainer.buffer, trainer.buffer.total_added - window)
+            diag = diagnostics()
         except Exception as err:
             print(f"warning: diagnostics failed: {err!r}")
             diag = {}
@@ -50,7 +61,7 @@ class EvalLog:
         elif kind == "periodic":
             self.history.append(result)
         else:
-            self.reports[str(trainer.progress_steps())] = report_entry(c, result)
+            self.reports[str(step)] = report_entry(c, result)
         self.write()
         return result
 

@@ -1,5 +1,7 @@
-"""The trainer's offline loop: a learner with ``offline = True`` (CQL, BC) trains on a demo buffer
-without stepping the env, through the same :class:`~haco_jax.loop.Trainer` and run folder.
+"""The trainer's offline mode: a learner with ``offline = True`` (CQL, BC) trains on a demo buffer
+without stepping the env, through the same :class:`~haco_jax.loop.Trainer` and run folder (its
+tick: :meth:`~haco_jax.loop.Trainer.update_tick`, driven by
+:func:`haco_jax.training.drive.drive_to_end`); here its ``metrics.csv`` row and its summary.
 
 * The buffer is the demo file (:func:`haco_jax.buffer.load_demos`, the learner's ``initial_buffer``); it is not
   copied into checkpoints (a resume reloads it from the same path).
@@ -18,38 +20,19 @@ without stepping the env, through the same :class:`~haco_jax.loop.Trainer` and r
 from __future__ import annotations
 
 
-def log_row(trainer) -> None:
-    """One ``metrics.csv`` row of the offline run so far."""
-    trainer.sync_update_metrics()
-    c, wall = trainer.counters, trainer.wall_seconds()
-    row = {"env_steps": 0, "updates": c.updates, "wall_s": wall, "updates_per_s": c.updates / max(wall, 1e-9)}
-    row.update(trainer.last_update_metrics)
-    trainer.run_dir.append_metrics(row)
-    trainer.run_dir.scalars("train", row, c.updates, skip=("env_steps", "updates"))
+def log_row(run_dir, counters, wall_s: float, update_metrics: dict) -> None:
+    """One ``metrics.csv`` row (and TensorBoard ``train/*``) of the offline run so far: its
+    ``counters``, ``wall_s`` seconds and the last ``update_metrics``."""
+    c = counters
+    row = {"env_steps": 0, "updates": c.updates, "wall_s": wall_s, "updates_per_s": c.updates / max(wall_s, 1e-9)}
+    row.update(update_metrics)
+    run_dir.append_metrics(row)
+    run_dir.scalars("train", row, c.updates, skip=("env_steps", "updates"))
 
 
-def run_offline(trainer, stop_at: int) -> dict:
-    """Tick the update schedule until ``stop_at`` ticks, with the evaluations and checkpoints they
-    trigger; then :meth:`Trainer.finish` (the frame :func:`haco_jax.training.drive.drive_to_end`).
-    Returns the run summary."""
-    from haco_jax.training.drive import drive_to_end
-
-    run = trainer.config.run
-
-    def tick() -> None:
-        step = trainer.progress_steps() + 1
-        trainer.state, done = trainer.schedule.after_step(trainer.state, step)
-        trainer.counters.updates += done
-        if step == run.total_steps or (run.eval_every and step % run.eval_every == 0):
-            log_row(trainer)
-        trainer.periodic(step)
-
-    return drive_to_end(trainer, tick, more=lambda: trainer.progress_steps() < stop_at, unit="update")
-
-
-def offline_summary(trainer, summary: dict) -> dict:
+def offline_summary(summary: dict, demos: str, demo_rows: int) -> dict:
     """``summary`` (:func:`~haco_jax.training.loop_state.run_summary`) of an offline run: no training
-    violations (``None``, also in its reports) and the demo buffer it trained on."""
+    violations (``None``, also in its reports) and the demo buffer it trained on (path, rows)."""
     reports = {k: {**v, "total_safety_violations": None} for k, v in summary["reports"].items()}
-    offline = {"demos": trainer.learner.config.demos, "demo_rows": len(trainer.buffer)}
+    offline = {"demos": demos, "demo_rows": int(demo_rows)}
     return {**summary, "total_safety_violations": None, "reports": reports, "offline": offline}

@@ -17,11 +17,10 @@ import time
 import jax
 import numpy as np
 
-from haco_jax.training import resume as resume_lib
-
 
 class BackgroundLearner:
-    """Updates ``trainer.state`` in a thread, one batch per update, within the update budget."""
+    """Updates the trainer's state in a thread, one batch per update, within the update budget;
+    each update goes back through :meth:`~haco_jax.loop.Trainer.receive_update`."""
 
     def __init__(self, trainer, lock: threading.Lock):
         self.trainer, self.lock = trainer, lock
@@ -58,9 +57,7 @@ class BackgroundLearner:
                     continue
                 state, metrics = learner.update(t.state, batch)
                 jax.block_until_ready(metrics)
-                t.state = state  # atomic reference swap: the actor picks it up next frame
-                t.schedule.metrics = metrics
-                t.counters.updates += 1
+                t.receive_update(state, metrics)  # the actor picks the new state up next frame
         except BaseException as err:  # surfaced in the main thread
             self.errors.append(err)
 
@@ -73,7 +70,8 @@ class BackgroundLearner:
 
 def run_realtime(trainer, stop_at: int) -> dict:
     """Drive at ``run.policy_hz`` until ``stop_at`` env steps, the person quits, or a signal
-    (Ctrl-C, SIGTERM, SIGHUP: deferred to the end of the frame; ``trainer.interrupt_signal``)."""
+    (Ctrl-C, SIGTERM, SIGHUP: deferred to the end of the frame); then ``trainer.finish`` with the
+    signal and the frame statistics."""
     from haco_jax.training.signals import graceful_shutdown
 
     run = trainer.config.run
@@ -81,7 +79,7 @@ def run_realtime(trainer, stop_at: int) -> dict:
     lock = threading.Lock()
     learner = BackgroundLearner(trainer, lock)
     learner.warm_up()
-    frame_times, late_frames, interrupted = [], 0, False
+    frame_times, late_frames, interrupted, signum = [], 0, False, None
     if trainer.obs is None:
         trainer.begin_episode()
     learner.thread.start()
@@ -111,7 +109,7 @@ def run_realtime(trainer, stop_at: int) -> dict:
                     trainer.begin_episode()
                 if run.checkpoint_every and trainer.counters.env_steps % run.checkpoint_every == 0:
                     with lock:
-                        resume_lib.save_checkpoint(trainer)
+                        trainer.save_checkpoint()
                 frame_times.append(time.perf_counter() - frame_start)
                 next_tick += period
                 delay = next_tick - time.perf_counter()
@@ -122,14 +120,14 @@ def run_realtime(trainer, stop_at: int) -> dict:
                     next_tick = time.perf_counter()
         except KeyboardInterrupt as err:  # Ctrl-C, SIGTERM, SIGHUP (a second Ctrl-C: RunAborted, not caught)
             interrupted = True
-            trainer.interrupt_signal = getattr(err, "signum", signal.SIGINT)
+            signum = getattr(err, "signum", signal.SIGINT)
         finally:
             learner.stop.set()
             learner.thread.join()
         if learner.errors:
             raise learner.errors[0]
         ft = np.asarray(frame_times) if frame_times else np.zeros(1)
-        trainer.frame_stats = {
+        frame_stats = {
             "policy_hz": run.policy_hz,
             "frame_ms_mean": float(ft.mean() * 1e3),
             "frame_ms_p95": float(np.percentile(ft, 95) * 1e3),
@@ -139,20 +137,20 @@ def run_realtime(trainer, stop_at: int) -> dict:
         }
         print(
             "real-time: "
-            + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in trainer.frame_stats.items())
+            + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in frame_stats.items())
         )
-        return trainer.finish(interrupted or trainer.counters.env_steps < run.total_steps)
+        done = trainer.counters.env_steps >= run.total_steps
+        return trainer.finish(interrupted or not done, signum=signum, frame_stats=frame_stats)
 
 
-def render(trainer, row=None) -> None:
-    """Draw the driving window with the HUD (created on first use)."""
-    from haco_jax.human.display import DrivingWindow, HudState
+def render(window, env, counters, gate, row=None) -> None:
+    """Draw ``env``'s frame in the driving ``window`` with the HUD: the run's ``counters``, the
+    ``gate``'s pause and status, whether the step's buffer ``row`` was a takeover."""
+    from haco_jax.human.display import HudState
 
-    if trainer.window is None:
-        trainer.window = DrivingWindow()
-    c = trainer.counters
-    trainer.window.render(
-        trainer.env.render(),
+    c = counters
+    window.render(
+        env.render(),
         HudState(
             step=c.env_steps,
             episode=c.episodes + 1,
@@ -163,8 +161,8 @@ def render(trainer, row=None) -> None:
             total_cost=c.intervention_cost,
             safety_violations=c.safety_violations,
             successes=c.successes,
-            paused=trainer.gate.paused,
-            status_message=trainer.gate.status_message,
+            paused=gate.paused,
+            status_message=gate.status_message,
             extra={"updates": c.updates},
         ),
     )

@@ -1,4 +1,7 @@
-"""Checkpoint and resume of a :class:`~haco_jax.loop.Trainer` run.
+"""Checkpoint and resume of a :class:`~haco_jax.loop.Trainer` run: the functions here take the
+run folder, the config, the train state and the loop's carry (a
+:class:`~haco_jax.training.loop_state.LoopState`), never the trainer; the trainer assigns its own
+fields from the carry (:meth:`~haco_jax.loop.Trainer.load_state_dict`) and replays the episode.
 
 A checkpoint (``checkpoints/<step>/``, :class:`haco_jax.runs.checkpoint.Checkpointer`) holds, in one
 atomic commit, the learner's train state, the replay buffer (and the prefetched update block's
@@ -23,15 +26,15 @@ from __future__ import annotations
 
 import dataclasses
 import shlex
+from typing import Any, NamedTuple, Optional
 
-import jax
 import numpy as np
 
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import METHODS
 from haco_jax.runs.checkpoint import Checkpointer, CheckpointError, CheckpointMismatchError
 from haco_jax.runs.folder import POLICY_FILE
-from haco_jax.training.loop_state import Counters, EpisodeStart, LoopState
+from haco_jax.training.loop_state import EpisodeStart, LoopState
 
 PREFETCH = "prefetch"  # the arrays entry of the prefetched update block's buffer rows
 BUFFER_PREFIX = "buffer/"
@@ -41,65 +44,112 @@ class ResumeError(RuntimeError):
     """A run that cannot be resumed as asked (one-line message)."""
 
 
-def checkpointer(trainer) -> Checkpointer:
-    return Checkpointer(trainer.run_dir.file("checkpoints"), trainer.config.run.keep_checkpoints)
+def checkpointer(run_dir, keep: int) -> Checkpointer:
+    """The checkpoints of the run folder ``run_dir`` (a :class:`~haco_jax.runs.folder.RunDir`), ``keep`` kept."""
+    return Checkpointer(run_dir.file("checkpoints"), keep)
 
 
-def episode_start(trainer, seed: int) -> EpisodeStart:
-    """The snapshot of the episode that has just begun (after ``env.reset`` and ``gate.reset``)."""
-    gate = trainer.gate
-    replayable = bool(getattr(gate, "replayable", False)) and not trainer.config.run.realtime
+def episode_start(seed: int, start_row: int, counters, gate, realtime: bool) -> EpisodeStart:
+    """The snapshot of the episode that has just begun (after ``env.reset`` and ``gate.reset``):
+    its scene ``seed``, the buffer's ``total_added`` (``start_row``), the counters and, when the
+    gate can be replayed (not in real time), its state."""
+    replayable = bool(getattr(gate, "replayable", False)) and not realtime
     return EpisodeStart(
         seed=seed,
-        start_row=trainer.buffer.total_added,
-        counters=dataclasses.asdict(trainer.counters),
+        start_row=start_row,
+        counters=dataclasses.asdict(counters),
         gate=gate.state_dict() if replayable else None,
     )
 
 
-def save_checkpoint(trainer) -> None:
-    """Checkpoint the train state, buffer, RNGs, counters and the episode-start snapshot."""
-    loop = LoopState(
-        counters=dataclasses.asdict(trainer.counters),
-        episode=dataclasses.asdict(trainer.episode_start) if trainer.episode_start else {},
-        act_key=np.asarray(trainer.act_key).tolist(),
-        sample_rng=trainer.schedule.sample_rng.bit_generator.state,
-        pending_updates=trainer.schedule.pending_updates,
-        metrics_rows=trainer.run_dir.metrics_rows,
-        last_update_metrics=trainer.last_update_metrics,
-        eval_history=trainer.evals.history,
-        reports=trainer.evals.reports,
-        wall_s=trainer.wall_seconds(),
-    )
-    # an offline learner's buffer is its demo file, reloaded on resume
-    arrays = {} if trainer.learner.offline else trainer.buffer.state_arrays(prefix=BUFFER_PREFIX)
-    if trainer.schedule.prefetched is not None:
-        arrays[PREFETCH] = np.asarray(trainer.schedule.prefetched[0])
-    ckpt = checkpointer(trainer)
+def save_checkpoint(run_dir, keep: int, step: int, state: Any, carry: LoopState, arrays: dict) -> None:
+    """Checkpoint ``state``, the loop's ``carry`` and ``arrays`` (the buffer's rows, the prefetched
+    block) as checkpoint ``step`` of ``run_dir``, in one atomic commit; then flush the run's files."""
+    ckpt = checkpointer(run_dir, keep)
     try:
-        ckpt.save(trainer.progress_steps(), trainer.state, loop.to_dict(), arrays)
+        ckpt.save(step, state, carry.to_dict(), arrays)
     finally:
         ckpt.close()
-    trainer.run_dir.flush()
+    run_dir.flush()
+
+
+class Restored(NamedTuple):
+    """A checkpoint read back for a resume."""
+
+    saved: dict  # the run's config.json
+    step: int
+    state: Any
+    carry: LoopState
+    arrays: dict
+
+
+def restore(run_dir, config, template: Any) -> tuple[dict, Optional[Restored]]:
+    """``(saved config.json, the newest intact checkpoint)`` of ``run_dir`` for a resume with
+    ``config``; the checkpoint is ``None`` when the run stopped before its first save. Refuses (a
+    one-line :class:`ResumeError`) another method or network shape, or no intact checkpoint."""
+    saved = run_dir.read_config()
+    refuse_incompatible(run_dir.path, saved, config.to_dict())
+    ckpt = checkpointer(run_dir, config.run.keep_checkpoints)
+    try:
+        if not ckpt.steps():
+            return saved, None
+        try:
+            step, state, meta, arrays = ckpt.restore_latest(template)
+        except CheckpointMismatchError as err:
+            raise ResumeError(str(err)) from None
+        except CheckpointError as err:  # none intact: the run cannot continue
+            raise ResumeError(
+                f"{err}; the run cannot continue: start a new run folder (--run.name NEW); its "
+                f"{POLICY_FILE} (if there) keeps the last saved policy (haco eval --policy)"
+            ) from None
+    finally:
+        ckpt.close()
+    return saved, Restored(saved, step, state, LoopState.from_dict(meta), arrays)
+
+
+def buffer_from_arrays(arrays: dict, capacity: int) -> ReplayBuffer:
+    """The replay buffer of a checkpoint's ``arrays``, grown to ``capacity`` rows when this run
+    needs more than it was made with (``--run.total_steps`` raised on resume) and it has not
+    wrapped around yet."""
+    buffer = ReplayBuffer.from_state_arrays(arrays, prefix=BUFFER_PREFIX)
+    if capacity <= buffer.capacity or buffer.total_added > buffer.capacity:
+        return buffer
+    grown = ReplayBuffer(capacity, buffer.obs_dim, buffer.act_dim)
+    if len(buffer):
+        grown.add_batch(buffer.gather(np.arange(len(buffer))))
+    return grown
+
+
+def open_outputs(run_dir, config) -> None:
+    """Open what a resumed run writes as it goes (TensorBoard, when ``run.tensorboard``)."""
+    if config.run.tensorboard and run_dir.tb is None:
+        run_dir.open_tensorboard()
+
+
+def accept(run_dir, config, saved: dict, env_steps: int, metrics_rows: int) -> None:
+    """A resume nothing can refuse any more: open the outputs, write ``config.json`` with its
+    overrides (:func:`record_overrides`) and cut ``metrics.csv`` to the checkpoint's rows."""
+    open_outputs(run_dir, config)
+    record_overrides(run_dir, saved, config.to_dict(), env_steps)
+    run_dir.truncate_metrics(int(metrics_rows))
 
 
 NEW_FOLDER_HINT = "or start a new run folder (--run.name NEW)"
 
 
-def refuse_incompatible(trainer, saved: dict) -> None:
-    """Refuse (one line) a resume with another method or another network shape than the run's
-    ``config.json`` (``saved``)."""
-    new = trainer.config.to_dict()
+def refuse_incompatible(path: str, saved: dict, new: dict) -> None:
+    """Refuse (one line) a resume of the run folder ``path`` with the config dict ``new`` when its
+    method or network shape differs from the run's ``config.json`` (``saved``)."""
     if saved.get("method", "haco") != new["method"]:
         raise ResumeError(
-            f"{trainer.run_dir.path} was trained with method {saved.get('method', 'haco')!r}; "
+            f"{path} was trained with method {saved.get('method', 'haco')!r}; "
             f"it cannot resume as {new['method']!r}: resume without --method {NEW_FOLDER_HINT}"
         )
     section = METHODS[new["method"]].section
     old_hidden = saved.get(section, {}).get("hidden_sizes")
     if old_hidden is not None and list(old_hidden) != list(new[section]["hidden_sizes"]):
         raise ResumeError(
-            f"{trainer.run_dir.path} has {section}.hidden_sizes {tuple(old_hidden)}; "
+            f"{path} has {section}.hidden_sizes {tuple(old_hidden)}; "
             f"it cannot resume with {tuple(new[section]['hidden_sizes'])}: resume without "
             f"--{section}.hidden_sizes {NEW_FOLDER_HINT}"
         )
@@ -140,138 +190,37 @@ def how_to_continue(changes: dict) -> str:
     return f"changed: {listed}; resume with the old values ({old}) {NEW_FOLDER_HINT}"
 
 
-def record_overrides(trainer, saved: dict) -> None:
-    """Write the config in effect to ``config.json``, listing the settings that differ from the
-    saved ones (``saved``) under ``"overrides"`` with the env step they take effect (printed too)."""
-    new = trainer.config.to_dict()
+def record_overrides(run_dir, saved: dict, new: dict, env_steps: int) -> None:
+    """Write the config in effect (the dict ``new``) to ``config.json``, listing the settings that
+    differ from the saved ones (``saved``) under ``"overrides"`` with the env step they take
+    effect, ``env_steps`` (printed too)."""
     overrides = list(saved.get("overrides", []))
     changes = config_changes(saved, new)
     if changes:
-        overrides.append({"env_step": trainer.counters.env_steps, "changes": changes})
+        overrides.append({"env_step": env_steps, "changes": changes})
         print(
             "resume: settings changed from the run's config.json (recorded there under 'overrides'): "
             + ", ".join(f"{k} {v[0]!r} -> {v[1]!r}" for k, v in changes.items())
         )
-    trainer.run_dir.write_config({**new, **({"overrides": overrides} if overrides else {})})
+    run_dir.write_config({**new, **({"overrides": overrides} if overrides else {})})
 
 
 def _plain(value):
     return list(value) if isinstance(value, tuple) else value
 
 
-def resume(trainer) -> None:
-    """Continue ``trainer``'s run from the newest intact checkpoint (see the module docstring):
-    first everything in memory (settings checked, checkpoint restored, the current episode
-    replayed), then, once nothing can refuse it any more, the run folder's files (``config.json``
-    with its overrides, ``metrics.csv``, ``eval.json``, TensorBoard when ``run.tensorboard``)."""
-    saved = trainer.run_dir.read_config()
-    refuse_incompatible(trainer, saved)
-    ckpt = checkpointer(trainer)
-    try:
-        if not ckpt.steps():  # stopped before its first save: nothing to keep
-            print(f"resume: no checkpoint in {trainer.run_dir.path}; starting the run from its beginning")
-            _open_outputs(trainer)
-            trainer.run_dir.write_config(trainer.config.to_dict())
-            trainer.run_dir.start_metrics()
-            return
-        try:
-            step, trainer.state, meta, arrays = ckpt.restore_latest(trainer.state)
-        except CheckpointMismatchError as err:
-            raise ResumeError(str(err)) from None
-        except CheckpointError as err:  # none intact: the run cannot continue
-            raise ResumeError(
-                f"{err}; the run cannot continue: start a new run folder (--run.name NEW); its "
-                f"{POLICY_FILE} (if there) keeps the last saved policy (haco eval --policy)"
-            ) from None
-    finally:
-        ckpt.close()
-    loop = LoopState.from_dict(meta)
-    if not trainer.learner.offline:  # offline: the demo buffer the trainer loaded
-        buffer = ReplayBuffer.from_state_arrays(arrays, prefix=BUFFER_PREFIX)
-        trainer.buffer = trainer.schedule.buffer = _grown(buffer, trainer.buffer.capacity)
-    trainer.counters = Counters(**loop.counters)
-    if PREFETCH in arrays:
-        trainer.schedule.prefetched = trainer.schedule.draw(np.asarray(arrays[PREFETCH]))
-    trainer.act_key = jax.numpy.asarray(np.asarray(loop.act_key, np.uint32))
-    trainer.schedule.sample_rng.bit_generator.state = loop.sample_rng
-    trainer.schedule.pending_updates = int(loop.pending_updates)
-    trainer.last_update_metrics = dict(loop.last_update_metrics)
-    trainer.evals.history = list(loop.eval_history)
-    trainer.evals.reports = dict(loop.reports)
-    trainer.set_elapsed(float(loop.wall_s))
-    snapshot = EpisodeStart(**loop.episode) if loop.episode else None
-    replay = (
-        not trainer.learner.offline  # no episode to continue
-        and snapshot is not None
-        and snapshot.gate is not None
-        and getattr(trainer.gate, "replayable", False)
-    )
-    if replay:
-        try:
-            _replay_episode(trainer, snapshot)
-        except ResumeError as err:
-            raise ResumeError(f"{err}; {how_to_continue(config_changes(saved, trainer.config.to_dict()))}") from None
-    # accepted: now the files
-    _open_outputs(trainer)
-    record_overrides(trainer, saved)
-    trainer.run_dir.truncate_metrics(int(loop.metrics_rows))
-    trainer.evals.write()
-    if not trainer.learner.offline and not replay:
-        # a person's gate cannot be replayed: keep the data, record the cut episode, start afresh
-        if trainer.counters.ep_steps:
-            trainer.end_episode({"interrupted": True})
-        trainer.begin_episode()
-
-
-def _open_outputs(trainer) -> None:
-    """Open what a resumed run writes as it goes (TensorBoard, when ``run.tensorboard``)."""
-    if trainer.config.run.tensorboard and trainer.run_dir.tb is None:
-        trainer.run_dir.open_tensorboard()
-
-
-def _grown(buffer: ReplayBuffer, capacity: int) -> ReplayBuffer:
-    """``buffer``, moved into a larger one when this run needs more rows than it was made with
-    (``--run.total_steps`` raised on resume) and it has not wrapped around yet."""
-    if capacity <= buffer.capacity or buffer.total_added > buffer.capacity:
-        return buffer
-    grown = ReplayBuffer(capacity, buffer.obs_dim, buffer.act_dim)
-    if len(buffer):
-        grown.add_batch(buffer.gather(np.arange(len(buffer))))
-    return grown
-
-
-def _replay_episode(trainer, snapshot: EpisodeStart) -> None:
-    """Rebuild env and gate state mid-episode by replaying the stored steps."""
-    saved = trainer.counters
-    trainer.counters = Counters(**snapshot.counters)
-    trainer.obs, _ = trainer.env.reset(seed=snapshot.seed)
-    trainer.gate.reset(trainer.env)
-    trainer.gate.load_state_dict(snapshot.gate)
-    trainer.episode_start = snapshot
-    buffer = trainer.buffer
-    first, last = snapshot.start_row, buffer.total_added
-    if last - first > buffer.capacity:
-        raise ResumeError("the current episode is longer than the buffer; cannot replay it")
-    for global_row in range(first, last):
-        i = global_row % buffer.capacity
-        stored = {k: v[i] for k, v in buffer.data.items()}
-        if not np.allclose(stored["obs"], trainer.obs, atol=1e-6):
-            raise ResumeError(f"resume replay diverged at buffer row {global_row}: observation differs")
-        *_, decision = trainer.env_step(stored["agent_action"])
-        if bool(decision.takeover) != bool(stored["takeover"]):
-            raise ResumeError(f"resume replay diverged at buffer row {global_row}: takeover differs")
-    # the replayed steps are already in the cumulative counters that were saved
-    trainer.counters = dataclasses.replace(saved, **trainer.counters.episode_part())
-
-
 __all__ = [
     "ResumeError",
-    "save_checkpoint",
-    "resume",
-    "episode_start",
-    "refuse_incompatible",
-    "record_overrides",
-    "config_changes",
-    "how_to_continue",
+    "Restored",
+    "accept",
+    "buffer_from_arrays",
     "checkpointer",
+    "config_changes",
+    "episode_start",
+    "how_to_continue",
+    "open_outputs",
+    "record_overrides",
+    "refuse_incompatible",
+    "restore",
+    "save_checkpoint",
 ]

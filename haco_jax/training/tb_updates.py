@@ -20,6 +20,8 @@ mode only: the real-time mode's learner thread (:mod:`haco_jax.training.realtime
 
 from __future__ import annotations
 
+from typing import Callable
+
 from haco_jax.training.schedule import last_values
 
 PREFIX = "update"
@@ -31,18 +33,17 @@ def due(every: int, before: int, after: int) -> bool:
     return bool(every) and after // every > before // every
 
 
-def log_updates(trainer, updates_before: int) -> bool:
-    """Write the diagnostics of the updates after ``updates_before`` if due; returns whether it wrote."""
-    run_dir, every = trainer.run_dir, trainer.config.run.tb_update_every
-    updates = trainer.counters.updates
-    metrics = trainer.schedule.metrics
+def log_updates(run_dir, every: int, updates_before: int, counters, metrics, diagnostics: Callable[[], dict]) -> bool:
+    """Write to ``run_dir``'s TensorBoard the last update ``metrics`` (device arrays, read back
+    only now) and ``diagnostics()``'s entries (the learner's, on the training episodes since the
+    previous write) if the updates ``updates_before -> counters.updates`` cross a multiple of
+    ``every``; returns whether it wrote."""
+    updates = counters.updates
     if run_dir.tb is None or metrics is None or not due(every, updates_before, updates):
         return False
-    run_dir.scalars(PREFIX, {**last_values(metrics), "env_steps": trainer.counters.env_steps}, updates)
-    window = max(1, every // max(trainer.learner.updates_per_step, 1))  # env steps since the last write
-    buffer = trainer.buffer
+    run_dir.scalars(PREFIX, {**last_values(metrics), "env_steps": counters.env_steps}, updates)
     try:  # a failing diagnostic is a warning, never a lost run
-        diag = trainer.learner.diagnostics(trainer.state, buffer, buffer.total_added - window)
+        diag = diagnostics()
     except Exception as err:
         print(f"warning: update diagnostics failed: {err!r}")
         diag = {}
