@@ -280,7 +280,7 @@ print(json.dumps({name: float(np.median(t)) for name, t in times.items()}))
 def act_latency(obs_dim, act_dim, calls=3000):
     """Median seconds per call on one observation, for ``train_state.act`` (actor parameters
     only) and a jit that takes the whole state, each with inline dispatch (what the ``haco``
-    CLI sets, :func:`haco_jax.cli.configure_dispatch`) and with JAX's default async dispatch;
+    CLI sets, :func:`haco_jax.jax_setup.configure_dispatch`) and with JAX's default async dispatch;
     each mode in its own process (the setting is per process)."""
     out = {}
     for mode in ("inline", "async"):

@@ -20,7 +20,7 @@ table) and ``stability.png`` (gap and test success vs env steps, mean ± std ban
 both tables.
 
 The intervention-Q diagnostics are the means, over the periodic evaluations from ``--int-from``
-steps on (inclusive), of what each evaluation logs in ``eval.json`` (``haco_jax/diagnostics.py``):
+steps on (inclusive), of what each evaluation logs in ``eval.json`` (``haco_jax/evaluation/diagnostics.py``):
 Q_int's twin min and max at the takeover-start rows of the training episodes of the last 2K
 steps, the Monte-Carlo discounted intervention cost that followed those rows, and the same two
 over all rows (cost units; None for runs that predate the diagnostics).

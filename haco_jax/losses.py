@@ -1,19 +1,17 @@
-"""HACO objectives as pure functions (DESIGN §3).
+"""HACO objectives as pure functions (docs/design.md §3).
 
-Every loss takes parameters, a batch and pre-drawn noise/samples, and returns
-``(loss, metrics)`` where ``metrics`` is a dict of scalar diagnostics. Nothing here reads the
-environment reward or cost: HACO is reward-free.
+Every loss takes parameters, a batch and pre-drawn noise/samples, and returns ``(loss, metrics)``
+(``metrics``: scalar diagnostics). Nothing here reads the env reward or cost: HACO is reward-free.
 
 Batch fields used (``B`` rows, ``O`` obs dim, ``A`` action dim):
     obs (B, O), agent_action a_n (B, A), behavior_action a_b (B, A) (= a_h when takeover),
     takeover I (B,) in {0, 1}, intervention_cost C (B,), next_obs (B, O), terminated d (B,).
 
-Notation follows DESIGN §3; ``sg`` is ``jax.lax.stop_gradient``. The twin critics are a
-:class:`~haco_jax.networks.CriticEnsemble` whose output has the member axis first.
+Notation follows docs/design.md §3; ``sg`` is ``jax.lax.stop_gradient``; the twin critics are a
+:class:`~haco_jax.networks.CriticEnsemble` (member axis first). :func:`bc_row_losses`: BC's row loss.
 
-``td_loss`` / ``huber_delta`` (``HACOConfig``, static) pick the TD regression penalty of both
-critics: ``"mse"`` (default) ``0.5 * e^2`` or ``"huber"`` :func:`optax.huber_loss`, see
-:func:`td_regression`.
+``td_loss`` / ``huber_delta`` (``HACOConfig``, static) pick both critics' TD regression penalty:
+``"mse"`` (default) ``0.5 * e^2`` or ``"huber"`` (:func:`td_regression`).
 """
 
 from __future__ import annotations
@@ -29,9 +27,8 @@ from haco_jax.networks import (
     ACTION_CLIP,
     CriticEnsemble,
     TanhGaussianActor,
-    gaussian_log_prob,
     sample_tanh_gaussian,
-    tanh_log_det,
+    tanh_gaussian_log_prob,
 )
 
 Params = Any
@@ -80,12 +77,8 @@ def bc_row_losses(params: Params, actor: TanhGaussianActor, obs: jax.Array, acti
     is ``-log pi(a|s)`` (``"mle"``, ``a`` clipped to ``±ACTION_CLIP``, with the tanh log-det) or the
     squared error of ``tanh(mu)`` (``"mse"``). obs (B, O), action (B, A)."""
     mean, log_std = actor.apply(params, obs)
-    target = jnp.clip(action, -ACTION_CLIP, ACTION_CLIP)
-    sq_err = jnp.sum((jnp.tanh(mean) - target) ** 2, axis=-1)
-    if loss == "mse":
-        return sq_err, sq_err
-    u = jnp.arctanh(target)
-    return -(gaussian_log_prob(u, mean, log_std) - tanh_log_det(u)), sq_err
+    sq_err = jnp.sum((jnp.tanh(mean) - jnp.clip(action, -ACTION_CLIP, ACTION_CLIP)) ** 2, axis=-1)
+    return (sq_err if loss == "mse" else -tanh_gaussian_log_prob(mean, log_std, action)), sq_err
 
 
 def _proxy_terms(
@@ -239,15 +232,8 @@ class ObjectiveSettings:
     @classmethod
     def from_config(cls, config: Any, act_dim: int) -> "ObjectiveSettings":
         """The settings of a :class:`~haco_jax.config.HACOConfig` for ``act_dim`` actions."""
-        return cls(
-            config.gamma,
-            config.cql_weight,
-            config.q_int_aggregation,
-            config.resolved_target_entropy(act_dim),
-            config.use_intervention_q,
-            config.td_loss,
-            config.huber_delta,
-        )
+        return cls(config.gamma, config.cql_weight, config.q_int_aggregation, config.resolved_target_entropy(act_dim),
+                   config.use_intervention_q, config.td_loss, config.huber_delta)  # fmt: skip
 
 
 @struct.dataclass
@@ -289,13 +275,8 @@ def haco_objective(
     next_action, next_log_prob, noise = samples.next_action, samples.next_log_prob, samples.noise
     action, log_prob = policy_action(actor, params["actor"], obs, noise)
 
-    q = critic.apply(
-        params["proxy_q"],
-        obs,
-        jnp.stack([batch["behavior_action"], batch["agent_action"], action]),
-        trainable=2,
-        action_grad_from=2,
-    )  # (M, 3, B)
+    behavior_agent_policy = jnp.stack([batch["behavior_action"], batch["agent_action"], action])
+    q = critic.apply(params["proxy_q"], obs, behavior_agent_policy, trainable=2, action_grad_from=2)  # (M, 3, B)
     q_next = jnp.min(critic.apply(targets["proxy_q"], batch["next_obs"], next_action), axis=0)
     total, metrics = _proxy_terms(
         q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, st.gamma, st.cql_weight, st.td_loss, st.huber_delta

@@ -58,6 +58,13 @@ def sample_tanh_gaussian(mean: jax.Array, log_std: jax.Array, noise: jax.Array) 
 ACTION_CLIP = 1.0 - 1e-6
 
 
+def tanh_gaussian_log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
+    """``log pi(a)`` (...,) of actions (..., A) under ``tanh(N(mean, exp(log_std)))``: ``a`` clipped
+    to ``±ACTION_CLIP``, ``u = atanh(a)``, ``log N(u) - sum log(1 - tanh(u)^2)`` (as BC's mle loss)."""
+    u = jnp.arctanh(jnp.clip(action, -ACTION_CLIP, ACTION_CLIP))
+    return gaussian_log_prob(u, mean, log_std) - tanh_log_det(u)
+
+
 # ------------------------------------------------------------------------------ modules
 class Dense(nn.Module):
     """Feature-major dense layer (:func:`haco_jax.layers.dense`): ``x (in, N)`` (or ``(N, in)``

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from haco_jax import networks
 from haco_jax.cli import commands as cli
 from haco_jax.config import CPOConfig, ExperimentConfig, RunConfig, flags
 from haco_jax.learners import cpo, cpo_learner, make_learner, on_policy
@@ -58,7 +59,7 @@ def test_adapter_passes_centred_cost_advantages_and_the_episode_length_horizon(m
     np.testing.assert_allclose(got["actions"], batch["behavior_action"], rtol=1e-6)
     np.testing.assert_allclose(got["obs"], batch["obs"], rtol=1e-6)
     mean, log_std = state.actor.apply_fn(state.actor.params, jnp.asarray(batch["obs"], jnp.float32))
-    want_lp = on_policy.tanh_gaussian_log_prob(mean, log_std, jnp.asarray(batch["behavior_action"], jnp.float32))
+    want_lp = networks.tanh_gaussian_log_prob(mean, log_std, jnp.asarray(batch["behavior_action"], jnp.float32))
     np.testing.assert_allclose(got["old_log_prob"], np.asarray(want_lp), rtol=1e-5, atol=1e-5)
     # J_c: mean cost of the two ended episodes; horizon: their mean length 7
     ep_cost = np.mean([batch["env_cost"][0:7].sum(), batch["env_cost"][7:14].sum()])

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from haco_jax import networks
 from haco_jax.cli import commands as cli
 from haco_jax.config import ExperimentConfig, PPOConfig, RunConfig, flags
 from haco_jax.learners import on_policy, ppo
@@ -75,7 +76,7 @@ def test_tanh_gaussian_log_prob_and_kl_match_references():
     mean, log_std = rng.normal(size=(6, 2)), rng.normal(size=(6, 2)) * 0.3
     action = np.tanh(rng.normal(size=(6, 2)))
     action[0, 0] = 1.0  # saturated: clipped to 1 - 1e-6
-    got = on_policy.tanh_gaussian_log_prob(*(jnp.asarray(x, jnp.float32) for x in (mean, log_std, action)))
+    got = networks.tanh_gaussian_log_prob(*(jnp.asarray(x, jnp.float32) for x in (mean, log_std, action)))
     bound = np.float64(np.float32(1 - 1e-6))  # the clip bound as float32 holds it
     u = np.arctanh(np.clip(action, -bound, bound))
     sigma = np.exp(log_std)
@@ -129,7 +130,7 @@ def test_update_multiplier_kl_and_policy_step_interface():
     new, metrics = update(state, batch)
     r, seen = metrics["rollout"], metrics
     mean, log_std = state.actor.apply_fn(state.actor.params, jnp.asarray(batch["obs"], jnp.float32))
-    chex.assert_trees_all_close(r.old_log_prob, on_policy.tanh_gaussian_log_prob(mean, log_std, r.actions))
+    chex.assert_trees_all_close(r.old_log_prob, networks.tanh_gaussian_log_prob(mean, log_std, r.actions))
     chex.assert_shape([r.adv_reward, r.adv_cost, r.returns, r.cost_returns], (20,))
     np.testing.assert_allclose([float(jnp.mean(r.adv_reward)), float(jnp.std(r.adv_reward))], [0, 1], atol=1e-4)
     # two complete episodes (rows 0-6, 7-13) and a running one (14-19)

@@ -17,7 +17,7 @@ import pytest
 
 from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import ExperimentConfig, PVPConfig, RunConfig, detect_matmul_dtype
-from haco_jax.learners import pvp
+from haco_jax.learners import pvp, td3
 from haco_jax.loop import Trainer
 from tests import reference as ref
 from tests.conftest import make_batch
@@ -63,7 +63,7 @@ def test_batch_has_takeover_starts_and_continued_takeovers(setup):
 @pytest.mark.parametrize("noise_std, noise_clip", [(0.2, 0.5), (2.0, 0.3)])
 def test_target_action_matches_reference(setup, noise_std, noise_clip):
     actor, _, params, batch, noise = setup
-    got = pvp.target_action(actor, params["actor_t"], batch["next_obs"], noise, noise_std, noise_clip)
+    got = td3.target_action(actor, params["actor_t"], batch["next_obs"], noise, noise_std, noise_clip)
     want = ref.td3_target_action(params["actor_t"], batch["next_obs"], noise, noise_std, noise_clip)
     chex.assert_shape(got, (B, ACT))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
@@ -244,16 +244,16 @@ def test_act_is_td3s_deterministic_action_with_optional_noise():
     state = pvp.create(PVPConfig(hidden_sizes=(16, 16), matmul_dtype="float32"), OBS, ACT, seed=0)
     obs = np.random.default_rng(0).normal(size=(5, OBS)).astype(np.float32)
     actor, _ = pvp.networks(state.config, ACT)
-    mode = np.asarray(pvp.deterministic_action(actor, state.actor.params, jnp.asarray(obs)))
+    mode = np.asarray(td3.deterministic_action(actor, state.actor.params, jnp.asarray(obs)))
     key = jax.random.PRNGKey(0)
     for deterministic in (False, True):
-        action, new_key = pvp.act(state, obs, key, deterministic)
+        action, new_key = td3.act(state, obs, key, deterministic)
         np.testing.assert_allclose(np.asarray(action), mode, rtol=1e-5, atol=1e-6)
         assert not np.array_equal(np.asarray(new_key), np.asarray(key))
     noisy = state.replace(config=PVPConfig(hidden_sizes=(16, 16), matmul_dtype="float32", exploration_noise=0.5))
-    action, _ = pvp.act(noisy, obs, key)
+    action, _ = td3.act(noisy, obs, key)
     assert np.all(np.abs(np.asarray(action)) <= 1.0) and 0.1 < np.std(np.asarray(action) - mode) < 1.0
-    np.testing.assert_allclose(np.asarray(pvp.act(noisy, obs, key, deterministic=True)[0]), mode, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(td3.act(noisy, obs, key, deterministic=True)[0]), mode, rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.skipif(detect_matmul_dtype() != "bfloat16", reason="bf16 kernels are chosen only where the CPU has them")

@@ -1,4 +1,4 @@
-"""The proxy-Q / Q_int maps over the action square (haco_jax/qmap.py, ``haco plot --q-map``)."""
+"""The proxy-Q / Q_int maps over the action square (haco_jax/evaluation/qmap.py, ``haco plot --q-map``)."""
 
 import os
 

@@ -1,4 +1,4 @@
-"""Per-update TensorBoard diagnostics (haco_jax/tb_updates.py, ``--run.tb_update_every``)."""
+"""Per-update TensorBoard diagnostics (haco_jax/training/tb_updates.py, ``--run.tb_update_every``)."""
 
 import dataclasses
 import glob

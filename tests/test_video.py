@@ -1,4 +1,4 @@
-"""Videos of evaluated episodes (haco_jax/video.py, ``haco eval --video``)."""
+"""Videos of evaluated episodes (haco_jax/evaluation/video.py, ``haco eval --video``)."""
 
 import json
 import os

@@ -35,8 +35,9 @@ from collections.abc import Iterator
 from typing import Optional, Sequence
 
 from haco_jax import exit_codes
-from haco_jax.cli.eval import add_video_flags, cmd_eval, scene_seeds
-from haco_jax.cli.plot import add_q_map_flags, cmd_plot
+from haco_jax.cli.eval import add_eval_parser, cmd_eval
+from haco_jax.cli.plot import add_plot_parser, cmd_plot
+from haco_jax.cli.sweep import add_sweep_parser, cmd_sweep
 from haco_jax.config.flag_help import plain_text
 from haco_jax.config.flags import (
     SECTIONS,
@@ -45,11 +46,9 @@ from haco_jax.config.flags import (
     add_config_flags,
     add_method_flag,
     config_from_args,
-    section_classes,
 )
 from haco_jax.jax_setup import configure_dispatch
 from haco_jax.runs.restore import RunReadError, load_run_config
-from haco_jax.sweep.command import add_sweep_parser, cmd_sweep
 
 
 # ---------------------------------------------------------------------------------- commands
@@ -178,53 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     drive.add_argument("--resume", metavar="RUN_DIR", help="continue an earlier session")
     add_config_flags(drive)
-    ev = command(
-        "eval",
-        "evaluate a checkpoint or a policy file on test scenes without the guardian",
-        "haco eval [-h] (--checkpoint RUN_OR_STEP | --policy FILE) [--episodes N] [--split {train,test}]\n"
-        "                 [--scene-seeds S1,S2,...] [--stochastic [--eval-seed S]] [--out OUT]\n"
-        "                 [--env.<field> VALUE ...]",
-    )
-    what = ev.add_mutually_exclusive_group(required=True)
-    what.add_argument(
-        "--checkpoint", metavar="RUN_OR_STEP", help="run folder or <run>/checkpoints/<step> (any haco train run)"
-    )
-    what.add_argument("--policy", metavar="FILE", help="a policy file (<run>/policy.msgpack of any training run)")
-    ev.add_argument(
-        "--episodes",
-        type=int,
-        default=None,
-        metavar="N",
-        help="episodes (default: 50, or one per --scene-seeds seed); episode k drives scene k mod n",
-    )
-    ev.add_argument(
-        "--split", choices=("train", "test"), default="test", help="the 50 scenes to evaluate on (default: test)"
-    )
-    ev.add_argument(
-        "--scene-seeds", type=scene_seeds, metavar="S1,S2,...", help="explicit scene seeds instead of the split's 50"
-    )
-    ev.add_argument(
-        "--stochastic",
-        action="store_true",
-        help="sample each action from the policy (as the official HACO release evaluates) instead of its mode",
-    )
-    ev.add_argument("--eval-seed", type=int, default=0, metavar="S", help="the sampling key's seed (--stochastic)")
-    ev.add_argument("--out", help="metrics JSON path (default: beside the checkpoint's run / the policy file)")
-    add_video_flags(ev)
-    add_config_flags(
-        ev,
-        {"env": section_classes()["env"]},
-        show_defaults=False,
-        titles={"env": "env config (EnvConfig; default: the run's settings)"},
-    )
+    add_eval_parser(command)
     add_sweep_parser(command)
-    plot = command(
-        "plot",
-        "write curves.png of a run, or the proxy-Q map of a HACO checkpoint",
-        "haco plot [-h] RUN_DIR | --q-map RUN_OR_STEP [--out FILE] [--states K] [--scene-seed S] [--grid N]",
-    )
-    plot.add_argument("run_dir", nargs="?", help="a run folder (with metrics.csv): writes its curves.png")
-    add_q_map_flags(plot)
+    add_plot_parser(command)
     return parser
 
 

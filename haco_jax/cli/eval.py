@@ -8,9 +8,11 @@ import argparse
 import dataclasses
 import json
 import os
-from typing import Any, Optional
+from typing import Any
 
-from haco_jax.config.flags import CLIError, config_from_args
+from haco_jax.cli.outputs import check_output_file
+from haco_jax.cli.video import add_video_flags, render_mode, video_env, video_settings
+from haco_jax.config.flags import CLIError, add_config_flags, config_from_args, section_classes
 from haco_jax.evaluation.rollout import TEST_KEYS
 from haco_jax.runs.restore import check_checkpoint, checkpoint_location, load_run_config, restore_checkpoint
 
@@ -34,77 +36,6 @@ def _eval_env_config(args, env_config):
         raise CLIError(str(err)) from None
 
 
-def _video_settings(args, prefix: str):
-    """The :class:`~haco_jax.evaluation.video.VideoSettings` of ``--video DIR`` (None without it); the
-    settings and a writable ``DIR`` are checked here, before any episode (one-line errors)."""
-    if not getattr(args, "video", None):
-        return None
-    from haco_jax.evaluation.video import VideoSettings
-
-    try:
-        settings = VideoSettings(
-            directory=args.video,
-            fps=args.video_fps,
-            every=args.video_every,
-            width=args.video_width,
-            fmt=args.video_format,
-            episodes=args.video_episodes,
-            prefix=prefix,
-        )
-    except ValueError as err:
-        raise CLIError(str(err)) from None
-    check_output_folder(args.video, "--video")
-    return settings
-
-
-def _video_env(args, env, prefix: str):
-    """``env`` wrapped in a :class:`~haco_jax.evaluation.video.VideoRecorder` when ``--video DIR`` is given."""
-    settings = _video_settings(args, prefix)
-    if settings is None:
-        return env
-    from haco_jax.evaluation.video import VideoRecorder
-
-    return VideoRecorder(env, settings)
-
-
-def check_output_folder(folder: str, flag: str) -> None:
-    """``folder`` (given as ``flag``, made on demand), or the nearest folder above it that exists,
-    must be a writable folder: a one-line :class:`CLIError` otherwise, before any work."""
-    from haco_jax.runs.folder import check_writable
-
-    existing = os.path.abspath(folder)
-    while not os.path.exists(existing):
-        existing = os.path.dirname(existing)
-    if not os.path.isdir(existing):
-        raise CLIError(f"{flag} {folder}: {existing} is a file, not a folder")
-    try:
-        check_writable(existing, f"; give {flag} a writable place")
-    except PermissionError as err:
-        raise CLIError(f"{flag} {folder}: {err}") from None
-
-
-def check_output_file(path: str, flag: str = "--out") -> None:
-    """The file ``path`` (given as ``flag``; default outputs: ``flag`` names where to put them
-    instead) can be written: its folder exists and is writable, and it is not a folder itself."""
-    from haco_jax.runs.folder import check_writable
-
-    path = os.path.abspath(path)
-    folder = os.path.dirname(path)
-    if os.path.isdir(path):
-        raise CLIError(f"{path} is a folder; give {flag} a file path")
-    if not os.path.isdir(folder):
-        raise CLIError(f"{flag} {path}: its folder {folder} does not exist")
-    try:
-        check_writable(folder, f"; give {flag} a path somewhere writable")
-    except PermissionError as err:
-        raise CLIError(f"cannot write {os.path.basename(path)}: {err}") from None
-
-
-def render_mode(args) -> Optional[str]:
-    """The eval env's render mode: frames only when ``--video`` records them."""
-    return "rgb_array" if getattr(args, "video", None) else None
-
-
 def _run_eval(args, state, env, extra: dict, default_out: str, prefix: str = "") -> int:
     """Evaluate the deterministic (``--stochastic``: sampled) policy of ``state`` on ``env``; write
     and print the metrics (and with ``--video DIR`` one video per episode, file names starting with ``prefix``)."""
@@ -121,7 +52,7 @@ def _run_eval(args, state, env, extra: dict, default_out: str, prefix: str = "")
             f"e.g. --env.lidar_beams)"
         )
     env_config = env.unwrapped.env_config
-    env = _video_env(args, env, prefix)
+    env = video_env(args, env, prefix)
     stochastic, eval_seed = args.stochastic, args.eval_seed
     result = evaluate(haco_policy(state, deterministic=not stochastic, seed=eval_seed), env, episodes)
     if getattr(env, "paths", None) is not None:
@@ -175,7 +106,7 @@ def cmd_eval(args) -> int:
         args.policy = policy
         return cmd_eval_policy(args)
     check_output_file(args.out or os.path.join(run_dir, f"eval_{_eval_tag(args)}.json"))
-    _video_settings(args, f"{os.path.basename(run_dir)}_")
+    video_settings(args, f"{os.path.basename(run_dir)}_")
     from haco_jax.envs import make_env
     from haco_jax.jax_setup import configure_dispatch
 
@@ -204,7 +135,7 @@ def cmd_eval_policy(args) -> int:
         raise CLIError(f"{args.policy}: no such policy file")
     stem = os.path.splitext(os.path.basename(path))[0]
     check_output_file(args.out or os.path.join(os.path.dirname(path), f"eval_{stem}_{_eval_tag(args)}.json"))
-    _video_settings(args, f"{os.path.basename(os.path.dirname(path))}_")
+    video_settings(args, f"{os.path.basename(os.path.dirname(path))}_")
     from haco_jax.jax_setup import configure_dispatch
 
     configure_dispatch()
@@ -243,26 +174,45 @@ def scene_seeds(text: str) -> tuple[int, ...]:
     return seeds
 
 
-def add_video_flags(ev: argparse.ArgumentParser) -> None:
-    """``haco eval``'s ``--video*`` flags (:mod:`haco_jax.evaluation.video`)."""
-    from haco_jax.evaluation.video import FORMATS
-
-    ev.add_argument("--video", metavar="DIR", help="write one video per evaluated episode into DIR, with a HUD")
+def add_eval_parser(command) -> None:
+    """The ``haco eval`` subcommand (``command(name, summary, usage)`` adds one, as
+    :func:`haco_jax.cli.commands.build_parser` makes them)."""
+    ev = command(
+        "eval",
+        "evaluate a checkpoint or a policy file on test scenes without the guardian",
+        "haco eval [-h] (--checkpoint RUN_OR_STEP | --policy FILE) [--episodes N] [--split {train,test}]\n"
+        "                 [--scene-seeds S1,S2,...] [--stochastic [--eval-seed S]] [--out OUT]\n"
+        "                 [--env.<field> VALUE ...]",
+    )
+    what = ev.add_mutually_exclusive_group(required=True)
+    what.add_argument(
+        "--checkpoint", metavar="RUN_OR_STEP", help="run folder or <run>/checkpoints/<step> (any haco train run)"
+    )
+    what.add_argument("--policy", metavar="FILE", help="a policy file (<run>/policy.msgpack of any training run)")
     ev.add_argument(
-        "--video-fps",
-        type=float,
+        "--episodes",
+        type=int,
         default=None,
-        metavar="FPS",
-        help="playback frames per second (default: real time, the policy rate / --video-every)",
-    )
-    ev.add_argument("--video-every", type=int, default=1, metavar="N", help="keep every N-th step's frame (default 1)")
-    ev.add_argument("--video-width", type=int, default=400, metavar="PX", help="frame width in pixels (default 400)")
-    ev.add_argument(
-        "--video-format",
-        choices=FORMATS,
-        default="auto",
-        help="mp4 (needs imageio-ffmpeg), gif, or auto: mp4 where imageio-ffmpeg is installed (default)",
+        metavar="N",
+        help="episodes (default: 50, or one per --scene-seeds seed); episode k drives scene k mod n",
     )
     ev.add_argument(
-        "--video-episodes", type=int, default=None, metavar="N", help="record only the first N episodes (default: all)"
+        "--split", choices=("train", "test"), default="test", help="the 50 scenes to evaluate on (default: test)"
+    )
+    ev.add_argument(
+        "--scene-seeds", type=scene_seeds, metavar="S1,S2,...", help="explicit scene seeds instead of the split's 50"
+    )
+    ev.add_argument(
+        "--stochastic",
+        action="store_true",
+        help="sample each action from the policy (as the official HACO release evaluates) instead of its mode",
+    )
+    ev.add_argument("--eval-seed", type=int, default=0, metavar="S", help="the sampling key's seed (--stochastic)")
+    ev.add_argument("--out", help="metrics JSON path (default: beside the checkpoint's run / the policy file)")
+    add_video_flags(ev)
+    add_config_flags(
+        ev,
+        {"env": section_classes()["env"]},
+        show_defaults=False,
+        titles={"env": "env config (EnvConfig; default: the run's settings)"},
     )

@@ -9,7 +9,7 @@ import dataclasses
 import os
 from typing import Optional
 
-from haco_jax.cli.eval import check_output_file
+from haco_jax.cli.outputs import check_output_file
 from haco_jax.config.flags import CLIError
 
 
@@ -101,3 +101,14 @@ def cmd_q_map(args) -> int:
     print(f"states at episode steps {steps} (* = takeover) of {result['episode_steps']}")
     print(f"wrote {out}")
     return 0
+
+
+def add_plot_parser(command) -> None:
+    """The ``haco plot`` subcommand (as :func:`haco_jax.cli.eval.add_eval_parser` for eval)."""
+    plot = command(
+        "plot",
+        "write curves.png of a run, or the proxy-Q map of a HACO checkpoint",
+        "haco plot [-h] RUN_DIR | --q-map RUN_OR_STEP [--out FILE] [--states K] [--scene-seed S] [--grid N]",
+    )
+    plot.add_argument("run_dir", nargs="?", help="a run folder (with metrics.csv): writes its curves.png")
+    add_q_map_flags(plot)

@@ -1,4 +1,4 @@
-"""HACO's hyper-parameters, :class:`HACOConfig` (DESIGN §3; the paper's appendix "HACO" table).
+"""HACO's hyper-parameters, :class:`HACOConfig` (docs/design.md §3; the paper's appendix "HACO" table).
 Re-exported by :mod:`haco_jax.config`.
 """
 
@@ -32,7 +32,7 @@ CHOICES: dict[str, dict[str, tuple]] = {
 
 @dataclasses.dataclass(frozen=True)
 class HACOConfig(OnlineSoftActorCriticFields):
-    """Learner hyper-parameters (DESIGN §3): the soft-actor-critic fields
+    """Learner hyper-parameters (docs/design.md §3): the soft-actor-critic fields
     (:class:`~haco_jax.config.common.OnlineSoftActorCriticFields`: gamma 0.99, tau 0.005
     for every target network, learning rates 1e-4, hidden sizes 256-256) with HACO's batch of
     1024, 100 steps before learning and blocks of 25 updates, and HACO's own terms.

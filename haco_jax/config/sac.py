@@ -148,7 +148,7 @@ class CQLConfig(SoftActorCriticFields):
 
     def check_selected(self) -> None:
         """Raise ``ValueError`` unless this section can train a run (a demo file is named); the
-        CQL learner calls it (:class:`haco_jax.learners.CQLLearner`), not ``__post_init__``, so
+        CQL learner calls it (:class:`haco_jax.learners.cql.CQLLearner`), not ``__post_init__``, so
         that flags can fill ``demos`` into the defaults."""
         if not self.demos:
             raise ValueError(

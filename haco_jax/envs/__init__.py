@@ -1,4 +1,4 @@
-"""SafeDriving benchmark on highway-env (DESIGN §5).
+"""SafeDriving benchmark on highway-env (docs/design.md §5).
 
 ``import haco_jax`` (which importing this package implies) registers ``haco/SafeDriving-v0`` with
 gymnasium (:func:`haco_jax.register_envs`)::

@@ -1,4 +1,4 @@
-"""SafeDriving: HACO's safe-driving benchmark on highway-env's engine (DESIGN §5).
+"""SafeDriving: HACO's safe-driving benchmark on highway-env's engine (docs/design.md §5).
 
 Scenes
     A scene seed deterministically draws a route (``route.py``): an initial straight then 3-5
@@ -99,7 +99,7 @@ from haco_jax.envs.observation import (
 )
 from haco_jax.envs.outcome import contact_events, judge_step, step_info
 from haco_jax.envs.route import Route, generate_route
-from haco_jax.envs.scene import EGO_START_S, SLOT, build_scene, pick_scene_seed  # noqa: F401  (EGO_START_S, SLOT: re-exported)
+from haco_jax.envs.scene import build_scene, highway_config, pick_scene_seed
 from haco_jax.envs.vehicles import EgoVehicle
 from haco_jax.envs.viewer import SafeDrivingViewer
 
@@ -139,23 +139,7 @@ class SafeDrivingEnv(AbstractEnv):
 
     # ----------------------------------------------------------------- highway-env plumbing
     def default_config(self) -> dict:  # type: ignore[override]
-        c = self.env_config
-        return {
-            "observation": {"type": "none"},
-            "action": {"type": "ContinuousAction"},
-            "simulation_frequency": c.simulation_frequency,
-            "policy_frequency": c.policy_frequency,
-            "screen_width": c.screen_width,
-            "screen_height": c.screen_height,
-            "centering_position": [0.5, 0.5],
-            "scaling": c.scaling,
-            "show_trajectories": False,
-            "render_agent": True,
-            "offscreen_rendering": None,
-            "manual_control": False,
-            "real_time_rendering": False,
-            "neighbour_vehicles_connected_lanes": False,
-        }
+        return highway_config(self.env_config)
 
     def define_spaces(self) -> None:
         self.observation_type = None
@@ -271,20 +255,10 @@ class SafeDrivingEnv(AbstractEnv):
         return obs, float(reward), terminated, truncated, info
 
     def _make_info(self, crashed, out_of_road, arrived, cost, in_contact=False) -> dict:
-        return step_info(
-            self.vehicle,
-            self.route,
-            self.env_config.arrival_distance,
-            crashed=crashed,
-            out_of_road=out_of_road,
-            arrived=arrived,
-            cost=cost,
-            in_contact=in_contact,
-            episode_cost=self._episode_cost,
-            collisions=self._collisions,
-            scene_seed=self.scene_seed,
-            steps=self._t,
-        )
+        return step_info(self.vehicle, self.route, self.env_config.arrival_distance, crashed=crashed,
+                         out_of_road=out_of_road, arrived=arrived, cost=cost, in_contact=in_contact,
+                         episode_cost=self._episode_cost, collisions=self._collisions, scene_seed=self.scene_seed,
+                         steps=self._t)  # fmt: skip
 
     def _observe(self) -> np.ndarray:
         ego = self.vehicle

@@ -113,3 +113,25 @@ def build_scene(
         s += SLOT
     road.refresh_cache()
     return road, ego
+
+
+def highway_config(c: EnvConfig) -> dict:
+    """The highway-env settings of a SafeDriving env with ``c`` (``AbstractEnv.default_config``):
+    no highway-env observation (ours is :mod:`haco_jax.envs.observation`), continuous actions,
+    the physics and policy rates, the viewer's size and scale."""
+    return {
+        "observation": {"type": "none"},
+        "action": {"type": "ContinuousAction"},
+        "simulation_frequency": c.simulation_frequency,
+        "policy_frequency": c.policy_frequency,
+        "screen_width": c.screen_width,
+        "screen_height": c.screen_height,
+        "centering_position": [0.5, 0.5],
+        "scaling": c.scaling,
+        "show_trajectories": False,
+        "render_agent": True,
+        "offscreen_rendering": None,
+        "manual_control": False,
+        "real_time_rendering": False,
+        "neighbour_vehicles_connected_lanes": False,
+    }

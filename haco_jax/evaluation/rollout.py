@@ -1,4 +1,4 @@
-"""Evaluation without the guardian: the deterministic policy drives test scenes alone (DESIGN §6);
+"""Evaluation without the guardian: the deterministic policy drives test scenes alone (docs/design.md §6);
 :func:`haco_policy` also gives the sampled (stochastic) policy, for ``haco eval --stochastic``.
 
 ``evaluate(policy_fn, env, episodes)`` runs ``episodes`` episodes, episode ``k`` on
@@ -106,7 +106,7 @@ def episode_collisions(last_info: dict, crashed_steps: int = 0) -> int:
 
 
 def summarize(records: list[dict]) -> dict:
-    """Aggregate episode records into the test metrics of DESIGN §6."""
+    """Aggregate episode records into the test metrics of docs/design.md §6."""
 
     def mean(key):
         return float(np.mean([r[key] for r in records])) if records else float("nan")

@@ -121,7 +121,7 @@ def train_bc(
     seed: int = 0,
     history: Optional[list] = None,
 ) -> BCState:
-    """Fit BC on ``obs (N, O)``, ``action (N, A)`` (e.g. :func:`haco_jax.buffer.demo_arrays`) for
+    """Fit BC on ``obs (N, O)``, ``action (N, A)`` (e.g. the rows of :func:`haco_jax.buffer.load_demos`) for
     ``steps`` gradient steps, in jitted blocks of ``config.update_block``; deterministic given
     ``seed``. If ``history`` is a list, one dict ``{"step", "bc/loss", "bc/mse"}`` (means over
     the block) is appended per block."""

@@ -27,7 +27,7 @@ from flax.training.train_state import TrainState
 
 from haco_jax.learners import cpo, on_policy
 from haco_jax.learners.base import Pure
-from haco_jax.learners.on_policy import BATCH_KEYS, Rollout, create  # noqa: F401
+from haco_jax.learners.on_policy import BATCH_KEYS, Rollout, create
 from haco_jax.learners.ppo import OnPolicyLearner
 
 __all__ = ["BATCH_KEYS", "create", "update", "update_many", "policy_step", "step_batch", "step_horizon"]

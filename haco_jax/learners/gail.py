@@ -43,9 +43,8 @@ of the SAC step leaves out (no entropy term at ``s_abs``). Ending an episode is 
 the discriminator says the expert's episode ends are worth. The gradient penalty stays on the
 real pairs' interpolates.
 
-The demonstrations (:func:`load_demos`, a ``ReplayBuffer`` ``.npz``: its ``obs`` and
-``behavior_action``) are not in the train state: the learner (:class:`haco_jax.learners.
-GAILLearner`) holds them as device arrays and passes them to every jitted update, so
+The demonstrations (:func:`haco_jax.buffer.load_demos`, its ``obs`` and ``behavior_action``:
+:func:`demo_pairs`) are not in the train state: the learner (:class:`GAILLearner`) holds them as device arrays and passes them to every jitted update, so
 checkpoints keep SAC-RS's size (the 36K demos would add 38 MB to each) and a resumed run reads
 them again from ``GAILConfig.demos``. The state has HACO's actor layout (``actor``, ``config``,
 ``obs_dim``, ``act_dim``), so ``train_state.act``, evaluation and policy files work unchanged.
@@ -251,9 +250,8 @@ update, update_many = jitted_updates(_update_step, BATCH_KEYS)
 
 # ------------------------------------------------------------------------- the demonstrations
 def demo_pairs(buffer) -> dict[str, np.ndarray]:
-    """The expert pairs of a demonstration buffer (:func:`haco_jax.buffer.load_demos`):
-    ``{"obs": (N, O), "action": (N, A), "terminated": (N,)}`` float32 (its ``behavior_action``;
-    ``terminated`` for the absorbing states)."""
+    """The expert pairs of a demo buffer (:func:`haco_jax.buffer.load_demos`), float32: ``{"obs": (N, O),
+    "action": (N, A) (its behavior_action), "terminated": (N,) (for the absorbing states)}``."""
     rows = buffer.gather(np.arange(len(buffer)), ("obs", "behavior_action", "terminated"))
     return {"obs": rows["obs"], "action": rows["behavior_action"], "terminated": rows["terminated"]}
 

@@ -20,7 +20,7 @@ The paper (HACO, ICLR 2022, Table 1: HG-DAgger 0.04, IWR 0.64 test success at 50
 warms both up with BC on a 30K pre-collected human data set and then runs 4 rounds of 5,000
 steps with BC epochs between the rounds. Here the warm-up is :func:`warm_up`
 (``ILConfig.warmup_demos`` / ``warmup_rows`` / ``warmup_steps``; the learner also keeps the rows
-in the buffer, :class:`haco_jax.learners.HGDAggerLearner`); without ``warmup_demos`` the actor
+in the buffer, :class:`haco_jax.learners.hil.HGDAggerLearner`); without ``warmup_demos`` the actor
 starts random. **Deviation**: the rounds are not modelled: both train online in
 :class:`haco_jax.loop.Trainer` like HACO (an update every env step after ``learning_starts``,
 in blocks of ``update_block``, on the whole buffer so far).

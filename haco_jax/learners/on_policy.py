@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from haco_jax.networks import ACTION_CLIP, DTYPES, MLP, gaussian_log_prob, tanh_log_det
+from haco_jax.networks import DTYPES, MLP, tanh_gaussian_log_prob
 from haco_jax.train_state import actor_module, jitted_updates, train_state
 
 BATCH_KEYS = ("obs", "behavior_action", "reward", "env_cost", "next_obs", "terminated", "truncated")
@@ -137,13 +137,6 @@ def create(config: Any, obs_dim: int, act_dim: int, seed: int) -> OnPolicyState:
 
 
 # ------------------------------------------------------------------------------------ maths
-def tanh_gaussian_log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
-    """``log pi(a)`` (...,) of actions (..., A) under ``tanh(N(mean, exp(log_std)))``: ``a`` clipped
-    to ``±(1 - 1e-6)``, ``u = atanh(a)``, ``log N(u) - sum log(1 - tanh(u)^2)`` (as BC's mle loss)."""
-    u = jnp.arctanh(jnp.clip(action, -ACTION_CLIP, ACTION_CLIP))
-    return gaussian_log_prob(u, mean, log_std) - tanh_log_det(u)
-
-
 def gae(rewards, values, next_values, terminated, done, gamma: float, lam: float) -> jax.Array:
     """GAE advantages (T,) of a rollout in time order (all inputs (T,); see the module docstring)."""
     deltas = rewards + gamma * (1.0 - terminated) * next_values - values

@@ -4,7 +4,7 @@ PPO (Schulman et al. 2017) with RLlib's loss, as the paper's authors ran it: per
 ``-mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A)) + kl_coeff * mean KL(pi_old || pi) -
 entropy_coeff * mean H``, ``rho = exp(log pi(a) - log pi_old(a))``. The log-probabilities of the
 executed actions use ``atanh`` of the action clipped to ``±(1 - 1e-6)`` with the tanh log-det
-(:func:`haco_jax.learners.on_policy.tanh_gaussian_log_prob`); the KL and the entropy are the
+(:func:`haco_jax.networks.tanh_gaussian_log_prob`); the KL and the entropy are the
 pre-tanh Gaussians' (closed form; the KL of the tanh-squashed distributions is the same, the
 squashing being invertible). ``kl_coeff`` starts at the paper's 0.2 and adapts like RLlib's
 (``PPOConfig.kl_target`` 0.01). ``epochs`` (20) passes over the rollout (4000 rows) in
@@ -42,7 +42,8 @@ from flax.training.train_state import TrainState
 
 from haco_jax.learners import on_policy
 from haco_jax.learners.base import Learner, Pure
-from haco_jax.learners.on_policy import BATCH_KEYS, Rollout, create, tanh_gaussian_log_prob  # noqa: F401
+from haco_jax.learners.on_policy import BATCH_KEYS, Rollout, create
+from haco_jax.networks import tanh_gaussian_log_prob
 
 __all__ = ["BATCH_KEYS", "create", "update", "update_many", "policy_step", "ppo_loss"]
 

@@ -80,15 +80,14 @@ import optax
 
 from haco_jax.config import PVPConfig
 from haco_jax.learners.base import Learner, Pure
+from haco_jax.learners.td3 import act, deterministic_action, target_action
 from haco_jax.networks import DTYPES, CriticEnsemble
 from haco_jax.train_state import (
     TargetTrainState,
     actor_module,
     critic_state,
-    inference_actor,
     jitted_updates,
 )
-from haco_jax.train_state import act as gaussian_act
 
 BATCH_KEYS = ("obs", "agent_action", "behavior_action", "takeover", "takeover_start", "next_obs", "terminated")
 #: The buffer fields of a batch (``takeover_start`` is computed from them, :func:`gather`).
@@ -158,19 +157,6 @@ def create(config: PVPConfig, obs_dim: int, act_dim: int, seed: int) -> PVPState
 
 
 # ------------------------------------------------------------------------------ losses
-def deterministic_action(actor, actor_params, obs: jax.Array) -> jax.Array:
-    """TD3's ``pi(s) = tanh(mu(s))``: obs (B, O) -> action (B, A) in (-1, 1)."""
-    mean, _ = actor.apply(actor_params, obs)
-    return jnp.tanh(mean)
-
-
-def target_action(actor, actor_target_params, next_obs, noise, noise_std: float, noise_clip: float) -> jax.Array:
-    """``clip(pi_targ(s') + clip(noise_std * noise, -noise_clip, noise_clip), -1, 1)``, noise (B, A)
-    standard normal; stop-gradient."""
-    smoothing = jnp.clip(noise_std * noise, -noise_clip, noise_clip)
-    return sg(jnp.clip(deterministic_action(actor, actor_target_params, next_obs) + smoothing, -1.0, 1.0))
-
-
 def _critic_terms(q_behavior, q_agent, q_next, batch, settings: PVPSettings):
     """The critic loss from critic outputs: ``q_behavior`` / ``q_agent`` (M, B) = Q_i(s, a_b) /
     Q_i(s, a_n), ``q_next`` (B,) = min_j Qtarg_j(s', a'). Returns ``(loss, metrics)``."""
@@ -279,37 +265,11 @@ def gather(buffer, indices: np.ndarray) -> dict:
     return rows
 
 
-# ------------------------------------------------------------------------------ acting
-@functools.lru_cache(maxsize=None)
-def _noisy_act_fn(config: PVPConfig, act_dim: int):
-    actor = inference_actor(config, act_dim)
-
-    def act_fn(actor_params, obs, key):
-        mean, _ = actor.apply(actor_params, obs)
-        key, sample_key = jax.random.split(key)
-        noise = config.exploration_noise * jax.random.normal(sample_key, mean.shape, mean.dtype)
-        return jnp.clip(jnp.tanh(mean) + noise, -1.0, 1.0), key
-
-    return jax.jit(act_fn)
-
-
-def act(state: PVPState, obs, key: jax.Array, deterministic: bool = False):
-    """TD3's action ``pi(s) = tanh(mu(s))`` for ``(O,)`` or ``(N, O)`` observations, plus
-    ``N(0, exploration_noise^2)`` noise (clipped to ``[-1, 1]``) unless ``deterministic`` or the
-    noise is 0 (the default). Returns ``(action, key)``, the key advanced either way."""
-    if deterministic or state.config.exploration_noise == 0.0:
-        return gaussian_act(state, obs, key, deterministic=True)
-    obs = np.asarray(obs, np.float32)
-    if obs.shape[-1] != state.obs_dim or obs.ndim not in (1, 2):
-        raise ValueError(f"obs has shape {obs.shape}; expected ({state.obs_dim},) or (N, {state.obs_dim})")
-    return _noisy_act_fn(state.config, state.act_dim)(state.actor.params, obs, key)
-
-
 # ------------------------------------------------------------------- the trainer's learner
 class PVPLearner(Learner):
     """PVP (Peng et al. 2023), proxy value propagation on TD3 (:mod:`haco_jax.learners.pvp`): the
     human's takeovers drive it as they drive HACO; its batches carry ``takeover_start``
-    (:func:`pvp.gather`) and it acts with TD3's deterministic actor (:func:`pvp.act`)."""
+    (:func:`gather`) and it acts with TD3's deterministic actor (:func:`haco_jax.learners.td3.act`)."""
 
     method = "pvp"
     needs_human = True

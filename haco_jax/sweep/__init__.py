@@ -5,7 +5,7 @@
 * :mod:`.worker`: what runs one trial (in a Ray worker or here), the lock wait, retries;
 * :mod:`.executor`: the driver (dependencies, skip, progress), the Ray and sequential executors;
 * :mod:`.progress`: one line per trial event with env steps, elapsed and ETA;
-* :mod:`.command`: ``haco sweep``.
+* the command, ``haco sweep``: :mod:`haco_jax.cli.sweep`.
 
 Ray is optional (``pip install -e '.[ray]'``); nothing here imports it until a Ray executor is made.
 """
