@@ -154,14 +154,12 @@ class ExperimentConfig:
     and loop settings.
 
     ``method`` picks the learner (:data:`METHODS`; :mod:`haco_jax.learners`) and so the section
-    its settings come from (``haco``, ``sac``, ``hg_dagger``, ``iwr``, ``ppo_rs`` (PPO with reward shaping),
-    ``ppo_lag`` (PPO-Lagrangian), ``cpo`` (Constrained Policy Optimization),
-    ``sac_lag``, ``cql``, ``gail`` or ``pvp``); the other learner sections are recorded but
-    unused. A run seeds its simulated human with ``run.seed`` (``gate.seed`` holds it; another
-    non-zero ``gate.seed`` is refused) and trains on the train split (``env.split`` must be
-    ``"train"``; the trainer evaluates on the test split). Methods without a human
-    (``sac-rs``, ``ppo-rs``, ``ppo-lag``, ``cpo``, ``sac-lag``, ``cql``, ``gail``) need ``gate.kind="none"`` (the agent
-    drives alone); :meth:`for_method` sets it.
+    its settings come from (the row's ``section``, one field here each: an assert below ties the
+    fields to the table); the other learner sections are recorded but unused. A run seeds its
+    simulated human with ``run.seed`` (``gate.seed`` holds it; another non-zero ``gate.seed`` is
+    refused) and trains on the train split (``env.split`` must be ``"train"``; the trainer
+    evaluates on the test split). Methods without a human (``needs_human`` false in their row) need
+    ``gate.kind="none"`` (the agent drives alone); :meth:`for_method` sets it.
     """
 
     haco: HACOConfig = _section_default("haco")

@@ -44,10 +44,11 @@ the discriminator says the expert's episode ends are worth. The gradient penalty
 real pairs' interpolates.
 
 The demonstrations (:func:`haco_jax.buffer.load_demos`, its ``obs`` and ``behavior_action``:
-:func:`demo_pairs`) are not in the train state: the learner (:class:`GAILLearner`) holds them as device arrays and passes them to every jitted update, so
-checkpoints keep SAC-RS's size (the 36K demos would add 38 MB to each) and a resumed run reads
-them again from ``GAILConfig.demos``. The state has HACO's actor layout (``actor``, ``config``,
-``obs_dim``, ``act_dim``), so ``train_state.act``, evaluation and policy files work unchanged.
+:func:`demo_pairs`) are not in the train state: :class:`GAILLearner` holds them as device arrays
+and passes them to every jitted update, so checkpoints keep SAC-RS's size (the 36K demos would
+add 38 MB to each) and a resumed run reads them again from ``GAILConfig.demos``. The state has
+HACO's actor layout (``actor``, ``config``, ``obs_dim``, ``act_dim``), so ``train_state.act``,
+evaluation and policy files work unchanged.
 """
 
 from __future__ import annotations
