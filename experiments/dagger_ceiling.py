@@ -66,8 +66,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument(
         "--plot-only", default=None, metavar="ROOT", help="only draw ROOT/curve.png from ROOT/*/summary.json"
     )
+    from haco_jax.config.flags import add_config_flags
     from haco_jax.envs import EnvConfig
-    from haco_jax.flags import add_config_flags
 
     add_config_flags(p, {"env": EnvConfig}, titles={"env": "env config (the train split is used for data)"})
     args = p.parse_args(argv)
@@ -133,7 +133,7 @@ def train_steps(state, obs: np.ndarray, labels: np.ndarray, steps: int, block: i
     """``steps`` BC gradient steps on the aggregated data; returns ``(state, last block's metrics)``."""
     import jax.numpy as jnp
 
-    from haco_jax.baselines import bc
+    from haco_jax.learners import bc
 
     obs_d, labels_d = jnp.asarray(obs), jnp.asarray(labels)
     metrics = {}
@@ -148,7 +148,7 @@ def train_steps(state, obs: np.ndarray, labels: np.ndarray, steps: int, block: i
 def test_metrics(state, env_config, episodes: int) -> dict:
     """The deterministic actor alone on ``episodes`` test scenes (``haco eval --policy``'s protocol)."""
     from haco_jax.envs import make_env
-    from haco_jax.evaluate import evaluate, haco_policy
+    from haco_jax.evaluation.rollout import evaluate, haco_policy
 
     env = make_env(env_config.replace(split="test", scene_seeds=None))
     result = evaluate(haco_policy(state), env, episodes)
@@ -200,12 +200,12 @@ def run(args) -> dict:
     """The whole probe (module docstring); returns the summary it writes."""
     import jax
 
-    from haco_jax.baselines import bc
     from haco_jax.config import BCConfig
+    from haco_jax.config.flags import config_from_flags
     from haco_jax.envs import EnvConfig, make_env
-    from haco_jax.flags import config_from_flags
     from haco_jax.human.expert import ExpertDriver
-    from haco_jax.policy_file import save_policy
+    from haco_jax.learners import bc
+    from haco_jax.runs.policy_file import save_policy
     from haco_jax.train_state import act
 
     env_config = config_from_flags(args, "env", EnvConfig, EnvConfig(split="train"))
@@ -220,7 +220,7 @@ def run(args) -> dict:
     os.makedirs(out, exist_ok=True)
     env = make_env(env_config.replace(split="train"))
     expert = ExpertDriver(perception_m=args.expert_perception_m)
-    cfg = BCConfig(lr=3e-4, batch_size=256, loss="mse", scan_block=1000)
+    cfg = BCConfig(lr=3e-4, batch_size=256, loss="mse", update_block=1000)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     state = bc.create(cfg, obs_dim, act_dim, args.seed)
     rng = np.random.default_rng(args.seed)
@@ -295,7 +295,7 @@ def main(argv=None) -> int:
             return 2
         print(plot_curves(paths, os.path.join(args.plot_only, "curve.png")))
         return 0
-    from haco_jax.flags import CLIError
+    from haco_jax.config.flags import CLIError
 
     try:
         run(args)

@@ -35,7 +35,7 @@ import matplotlib.ticker
 import numpy as np
 
 from experiments.common.tables import load_summary
-from haco_jax.plotting import read_eval, read_metrics, smooth
+from haco_jax.evaluation.plotting import read_eval, read_metrics, smooth
 
 matplotlib.use("Agg")
 

@@ -11,9 +11,11 @@ import math
 
 import numpy as np
 
-from haco_jax.envs.env_config import EnvConfig
+from haco_jax.config.env import EnvConfig
+from haco_jax.envs.fast_road import FastRoad
 from haco_jax.envs.route import Route
-from haco_jax.envs.vehicles import BrokenDownCar, Cone, DestinationMarker, EgoVehicle, FastRoad, TrafficVehicle
+from haco_jax.envs.traffic import TrafficVehicle
+from haco_jax.envs.vehicles import BrokenDownCar, Cone, DestinationMarker, EgoVehicle
 
 __all__ = ["EGO_START_S", "SLOT", "build_scene", "pick_scene_seed"]
 
@@ -111,3 +113,25 @@ def build_scene(
         s += SLOT
     road.refresh_cache()
     return road, ego
+
+
+def highway_config(c: EnvConfig) -> dict:
+    """The highway-env settings of a SafeDriving env with ``c`` (``AbstractEnv.default_config``):
+    no highway-env observation (ours is :mod:`haco_jax.envs.observation`), continuous actions,
+    the physics and policy rates, the viewer's size and scale."""
+    return {
+        "observation": {"type": "none"},
+        "action": {"type": "ContinuousAction"},
+        "simulation_frequency": c.simulation_frequency,
+        "policy_frequency": c.policy_frequency,
+        "screen_width": c.screen_width,
+        "screen_height": c.screen_height,
+        "centering_position": [0.5, 0.5],
+        "scaling": c.scaling,
+        "show_trajectories": False,
+        "render_agent": True,
+        "offscreen_rendering": None,
+        "manual_control": False,
+        "real_time_rendering": False,
+        "neighbour_vehicles_connected_lanes": False,
+    }
