@@ -5,7 +5,7 @@ learner that copies this copilot can reach from an observation is DAgger with th
 every state the learner visits: if that falls short, the gap is in the data (what the observation
 shows), not in the method. This script measures it on HACO's actor.
 
-Recipe (``../shared/notes/observation-ceiling.md``, rebuilt as a tested script):
+Recipe (``docs/notes/observation-ceiling.md``, rebuilt as a tested script):
 
 * Network: HACO's actor (256-256 tanh-Gaussian, ``BCConfig``'s defaults), trained by squared error
   of its mode ``tanh(mu)`` against the expert's action (``BCConfig.loss = "mse"``), Adam 3e-4,

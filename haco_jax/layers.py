@@ -4,7 +4,7 @@ Layout: activations are *feature-major*, ``(features, N)`` with the ``N`` sample
 last axis, and weights are ``(out, in)``. Then every product of the forward and backward pass
 contracts the last axis of its left operand, the form XLA:CPU's bf16 (YNNPACK / AMX) kernels
 take; the batch-major layout needs a transposed activation for every weight gradient, which XLA
-runs on a slow path or copies (measured in ``../shared/notes/perf-cpu-bf16.md``).
+runs on a slow path or copies (measured in ``docs/notes/perf-cpu-bf16.md``).
 
 Precision: ``dtype`` (``jnp.bfloat16`` or ``jnp.float32``) is the dtype of every product's
 operands, forward and backward; products accumulate and return float32. Parameters, biases,

@@ -228,7 +228,7 @@ def _saturating_pairs(key, n, expert: bool, obs_dim: int = 259):
 def test_default_discriminator_lr_does_not_saturate_where_the_papers_rate_does(disc_lr, saturating):
     """On SafeDriving-scale inputs the paper's 5e-3 saturates most first-layer tanh units of the
     (default-size) discriminator within 300 steps, which killed the 200K GAIL run at 5e-3
-    (D = 0.5, penalty 1; ``experiments/gail_disc_probe.py``); the default ``disc_lr`` keeps them
+    (D = 0.5, penalty 1; ``experiments/probes/gail_disc_probe.py``); the default ``disc_lr`` keeps them
     live and separates the two sets."""
     config = GAILConfig() if disc_lr is None else GAILConfig(disc_lr=disc_lr)
     disc = gail.create(config, 259, ACT, seed=0).discriminator

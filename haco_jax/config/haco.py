@@ -61,7 +61,7 @@ class HACOConfig(OnlineSoftActorCriticFields):
             members of a twin pair share one norm; the three are clipped independently). The
             temperature's scalar gradient is never clipped. ``None``: plain Adam. With clipping
             on, the update also reports the pre-clip norms ``grad_norm/actor``,
-            ``grad_norm/proxy_q`` (and ``grad_norm/int_q``). Why 10 (README, "Proxy-Q
+            ``grad_norm/proxy_q`` (and ``grad_norm/int_q``). Why 10 (``results/HISTORY.md``, "Proxy-Q
             stability"): without it the proxy-Q human-minus-agent gap on takeover rows, which
             the linear conservative term leaves unbounded below at the agent action, blew up
             (35 -> 100-600, TD loss spikes to 2e3) and 2 of 3 seeds collapsed to 0.00 test

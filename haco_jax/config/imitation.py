@@ -199,7 +199,7 @@ class GAILConfig(OnlineSoftActorCriticFields):
     SafeDriving's 259 observation features (mostly near +-1), it saturates the first tanh layer
     and the discriminator dies within ~3K updates: ``D`` = 0.5 on every pair, BCE ``log 4``,
     gradient penalty 1 (input gradient 0), hence a zero reward from then on
-    (``experiments/gail_disc_probe.py``, against random-action agent pairs: 98% of first-layer
+    (``experiments/probes/gail_disc_probe.py``, against random-action agent pairs: 98% of first-layer
     units saturated after 1K updates at 5e-3, dead by 3K; 16% at 1e-3 and 10% at 3e-4, both
     still separating; a 200K-step run at 5e-3 died at 1K updates and ended at 0.00
     test success). ``disc_lr`` is 3e-4.

@@ -123,7 +123,7 @@ class CQLConfig(SoftActorCriticFields):
             (f32 accumulation) where the hardware multiplies them fast, else float32. Measured
             here (``bench/update_throughput.py --only cql --batch-size 256 --k 25``, same run,
             interleaved): the bf16 block 1.31x the float32 one under a load average of 8 (a
-            profile of one step: 143 vs 257 ms); README "CQL" for the numbers.
+            profile of one step: 143 vs 257 ms); ``docs/methods.md`` "CQL (offline)" for the numbers.
     """
 
     demos: str = ""

@@ -95,7 +95,7 @@ class ExpertDriver:
         """``perception_m``: the expert ignores vehicles and obstacles whose bumper gap to the ego
         exceeds this [m] (None: it sees every object in a lane, at any range -- the default).
 
-        For test agents (``experiments/gate_sanity.py``), not for the copilot:
+        For test agents (``experiments/probes/gate_sanity.py``), not for the copilot:
         ``lane_change_min_gain`` [m/s^2] replaces MOBIL's acceleration gain needed for a lane
         change (0.15; a large value keeps the lane unless it is blocked); ``sees_static=False``
         makes static objects invisible to it (it drives into cones and broken-down cars)."""

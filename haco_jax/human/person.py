@@ -4,7 +4,7 @@ The default simulated human (``GateConfig.judge = "person"``, since December 19,
 before it, ``"behaviour"``, stays selectable). It is :class:`~haco_jax.human.behaviour.BehaviourHuman`
 -- the same motion EMA, danger forecast and reflex, off-road drift, heading and crawl triggers,
 reaction delay, noisy expert action and release rule -- with four changes, each measured by
-``experiments/gate_sanity.py`` (P6, P7):
+``experiments/probes/gate_sanity.py`` (P6, P7):
 
 * **Another sound line is not a deviation.** The car's proposals are compared with the expert's
   action *and* each of its sound alternatives (:meth:`ExpertDriver.lane_keeping_actions`:

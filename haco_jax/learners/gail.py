@@ -21,7 +21,7 @@ from the demonstrations with the state's key:
    bonus; ``"logit"``: ``log D - log(1 - D) = l``, DAC's and AIRL's form, which needs DAC's
    absorbing states to be unbiased), with ``cost_penalty`` 0 and a stop-gradient.
 
-Choices and deviations (README, "Using it"): the paper's GAIL used a PPO generator (sample
+Choices and deviations (``docs/methods.md``, "GAIL"): the paper's GAIL used a PPO generator (sample
 batch 12800, 5 generator epochs, 2000 discriminator epochs, clip 0.2), which has no
 counterpart here: one discriminator step per SAC step, every env step after
 ``learning_starts``. The agent pairs of the discriminator come from the whole replay buffer,
