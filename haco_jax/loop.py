@@ -8,18 +8,19 @@ HG-DAgger, IWR, PPO-RS, PPO-Lag, SAC-Lag; CQL offline, :mod:`haco_jax.training.o
 HACO's ``critics.msgpack``).
 
 Simulated mode (default; single-threaded and deterministic): after ``learning_starts`` env
-steps, ``updates_per_step`` updates per env step, in blocks of ``update_block`` (``K``): one
-jitted ``update_many`` (a ``lax.scan``) every ``K`` env steps. The ``K`` batches of a block are
-drawn right after the previous block is dispatched, so they miss the last ``K`` env steps'
-transitions, and the policy acts with parameters at most ``K - 1`` env steps old. On-policy
-learners (PPO-RS, PPO-Lag) update once every rollout on exactly its rows
-(:class:`~haco_jax.training.schedule.OnPolicyScheduler`). The driver of this mode (progress bar, signals,
-finish) is :mod:`haco_jax.training.drive`.
+steps, ``updates_per_step`` updates per env step, in blocks of ``update_block`` (``K``), so the
+policy acts with parameters at most ``K - 1`` env steps old (:mod:`haco_jax.training.schedule`;
+on-policy learners update once every rollout on exactly its rows). Its driver (progress bar,
+signals, finish) is :mod:`haco_jax.training.drive`; the defaults of the run's env and gate,
+:mod:`haco_jax.training.setup`.
 
-The trainer owns its carry: :meth:`Trainer.state_dict` is the
-:class:`~haco_jax.training.loop_state.LoopState` a checkpoint holds beside the train state and the
-buffer, :meth:`Trainer.load_state_dict` puts one back; only this module assigns the trainer's
-fields (the real-time learner thread hands its updates back through :meth:`Trainer.receive_update`).
+The trainer owns its carry: what its steps change lives in one
+:class:`~haco_jax.training.loop_state.Carry` (``Trainer.carry``: counters, the policy's key, the
+observation, the episode's start, the last update metrics, wall-clock); :meth:`Trainer.state_dict`
+is the :class:`~haco_jax.training.loop_state.LoopState` a checkpoint holds beside the train state
+and the buffer, :meth:`Trainer.load_state_dict` puts one back. The modules around the loop take
+what they use and return what they build; only this module assigns the trainer's fields (the
+real-time learner thread hands its updates back through :meth:`Trainer.receive_update`).
 Resume (``Trainer(..., resume=True)``, :mod:`haco_jax.training.resume`) continues from the newest
 intact checkpoint and reproduces exactly the metrics an uninterrupted run would have. Real-time mode
 (``run.realtime``, a person at the keyboard / gamepad) is :mod:`haco_jax.training.realtime`. SIGTERM,
@@ -31,21 +32,18 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import time
 from typing import Optional
 
-import jax
 import numpy as np
 
 from haco_jax.buffer import buffer_row
-from haco_jax.config import ExperimentConfig
-from haco_jax.learners import Learner, make_learner
+from haco_jax.learners import make_learner
 from haco_jax.runs.folder import RunDir
-from haco_jax.runs.policy_file import CRITICS_FILE, POLICY_FILE, env_config_of, has_critics, save_critics, save_policy
-from haco_jax.training import drive, offline, tb_updates
+from haco_jax.runs.policy_file import save_run_files
+from haco_jax.training import drive, loop_state, offline, setup, tb_updates
 from haco_jax.training import resume as resume_lib
 from haco_jax.training.eval_log import EvalLog
-from haco_jax.training.loop_state import METRIC_COLUMNS, Counters, EpisodeStart, LoopState, episode_seed, run_summary
+from haco_jax.training.loop_state import Carry, Counters, LoopState, episode_seed, run_summary
 from haco_jax.training.schedule import make_scheduler
 
 
@@ -55,7 +53,7 @@ class Trainer:
     Args:
         config: the full experiment config (``config.json`` is written from it).
         env, eval_env: gymnasium envs with ``Box(-1, 1, (A,))`` actions. Default: SafeDriving with
-            ``config.env`` on the train / test split.
+            ``config.env`` on the train / test split (:mod:`haco_jax.training.setup`).
         gate: a :class:`~haco_jax.human.gate.HumanGate`; default from ``config.gate``.
         learner: default :func:`haco_jax.learners.make_learner` of ``config``.
         run_dir: output folder (default ``<run.run_root>/<run.name>``).
@@ -64,107 +62,96 @@ class Trainer:
     """
 
     def __init__(
-        self,
-        config: ExperimentConfig,
-        env=None,
-        eval_env=None,
-        gate=None,
-        run_dir: Optional[str] = None,
-        resume: bool = False,
-        window=None,
-        learner: Optional[Learner] = None,
+        self, config, env=None, eval_env=None, gate=None, run_dir=None, resume=False, window=None, learner=None
     ):
-        self.config = config
-        run = config.run
+        self.config, run = config, config.run
         self.learner = learner or make_learner(config)
-        self.metric_columns = list(METRIC_COLUMNS) + list(self.learner.metric_keys)
+        self.metric_columns = list(loop_state.METRIC_COLUMNS) + list(self.learner.metric_keys)
         self.run_dir = RunDir(run_dir or os.path.join(run.run_root, run.name), self.metric_columns, resume)
         self.run_dir.lock()
         try:
-            frames = "rgb_array" if run.realtime or run.render else None
-            self.env = env if env is not None else default_env(config, "train", frames)
-            self.eval_env = eval_env if eval_env is not None else default_env(config, "test", None)
-            self.gate = gate if gate is not None else default_gate(config)
+            self.env, self.eval_env, self.gate = setup.parts(config, env, eval_env, gate)
             self.window = window
-            self.obs_dim = int(np.prod(self.env.observation_space.shape))
-            self.act_dim = int(np.prod(self.env.action_space.shape))
+            self.obs_dim, self.act_dim = setup.dims(self.env)
             self.state = self.learner.create(self.obs_dim, self.act_dim, seed=run.seed)
             self.buffer = self.learner.initial_buffer(self.obs_dim, self.act_dim, run.total_steps)
             self.schedule = make_scheduler(self.learner, self.buffer, run.seed)
             self.evals = EvalLog(self.run_dir)
-            self.act_key = jax.random.PRNGKey(run.seed + 1)
-            self.counters = Counters()
+            self.carry = Carry.fresh(run.seed)
             self.interrupt_signal: Optional[int] = None  # the signal that ended run(), if one did
-            self.last_update_metrics: dict = {}
-            self.frame_stats: dict = {}
-            self.episode_start = None
-            self.obs = None
-            self._wall_start, self._wall_offset = time.perf_counter(), 0.0
             if resume:  # writes nothing until the resume is accepted (opens TensorBoard then)
                 self._resume()
             else:
-                if run.tensorboard:
-                    self.run_dir.open_tensorboard()
+                resume_lib.open_outputs(self.run_dir, config)
                 self.state = self.learner.warm_start(self.state, run.seed)
-                self.run_dir.write_config(config.to_dict())
-                self.run_dir.start_metrics()
+                resume_lib.start_files(self.run_dir, config)
         except BaseException:
             self.run_dir.close()
             raise
 
+    @property
+    def counters(self) -> Counters:
+        """The run's counters (``carry.counters``)."""
+        return self.carry.counters
+
     # ------------------------------------------------------------------------------ one step
     def begin_episode(self) -> None:
         seed = episode_seed(self.config.run.seed, self.counters.episodes)
-        self.obs, _ = self.env.reset(seed=seed)
-        self.gate.reset(self.env)
+        self._reset(seed)
         self.counters.start_episode()
-        self.episode_start = resume_lib.episode_start(
+        self.carry.episode = resume_lib.episode_start(
             seed, self.buffer.total_added, self.counters, self.gate, self.config.run.realtime
         )
 
+    def _reset(self, seed: int) -> None:
+        self.carry.obs, _ = self.env.reset(seed=seed)
+        self.gate.reset(self.env)
+
     def end_episode(self, info: dict) -> None:
         self.sync_update_metrics()
-        row = self.counters.end_episode(info, self.wall_seconds())
-        row.update(self.last_update_metrics)
+        row = {**self.counters.end_episode(info, self.wall_seconds()), **self.carry.last_update_metrics}
         self.run_dir.append_metrics(row)
         self.run_dir.scalars("train", row, self.counters.env_steps, skip=("episode", "env_steps"))
 
     def policy_action(self) -> np.ndarray:
-        action, self.act_key = self.learner.act(self.state, self.obs, self.act_key)
+        c = self.carry
+        action, c.act_key = self.learner.act(self.state, c.obs, c.act_key)
         return np.asarray(action, np.float32)
 
     def env_step(self, agent_action: np.ndarray):
         """Gate + env step + bookkeeping; returns (buffer row, terminated, truncated, info, decision)."""
-        decision = self.gate.step(self.obs, agent_action, self.env)
+        c, obs = self.carry, self.carry.obs
+        decision = self.gate.step(obs, agent_action, self.env)
         executed = decision.human_action if decision.takeover else agent_action
-        next_obs, reward, terminated, truncated, info = self.env.step(executed)
+        c.obs, reward, terminated, truncated, info = self.env.step(executed)
         env_cost = float(info.get("cost", 0.0))
-        row = buffer_row(self.obs, agent_action, executed, decision, next_obs, terminated, truncated, reward, env_cost)
-        self.counters.record_step(decision, reward, env_cost)
-        self.obs = next_obs
+        row = buffer_row(obs, agent_action, executed, decision, c.obs, terminated, truncated, reward, env_cost)
+        c.counters.record_step(decision, reward, env_cost)
         return row, terminated, truncated, info, decision
 
-    def train_after_step(self) -> None:
-        before = self.counters.updates
-        self.state, done = self.schedule.after_step(self.state, self.counters.env_steps)
+    def _update(self, step: int) -> int:
+        """The update schedule after ``step``; returns the updates it ran."""
+        self.state, done = self.schedule.after_step(self.state, step)
         self.counters.updates += done
-        if done:  # run.tb_update_every
-            window = max(1, self.config.run.tb_update_every // max(self.learner.updates_per_step, 1))
+        return done
+
+    def train_after_step(self) -> None:
+        before, every = self.counters.updates, self.config.run.tb_update_every
+        if self._update(self.counters.env_steps):  # run.tb_update_every
+            since = self.buffer.total_added - max(1, every // max(self.learner.updates_per_step, 1))
             tb_updates.log_updates(
-                self.run_dir, self.config.run.tb_update_every, before, self.counters, self.schedule.metrics,
-                lambda: self.learner.diagnostics(self.state, self.buffer, self.buffer.total_added - window),
+                self.run_dir, every, before, self.counters, self.schedule.metrics,
+                lambda: self.learner.diagnostics(self.state, self.buffer, since),
             )  # fmt: skip
 
     def update_tick(self) -> None:
         """One tick of the offline loop: the update schedule at the next tick (no env step), the
         metrics row and the evaluations and checkpoints it triggers."""
-        step = self.progress_steps() + 1
-        self.state, done = self.schedule.after_step(self.state, step)
-        self.counters.updates += done
-        run = self.config.run
+        run, step = self.config.run, self.progress_steps() + 1
+        self._update(step)
         if step == run.total_steps or (run.eval_every and step % run.eval_every == 0):
             self.sync_update_metrics()
-            offline.log_row(self.run_dir, self.counters, self.wall_seconds(), self.last_update_metrics)
+            offline.log_row(self.run_dir, self.counters, self.wall_seconds(), self.carry.last_update_metrics)
         self.periodic(step)
 
     def receive_update(self, state, metrics) -> None:
@@ -175,16 +162,12 @@ class Trainer:
         self.counters.updates += 1
 
     def sync_update_metrics(self) -> None:
-        self.last_update_metrics = self.schedule.last_metrics() or self.last_update_metrics
+        self.carry.last_update_metrics = self.schedule.last_metrics() or self.carry.last_update_metrics
 
     # ------------------------------------------------------------------------------ running
     def wall_seconds(self) -> float:
         """Wall-clock seconds of the run, over all its sessions."""
-        return self._wall_offset + time.perf_counter() - self._wall_start
-
-    def set_elapsed(self, seconds: float) -> None:
-        """Count ``seconds`` of earlier sessions (a resumed run) in :meth:`wall_seconds`."""
-        self._wall_offset, self._wall_start = float(seconds), time.perf_counter()
+        return self.carry.wall_seconds()
 
     def progress_steps(self) -> int:
         """What ``run.total_steps`` counts: env steps; offline, update ticks (updates done + owed)."""
@@ -195,31 +178,28 @@ class Trainer:
     def run(self, max_steps: Optional[int] = None) -> dict:
         """Train until ``run.total_steps`` env steps (gradient steps offline; or ``max_steps``
         more in this call, which then saves as an interruption would). Returns the run summary."""
-        run = self.config.run
+        run, online = self.config.run, not self.learner.offline
         stop_at = run.total_steps if max_steps is None else min(run.total_steps, self.progress_steps() + max_steps)
-        if run.realtime and not self.learner.offline:
+        if run.realtime and online:
             from haco_jax.training.realtime import run_realtime
 
             return run_realtime(self, stop_at)
-        offline = self.learner.offline
 
         def more() -> bool:
-            if offline:
-                return self.progress_steps() < stop_at
-            return self.counters.env_steps < stop_at and not self.gate.quit_requested
-
-        def postfix() -> dict:
-            return drive.progress_postfix(self.counters, self.evals.last_success(), self.wall_seconds())
+            return self.progress_steps() < stop_at and not (online and self.gate.quit_requested)
 
         def finish(signum: Optional[int]) -> dict:
             return self.finish(signum is not None or self.progress_steps() < run.total_steps, signum)
 
-        tick = self.update_tick if offline else self.step_once
-        start = self.begin_episode if not offline and self.obs is None else None
+        def postfix() -> dict:
+            return drive.progress_postfix(self.counters, self.evals.last_success(), self.wall_seconds())
+
+        tick, unit = (self.step_once, "step") if online else (self.update_tick, "update")
+        start = self.begin_episode if online and self.carry.obs is None else None
+        elapsed = self.wall_seconds()
         return drive.drive_to_end(
-            run, tick, more, self.progress_steps, self.wall_seconds(), finish,
-            unit="update" if offline else "step", start=start, postfix=None if offline else postfix,
-        )  # fmt: skip
+            run, tick, more, self.progress_steps, elapsed, finish, unit, start, postfix if online else None
+        )
 
     def step_once(self) -> None:
         """One env step of the simulated loop, with the updates and evaluations it triggers."""
@@ -245,102 +225,65 @@ class Trainer:
     def evaluate(self, episodes: int, kind: str = "periodic") -> dict:
         """The deterministic policy on ``episodes`` test scenes, with the learner's diagnostics of
         the training episodes since the last periodic evaluation (:class:`EvalLog`)."""
-        window = self.config.run.eval_every or self.buffer.total_added
-        since = self.buffer.total_added - window
+        since = self.buffer.total_added - (self.config.run.eval_every or self.buffer.total_added)
         return self.evals.evaluate(
             self.learner.policy(self.state), self.eval_env, episodes, self.counters,
             lambda: self.learner.diagnostics(self.state, self.buffer, since), kind, self.progress_steps(),
         )  # fmt: skip
 
+    def render(self, row: Optional[dict] = None) -> None:
+        """Draw the driving window with the HUD (the window made on first use)."""
+        from haco_jax.training.realtime import render
+
+        self.window = render(self.window, self.env, self.counters, self.gate, row)
+
     # ------------------------------------------------------------------------------ finishing
     def finish(self, interrupted: bool, signum: Optional[int] = None, frame_stats: Optional[dict] = None) -> dict:
         """Final evaluation (unless interrupted), checkpoint, policy file, summary and plots; the
         signal that ended the run (``signum``) and real-time mode's ``frame_stats`` are recorded."""
-        if signum is not None:
-            self.interrupt_signal = signum
-        if frame_stats is not None:
-            self.frame_stats = frame_stats
-        run = self.config.run
+        run, c = self.config.run, self.counters
+        self.interrupt_signal = signum if signum is not None else self.interrupt_signal
         self.sync_update_metrics()
         if not interrupted and run.final_eval_episodes and self.evals.final is None:
             self.evaluate(run.final_eval_episodes, kind="final")
-            self.evals.report_final_at(run.report_at, self.progress_steps(), self.counters)
+            self.evals.report_final_at(run.report_at, self.progress_steps(), c)
         self.save_checkpoint()
-        meta = {"env_steps": self.counters.env_steps, "updates": self.counters.updates, "interrupted": interrupted}
-        save_policy(self.run_dir.file(POLICY_FILE), self.state, self.learner.method, env_config_of(self.env), meta)
-        if has_critics(self.state):  # haco plot --q-map on a run folder without checkpoints
-            save_critics(self.run_dir.file(CRITICS_FILE), self.state, self.learner.method, meta)
-        summary = self.summary(interrupted)
+        meta = {"env_steps": c.env_steps, "updates": c.updates, "interrupted": interrupted}
+        save_run_files(self.run_dir, self.state, self.learner.method, self.env, meta)
+        summary = self.summary(interrupted, frame_stats)
         self.run_dir.write_summary(summary)
         self.run_dir.flush()
         self.run_dir.plot()
         return summary
 
-    def summary(self, interrupted: bool = False) -> dict:
-        c, evals = self.counters, self.evals
+    def summary(self, interrupted: bool = False, frame_stats: Optional[dict] = None) -> dict:
+        evals, learner, wall_s = self.evals, self.learner, self.wall_seconds()
         summary = run_summary(
-            c, self.learner.method, evals.final, evals.reports, self.wall_seconds(), interrupted, self.frame_stats
+            self.counters, learner.method, evals.final, evals.reports, wall_s, interrupted, frame_stats
         )
-        if self.learner.offline:
-            return offline.offline_summary(summary, self.learner.config.demos, len(self.buffer))
-        return summary
+        return offline.offline_summary(summary, learner.config.demos, len(self.buffer)) if learner.offline else summary
 
     def close(self) -> None:
-        self.gate.close()
-        if self.window is not None:
-            self.window.close()
-        for env in (self.env, self.eval_env):
-            try:
-                env.close()
-            except Exception:
-                pass
-        self.run_dir.close()
-
-    def render(self, row: Optional[dict] = None) -> None:
-        """Draw the driving window with the HUD (the window made on first use)."""
-        from haco_jax.human.display import DrivingWindow
-        from haco_jax.training.realtime import render
-
-        if self.window is None:
-            self.window = DrivingWindow()
-        render(self.window, self.env, self.counters, self.gate, row)
+        setup.close_all(self.gate, self.window, (self.env, self.eval_env), self.run_dir)
 
     # ------------------------------------------------------------------------------ the carry
     def state_dict(self) -> LoopState:
         """The loop's carry: everything a checkpoint holds beside the train state and the buffer."""
-        return LoopState(
-            counters=dataclasses.asdict(self.counters),
-            episode=dataclasses.asdict(self.episode_start) if self.episode_start else {},
-            act_key=np.asarray(self.act_key).tolist(),
-            sample_rng=self.schedule.sample_rng.bit_generator.state,
-            pending_updates=self.schedule.pending_updates,
-            metrics_rows=self.run_dir.metrics_rows,
-            last_update_metrics=self.last_update_metrics,
-            eval_history=self.evals.history,
-            reports=self.evals.reports,
-            wall_s=self.wall_seconds(),
-        )
+        parts = {**self.carry.state_dict(), **self.schedule.state_dict(), **self.evals.state_dict()}
+        return LoopState(**parts, metrics_rows=self.run_dir.metrics_rows)
 
-    def load_state_dict(self, carry: LoopState, arrays: dict) -> None:
-        """Put back a checkpoint's carry and its ``arrays`` (the buffer, unless offline: the demo
-        buffer this trainer loaded; the prefetched update block's rows)."""
+    def load_state_dict(self, saved: LoopState, arrays: dict) -> None:
+        """Put back a checkpoint's carry (``saved``) and its ``arrays`` (the buffer, unless offline:
+        the demo buffer this trainer loaded; the prefetched update block's rows)."""
         if not self.learner.offline:
             self.buffer = self.schedule.buffer = resume_lib.buffer_from_arrays(arrays, self.buffer.capacity)
-        self.counters = Counters(**carry.counters)
-        if resume_lib.PREFETCH in arrays:
-            self.schedule.prefetched = self.schedule.draw(np.asarray(arrays[resume_lib.PREFETCH]))
-        self.act_key = jax.numpy.asarray(np.asarray(carry.act_key, np.uint32))
-        self.schedule.sample_rng.bit_generator.state = carry.sample_rng
-        self.schedule.pending_updates = int(carry.pending_updates)
-        self.last_update_metrics = dict(carry.last_update_metrics)
-        self.evals.history, self.evals.reports = list(carry.eval_history), dict(carry.reports)
-        self.set_elapsed(float(carry.wall_s))
+        self.schedule.load_state_dict(saved, arrays.get(resume_lib.PREFETCH))
+        self.evals.load_state_dict(saved)
+        self.carry = Carry.from_loop_state(saved)
 
     def save_checkpoint(self) -> None:
         """Checkpoint the train state, the buffer (not an offline learner's demo file) and the carry."""
-        arrays = {} if self.learner.offline else self.buffer.state_arrays(prefix=resume_lib.BUFFER_PREFIX)
-        if self.schedule.prefetched is not None:
-            arrays[resume_lib.PREFETCH] = np.asarray(self.schedule.prefetched[0])
+        arrays = resume_lib.checkpoint_arrays(None if self.learner.offline else self.buffer, self.schedule.prefetched)
         keep = self.config.run.keep_checkpoints
         resume_lib.save_checkpoint(self.run_dir, keep, self.progress_steps(), self.state, self.state_dict(), arrays)
 
@@ -350,69 +293,30 @@ class Trainer:
         replayed), then, once nothing can refuse it any more, the run folder's files."""
         saved, restored = resume_lib.restore(self.run_dir, self.config, self.state)
         if restored is None:  # stopped before its first save: nothing to keep
-            print(f"resume: no checkpoint in {self.run_dir.path}; starting the run from its beginning")
-            resume_lib.open_outputs(self.run_dir, self.config)
-            self.run_dir.write_config(self.config.to_dict())
-            self.run_dir.start_metrics()
-            return
+            return resume_lib.start_afresh(self.run_dir, self.config)
         self.state = restored.state
         self.load_state_dict(restored.carry, restored.arrays)
-        snapshot = EpisodeStart(**restored.carry.episode) if restored.carry.episode else None
-        replay = not self.learner.offline and snapshot is not None and snapshot.gate is not None
-        if replay and getattr(self.gate, "replayable", False):
-            try:
-                self._replay_episode(snapshot)
-            except resume_lib.ResumeError as err:
-                changes = resume_lib.config_changes(saved, self.config.to_dict())
-                raise resume_lib.ResumeError(f"{err}; {resume_lib.how_to_continue(changes)}") from None
-        else:
-            replay = False
+        with resume_lib.how_to_continue_on_refusal(saved, self.config.to_dict()):
+            replayed = self._replay_episode()
         resume_lib.accept(self.run_dir, self.config, saved, self.counters.env_steps, restored.carry.metrics_rows)
         self.evals.write()
-        if not self.learner.offline and not replay:
+        if not self.learner.offline and not replayed:
             # a person's gate cannot be replayed: keep the data, record the cut episode, start afresh
             if self.counters.ep_steps:
                 self.end_episode({"interrupted": True})
             self.begin_episode()
 
-    def _replay_episode(self, snapshot: EpisodeStart) -> None:
-        """Rebuild the env and gate state mid-episode by replaying the stored steps."""
-        saved = self.counters
-        self.counters = Counters(**snapshot.counters)
-        self.obs, _ = self.env.reset(seed=snapshot.seed)
-        self.gate.reset(self.env)
+    def _replay_episode(self) -> bool:
+        """Rebuild the env and gate state mid-episode by replaying the stored steps; ``False``
+        where the episode is not replayed (:func:`~haco_jax.training.resume.can_replay`)."""
+        snapshot = self.carry.episode
+        if not resume_lib.can_replay(snapshot, self.gate, self.learner.offline):
+            return False
+        saved, self.carry.counters = self.counters, Counters(**snapshot.counters)
+        self._reset(snapshot.seed)
         self.gate.load_state_dict(snapshot.gate)
-        self.episode_start = snapshot
-        buffer, first = self.buffer, snapshot.start_row
-        if buffer.total_added - first > buffer.capacity:
-            raise resume_lib.ResumeError("the current episode is longer than the buffer; cannot replay it")
-        for row in range(first, buffer.total_added):
-            stored = {k: v[row % buffer.capacity] for k, v in buffer.data.items()}
-            if not np.allclose(stored["obs"], self.obs, atol=1e-6):
-                raise resume_lib.ResumeError(f"resume replay diverged at buffer row {row}: observation differs")
-            *_, decision = self.env_step(stored["agent_action"])
-            if bool(decision.takeover) != bool(stored["takeover"]):
-                raise resume_lib.ResumeError(f"resume replay diverged at buffer row {row}: takeover differs")
+        current_obs = lambda: self.carry.obs  # noqa: E731
+        resume_lib.replay_episode(self.buffer, snapshot.start_row, current_obs, lambda a: self.env_step(a)[-1].takeover)
         # the replayed steps are already in the cumulative counters that were saved
-        self.counters = dataclasses.replace(saved, **self.counters.episode_part())
-
-
-# ---------------------------------------------------------------------------------- helpers
-def default_env(config: ExperimentConfig, split: str, render_mode):
-    """SafeDriving with ``config.env`` on ``split``."""
-    from haco_jax.envs import make_env
-
-    return make_env(dataclasses.replace(config.env, split=split), render_mode=render_mode)
-
-
-def default_gate(config: ExperimentConfig):
-    """The gate of ``config.gate`` (the simulated human priced by ``haco.cost_fn`` and seeded by
-    ``run.seed``; ``NullGate`` for kind ``none``)."""
-    from haco_jax.human import make_gate
-
-    if config.gate.kind == "none":
-        return make_gate(config.gate)
-    kwargs = {"cost_fn": config.haco.cost_fn}
-    if config.gate.kind == "simulated":
-        kwargs["seed"] = config.run.seed
-    return make_gate(config.gate, **kwargs)
+        self.carry.counters = dataclasses.replace(saved, **self.counters.episode_part())
+        return True

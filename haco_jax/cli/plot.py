@@ -84,8 +84,8 @@ def cmd_q_map(args) -> int:
     configure_dispatch()
     from haco_jax.envs import make_env
     from haco_jax.evaluation.qmap import q_map_figure
-    from haco_jax.loop import default_gate
     from haco_jax.runs.restore import load_haco_state
+    from haco_jax.training.setup import default_gate
 
     env = make_env(env_config)
     try:

@@ -52,6 +52,7 @@ __all__ = [
     "has_critics",
     "save_critics",
     "load_critics",
+    "save_run_files",
 ]
 
 POLICY_FILE = run_dir.POLICY_FILE
@@ -218,6 +219,15 @@ def save_critics(path: str, state: Any, method: str, extra: Optional[dict] = Non
         f.write(serialization.msgpack_serialize(payload))
     os.replace(tmp, path)
     return path
+
+
+def save_run_files(folder, state: Any, method: str, env, meta: dict) -> None:
+    """A finished (or interrupted) run's committed files in its run folder ``folder`` (a
+    :class:`~haco_jax.runs.folder.RunDir`): :data:`POLICY_FILE` with ``env``'s settings and, when
+    ``state`` has HACO's critics, :data:`CRITICS_FILE`; ``meta``: the run facts they record."""
+    save_policy(folder.file(POLICY_FILE), state, method, env_config_of(env), meta)
+    if has_critics(state):  # haco plot --q-map on a run folder without checkpoints
+        save_critics(folder.file(CRITICS_FILE), state, method, meta)
 
 
 def load_critics(path: str, template: Any) -> tuple[Any, dict]:

@@ -78,6 +78,14 @@ class EvalLog:
     def write(self) -> None:
         self.run_dir.write_eval(self.history, self.final, self.reports)
 
+    def state_dict(self) -> dict:
+        """The evaluations' :class:`~haco_jax.training.loop_state.LoopState` fields."""
+        return {"eval_history": self.history, "reports": self.reports}
+
+    def load_state_dict(self, saved) -> None:
+        """Put back a checkpoint's (``saved``, a ``LoopState``) evaluations."""
+        self.history, self.reports = list(saved.eval_history), dict(saved.reports)
+
 
 def report_entry(counters, result: dict) -> dict:
     """A ``reports`` entry: the training counters at the evaluation and its test metrics."""

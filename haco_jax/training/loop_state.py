@@ -1,17 +1,23 @@
-"""The trainer's run counters and resume state, as JSON-able dataclasses.
+"""The trainer's run counters, live carry and resume state.
 
 :class:`Counters` holds the cumulative and current-episode counts of a run (the source of every
-``metrics.csv`` row and of ``summary.json``). :class:`LoopState` is everything besides the train
-state and the replay buffer that a checkpoint must hold to continue a run exactly: counters,
-RNG states, the update schedule's carry, the evaluation history and the snapshot of the current
-episode's start (its scene seed, first buffer row, counters and the gate's ``state_dict``).
+``metrics.csv`` row and of ``summary.json``). :class:`Carry` is the loop's live carry, the one
+object the trainer's steps change besides the train state, the buffer and the update schedule.
+:class:`LoopState` (JSON-able) is everything besides the train state and the replay buffer that
+a checkpoint must hold to continue a run exactly: the carry (counters, the policy's key, the
+last update metrics, wall-clock, the snapshot of the current episode's start: its scene seed,
+first buffer row, counters and the gate's ``state_dict``), the update schedule's carry
+(:meth:`~haco_jax.training.schedule.UpdateScheduler.state_dict`), the evaluation history
+(:meth:`~haco_jax.training.eval_log.EvalLog.state_dict`) and the ``metrics.csv`` row count.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any, Optional
 
+import jax
 import numpy as np
 
 from haco_jax.evaluation.rollout import episode_collisions
@@ -167,6 +173,51 @@ class EpisodeStart:
     start_row: int  # the buffer's ``total_added`` at the episode's first step
     counters: dict  # Counters at the episode start
     gate: Optional[dict]  # the gate's state_dict at the episode start (None: not replayable)
+
+
+@dataclasses.dataclass
+class Carry:
+    """The loop's live carry (:attr:`haco_jax.loop.Trainer.carry`): one object, so that a
+    checkpoint takes it whole (:meth:`state_dict`) and a resume puts it back in one assignment
+    (:meth:`from_loop_state`)."""
+
+    counters: Counters
+    act_key: Any  # the policy's sampling key
+    obs: Any = None  # the current observation (None before the first episode; not checkpointed)
+    episode: Optional[EpisodeStart] = None  # where the current training episode began
+    last_update_metrics: dict = dataclasses.field(default_factory=dict)
+    wall_offset: float = 0.0  # wall-clock seconds of the run's earlier sessions
+    wall_start: float = dataclasses.field(default_factory=time.perf_counter)  # this session's start
+
+    @classmethod
+    def fresh(cls, run_seed: int) -> "Carry":
+        """The carry of a new run seeded ``run_seed``."""
+        return cls(Counters(), jax.random.PRNGKey(run_seed + 1))
+
+    def wall_seconds(self) -> float:
+        """Wall-clock seconds of the run, over all its sessions."""
+        return self.wall_offset + time.perf_counter() - self.wall_start
+
+    def state_dict(self) -> dict:
+        """The carry's :class:`LoopState` fields (the current observation is not one)."""
+        return {
+            "counters": dataclasses.asdict(self.counters),
+            "episode": dataclasses.asdict(self.episode) if self.episode else {},
+            "act_key": np.asarray(self.act_key).tolist(),
+            "last_update_metrics": self.last_update_metrics,
+            "wall_s": self.wall_seconds(),
+        }
+
+    @classmethod
+    def from_loop_state(cls, saved: "LoopState") -> "Carry":
+        """The carry a checkpoint's ``saved`` state holds (its clock restarts now, ``wall_s`` on)."""
+        return cls(
+            counters=Counters(**saved.counters),
+            act_key=jax.numpy.asarray(np.asarray(saved.act_key, np.uint32)),
+            episode=EpisodeStart(**saved.episode) if saved.episode else None,
+            last_update_metrics=dict(saved.last_update_metrics),
+            wall_offset=float(saved.wall_s),
+        )
 
 
 @dataclasses.dataclass

@@ -80,7 +80,7 @@ def run_realtime(trainer, stop_at: int) -> dict:
     learner = BackgroundLearner(trainer, lock)
     learner.warm_up()
     frame_times, late_frames, interrupted, signum = [], 0, False, None
-    if trainer.obs is None:
+    if trainer.carry.obs is None:
         trainer.begin_episode()
     learner.thread.start()
     next_tick = time.perf_counter()
@@ -143,12 +143,15 @@ def run_realtime(trainer, stop_at: int) -> dict:
         return trainer.finish(interrupted or not done, signum=signum, frame_stats=frame_stats)
 
 
-def render(window, env, counters, gate, row=None) -> None:
-    """Draw ``env``'s frame in the driving ``window`` with the HUD: the run's ``counters``, the
-    ``gate``'s pause and status, whether the step's buffer ``row`` was a takeover."""
-    from haco_jax.human.display import HudState
+def render(window, env, counters, gate, row=None):
+    """Draw ``env``'s frame in the driving ``window`` (``None``: a new
+    :class:`~haco_jax.human.display.DrivingWindow`, returned) with the HUD: the run's
+    ``counters``, the ``gate``'s pause and status, whether the step's buffer ``row`` was a
+    takeover. Returns the window."""
+    from haco_jax.human.display import DrivingWindow, HudState
 
     c = counters
+    window = DrivingWindow() if window is None else window
     window.render(
         env.render(),
         HudState(
@@ -166,3 +169,4 @@ def render(window, env, counters, gate, row=None) -> None:
             extra={"updates": c.updates},
         ),
     )
+    return window

@@ -1,7 +1,8 @@
 """Checkpoint and resume of a :class:`~haco_jax.loop.Trainer` run: the functions here take the
-run folder, the config, the train state and the loop's carry (a
-:class:`~haco_jax.training.loop_state.LoopState`), never the trainer; the trainer assigns its own
-fields from the carry (:meth:`~haco_jax.loop.Trainer.load_state_dict`) and replays the episode.
+run folder, the config, the train state, the buffer and the loop's carry (a
+:class:`~haco_jax.training.loop_state.LoopState`), never the trainer, and return what they
+build; the trainer assigns its own fields (:meth:`~haco_jax.loop.Trainer.load_state_dict`) and
+steps the replayed episode (:func:`replay_episode` checks it).
 
 A checkpoint (``checkpoints/<step>/``, :class:`haco_jax.runs.checkpoint.Checkpointer`) holds, in one
 atomic commit, the learner's train state, the replay buffer (and the prefetched update block's
@@ -24,6 +25,7 @@ its message says how to go on: the old values, or a new run folder.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import shlex
 from typing import Any, NamedTuple, Optional
@@ -60,6 +62,15 @@ def episode_start(seed: int, start_row: int, counters, gate, realtime: bool) -> 
         counters=dataclasses.asdict(counters),
         gate=gate.state_dict() if replayable else None,
     )
+
+
+def checkpoint_arrays(buffer: Optional[ReplayBuffer], prefetched) -> dict:
+    """A checkpoint's arrays: the ``buffer``'s rows (``None``: an offline learner's demo buffer,
+    reloaded on resume, is not saved) and the ``prefetched`` update block's row indices."""
+    arrays = {} if buffer is None else buffer.state_arrays(prefix=BUFFER_PREFIX)
+    if prefetched is not None:
+        arrays[PREFETCH] = np.asarray(prefetched[0])
+    return arrays
 
 
 def save_checkpoint(run_dir, keep: int, step: int, state: Any, carry: LoopState, arrays: dict) -> None:
@@ -121,9 +132,55 @@ def buffer_from_arrays(arrays: dict, capacity: int) -> ReplayBuffer:
 
 
 def open_outputs(run_dir, config) -> None:
-    """Open what a resumed run writes as it goes (TensorBoard, when ``run.tensorboard``)."""
+    """Open what a run writes as it goes (TensorBoard, when ``run.tensorboard``)."""
     if config.run.tensorboard and run_dir.tb is None:
         run_dir.open_tensorboard()
+
+
+def start_files(run_dir, config) -> None:
+    """A run's first files: ``config.json`` and ``metrics.csv``'s header."""
+    run_dir.write_config(config.to_dict())
+    run_dir.start_metrics()
+
+
+def start_afresh(run_dir, config) -> None:
+    """A resume of a run that stopped before its first save: nothing to keep, it starts over."""
+    print(f"resume: no checkpoint in {run_dir.path}; starting the run from its beginning")
+    open_outputs(run_dir, config)
+    start_files(run_dir, config)
+
+
+def can_replay(snapshot: Optional[EpisodeStart], gate, offline: bool) -> bool:
+    """Whether the episode a checkpoint cut (``snapshot``, its start) is replayed on resume: an
+    online run whose ``gate`` is replayable and whose snapshot holds the gate's state."""
+    return (
+        not offline and snapshot is not None and snapshot.gate is not None and bool(getattr(gate, "replayable", False))
+    )
+
+
+def replay_episode(buffer: ReplayBuffer, first_row: int, current_obs, step) -> None:
+    """Check the replay of the episode whose rows start at ``first_row`` of ``buffer``: each
+    stored row's observation against ``current_obs()``, then ``step(its agent action)`` (the
+    trainer's env step; returns whether the gate took over) against its takeover. A
+    divergence, or an episode longer than the buffer, is a :class:`ResumeError`."""
+    if buffer.total_added - first_row > buffer.capacity:
+        raise ResumeError("the current episode is longer than the buffer; cannot replay it")
+    for row in range(first_row, buffer.total_added):
+        stored = {k: v[row % buffer.capacity] for k, v in buffer.data.items()}
+        if not np.allclose(stored["obs"], current_obs(), atol=1e-6):
+            raise ResumeError(f"resume replay diverged at buffer row {row}: observation differs")
+        if bool(step(stored["agent_action"])) != bool(stored["takeover"]):
+            raise ResumeError(f"resume replay diverged at buffer row {row}: takeover differs")
+
+
+@contextlib.contextmanager
+def how_to_continue_on_refusal(saved: dict, new: dict):
+    """A :class:`ResumeError` raised inside ends with how to go on (:func:`how_to_continue`
+    with the settings of the config dict ``new`` that differ from the run's ``saved`` ones)."""
+    try:
+        yield
+    except ResumeError as err:
+        raise ResumeError(f"{err}; {how_to_continue(config_changes(saved, new))}") from None
 
 
 def accept(run_dir, config, saved: dict, env_steps: int, metrics_rows: int) -> None:
@@ -214,13 +271,19 @@ __all__ = [
     "Restored",
     "accept",
     "buffer_from_arrays",
+    "can_replay",
+    "checkpoint_arrays",
     "checkpointer",
     "config_changes",
     "episode_start",
     "how_to_continue",
+    "how_to_continue_on_refusal",
     "open_outputs",
     "record_overrides",
     "refuse_incompatible",
+    "replay_episode",
     "restore",
     "save_checkpoint",
+    "start_afresh",
+    "start_files",
 ]

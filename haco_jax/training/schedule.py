@@ -64,6 +64,19 @@ class UpdateScheduler:
             return {}
         return last_values({k: self.metrics[k] for k in self.learner.metric_keys if k in self.metrics})
 
+    def state_dict(self) -> dict:
+        """The schedule's :class:`~haco_jax.training.loop_state.LoopState` fields (the prefetched
+        block travels as a checkpoint array: :attr:`prefetched`'s row indices)."""
+        return {"sample_rng": self.sample_rng.bit_generator.state, "pending_updates": self.pending_updates}
+
+    def load_state_dict(self, saved, prefetched_rows: Optional[np.ndarray] = None) -> None:
+        """Put back a checkpoint's schedule carry: ``saved`` (a ``LoopState``) and the prefetched
+        block's row indices (gathered again from :attr:`buffer`)."""
+        if prefetched_rows is not None:
+            self.prefetched = self.draw(np.asarray(prefetched_rows))
+        self.sample_rng.bit_generator.state = saved.sample_rng
+        self.pending_updates = int(saved.pending_updates)
+
 
 class OnPolicyScheduler:
     """The on-policy schedule: after every ``learner.rollout_length`` (``T``) env steps, one
@@ -99,6 +112,8 @@ class OnPolicyScheduler:
         return state, 1
 
     last_metrics = UpdateScheduler.last_metrics
+    state_dict = UpdateScheduler.state_dict
+    load_state_dict = UpdateScheduler.load_state_dict
 
 
 def make_scheduler(learner, buffer, seed: int):
