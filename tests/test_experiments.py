@@ -358,7 +358,9 @@ def test_main_builds_il_jobs_with_the_papers_warm_up(tmp_path):
     run_dir.mkdir(parents=True)
     (run_dir / "summary.json").write_text(json.dumps(_fake_summary(3, 20_000, 10, 1.0, 0.0, 0.5)))
     (run_dir / "config.json").write_text(json.dumps({"iwr": {"warmup_demos": demos, "warmup_rows": 30_000}}))
-    (found,) = main_script.il_summaries(str(tmp_path / "m"), "iwr", [0, 1])
+    from experiments.common.table1 import il_summaries
+
+    (found,) = il_summaries(str(tmp_path / "m"), "iwr", [0, 1])
     assert found["env_steps"] == 50_000
 
 
@@ -415,7 +417,9 @@ def test_main_table_rows_of_offline_and_no_human_baselines(tmp_path):
         (runs / name).mkdir(parents=True)
         (runs / name / "summary.json").write_text(json.dumps(summary))
     args = main_script.parse_args(["--seeds", "1", "--steps", "300", "--out", str(tmp_path / "main")])
-    rows = {(r.method, r.note): r for r in main_script.build_rows(args, [0]) if r.source == "ours"}
+    from experiments.common.table1 import build_rows
+
+    rows = {(r.method, r.note): r for r in build_rows(args.out, args.steps, [0]) if r.source == "ours"}
     assert rows[("CQL", "offline")].stats["env_steps"]["mean"] == 36000
     assert rows[("CPO", "at 300 steps")].stats["test_success"]["mean"] == pytest.approx(0.1)
     assert rows[("CPO", "end of training")].stats["test_success"]["mean"] == pytest.approx(0.5)
