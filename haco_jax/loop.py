@@ -3,16 +3,14 @@
 :class:`Trainer` drives one run of any learner (:mod:`haco_jax.learners`: HACO, SAC-RS,
 HG-DAgger, IWR, PPO-RS, PPO-Lag, SAC-Lag; CQL offline, :mod:`haco_jax.training.offline`) with any gate
 (:mod:`haco_jax.human`; ``NullGate`` when the agent drives alone) and owns its run folder
-(:mod:`haco_jax.runs.folder`: ``config.json``, ``metrics.csv``, ``eval.json``,
-``summary.json``, TensorBoard, ``curves.png``, ``checkpoints/<step>/``, ``policy.msgpack``,
-HACO's ``critics.msgpack``).
+(:mod:`haco_jax.runs.folder`).
 
 Simulated mode (default; single-threaded and deterministic): after ``learning_starts`` env
 steps, ``updates_per_step`` updates per env step, in blocks of ``update_block`` (``K``), so the
 policy acts with parameters at most ``K - 1`` env steps old (:mod:`haco_jax.training.schedule`;
 on-policy learners update once every rollout on exactly its rows). Its driver (progress bar,
-signals, finish) is :mod:`haco_jax.training.drive`; the defaults of the run's env and gate,
-:mod:`haco_jax.training.setup`.
+signals, finish) is :mod:`haco_jax.training.drive`; one env step through the gate,
+:mod:`haco_jax.training.episode`; the run's default env and gate, :mod:`haco_jax.training.setup`.
 
 The trainer owns its carry: what its steps change lives in one
 :class:`~haco_jax.training.loop_state.Carry` (``Trainer.carry``: counters, the policy's key, the
@@ -30,17 +28,15 @@ policy are saved (the exit status of each: :mod:`haco_jax.exit_codes`).
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from typing import Optional
 
 import numpy as np
 
-from haco_jax.buffer import buffer_row
 from haco_jax.learners import make_learner
 from haco_jax.runs.folder import RunDir
 from haco_jax.runs.policy_file import save_run_files
-from haco_jax.training import drive, loop_state, offline, setup, tb_updates
+from haco_jax.training import drive, episode, loop_state, offline, setup, tb_updates
 from haco_jax.training import resume as resume_lib
 from haco_jax.training.eval_log import EvalLog
 from haco_jax.training.loop_state import Carry, Counters, LoopState, episode_seed, run_summary
@@ -97,15 +93,11 @@ class Trainer:
     # ------------------------------------------------------------------------------ one step
     def begin_episode(self) -> None:
         seed = episode_seed(self.config.run.seed, self.counters.episodes)
-        self._reset(seed)
+        self.carry.obs = episode.reset(self.env, self.gate, seed)
         self.counters.start_episode()
         self.carry.episode = resume_lib.episode_start(
             seed, self.buffer.total_added, self.counters, self.gate, self.config.run.realtime
         )
-
-    def _reset(self, seed: int) -> None:
-        self.carry.obs, _ = self.env.reset(seed=seed)
-        self.gate.reset(self.env)
 
     def end_episode(self, info: dict) -> None:
         self.sync_update_metrics()
@@ -119,15 +111,11 @@ class Trainer:
         return np.asarray(action, np.float32)
 
     def env_step(self, agent_action: np.ndarray):
-        """Gate + env step + bookkeeping; returns (buffer row, terminated, truncated, info, decision)."""
-        c, obs = self.carry, self.carry.obs
-        decision = self.gate.step(obs, agent_action, self.env)
-        executed = decision.human_action if decision.takeover else agent_action
-        c.obs, reward, terminated, truncated, info = self.env.step(executed)
-        env_cost = float(info.get("cost", 0.0))
-        row = buffer_row(obs, agent_action, executed, decision, c.obs, terminated, truncated, reward, env_cost)
-        c.counters.record_step(decision, reward, env_cost)
-        return row, terminated, truncated, info, decision
+        """Gate + env step + bookkeeping (:func:`haco_jax.training.episode.step`); returns (buffer
+        row, terminated, truncated, info, decision)."""
+        c = self.carry
+        row, c.obs, *outcome = episode.step(self.env, self.gate, c.obs, agent_action, c.counters)
+        return (row, *outcome)
 
     def _update(self, step: int) -> int:
         """The update schedule after ``step``; returns the updates it ran."""
@@ -194,12 +182,9 @@ class Trainer:
         def postfix() -> dict:
             return drive.progress_postfix(self.counters, self.evals.last_success(), self.wall_seconds())
 
-        tick, unit = (self.step_once, "step") if online else (self.update_tick, "update")
+        tick, unit, shown = (self.step_once, "step", postfix) if online else (self.update_tick, "update", None)
         start = self.begin_episode if online and self.carry.obs is None else None
-        elapsed = self.wall_seconds()
-        return drive.drive_to_end(
-            run, tick, more, self.progress_steps, elapsed, finish, unit, start, postfix if online else None
-        )
+        return drive.drive_to_end(run, tick, more, self.progress_steps, self.wall_seconds(), finish, unit, start, shown)
 
     def step_once(self) -> None:
         """One env step of the simulated loop, with the updates and evaluations it triggers."""
@@ -258,10 +243,8 @@ class Trainer:
 
     def summary(self, interrupted: bool = False, frame_stats: Optional[dict] = None) -> dict:
         evals, learner, wall_s = self.evals, self.learner, self.wall_seconds()
-        summary = run_summary(
-            self.counters, learner.method, evals.final, evals.reports, wall_s, interrupted, frame_stats
-        )
-        return offline.offline_summary(summary, learner.config.demos, len(self.buffer)) if learner.offline else summary
+        s = run_summary(self.counters, learner.method, evals.final, evals.reports, wall_s, interrupted, frame_stats)
+        return offline.offline_summary(s, learner.config.demos, len(self.buffer)) if learner.offline else s
 
     def close(self) -> None:
         setup.close_all(self.gate, self.window, (self.env, self.eval_env), self.run_dir)
@@ -307,16 +290,10 @@ class Trainer:
             self.begin_episode()
 
     def _replay_episode(self) -> bool:
-        """Rebuild the env and gate state mid-episode by replaying the stored steps; ``False``
-        where the episode is not replayed (:func:`~haco_jax.training.resume.can_replay`)."""
-        snapshot = self.carry.episode
-        if not resume_lib.can_replay(snapshot, self.gate, self.learner.offline):
+        """Rebuild the env and gate state mid-episode by replaying the stored steps
+        (:func:`~haco_jax.training.resume.replay_episode`); ``False`` where it is not replayed."""
+        c = self.carry
+        if not resume_lib.can_replay(c.episode, self.gate, self.learner.offline):
             return False
-        saved, self.carry.counters = self.counters, Counters(**snapshot.counters)
-        self._reset(snapshot.seed)
-        self.gate.load_state_dict(snapshot.gate)
-        current_obs = lambda: self.carry.obs  # noqa: E731
-        resume_lib.replay_episode(self.buffer, snapshot.start_row, current_obs, lambda a: self.env_step(a)[-1].takeover)
-        # the replayed steps are already in the cumulative counters that were saved
-        self.carry.counters = dataclasses.replace(saved, **self.counters.episode_part())
+        c.obs, c.counters = resume_lib.replay_episode(self.env, self.gate, self.buffer, c.episode, c.counters)
         return True

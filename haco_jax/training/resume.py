@@ -36,7 +36,8 @@ from haco_jax.buffer import ReplayBuffer
 from haco_jax.config import METHODS
 from haco_jax.runs.checkpoint import Checkpointer, CheckpointError, CheckpointMismatchError
 from haco_jax.runs.folder import POLICY_FILE
-from haco_jax.training.loop_state import EpisodeStart, LoopState
+from haco_jax.training import episode
+from haco_jax.training.loop_state import Counters, EpisodeStart, LoopState
 
 PREFETCH = "prefetch"  # the arrays entry of the prefetched update block's buffer rows
 BUFFER_PREFIX = "buffer/"
@@ -158,19 +159,27 @@ def can_replay(snapshot: Optional[EpisodeStart], gate, offline: bool) -> bool:
     )
 
 
-def replay_episode(buffer: ReplayBuffer, first_row: int, current_obs, step) -> None:
-    """Check the replay of the episode whose rows start at ``first_row`` of ``buffer``: each
-    stored row's observation against ``current_obs()``, then ``step(its agent action)`` (the
-    trainer's env step; returns whether the gate took over) against its takeover. A
-    divergence, or an episode longer than the buffer, is a :class:`ResumeError`."""
-    if buffer.total_added - first_row > buffer.capacity:
+def replay_episode(env, gate, buffer: ReplayBuffer, snapshot: EpisodeStart, counters: Counters) -> tuple:
+    """Rebuild ``env`` and ``gate`` mid-episode: from the episode's start (``snapshot``: its
+    scene, the gate's state, its first buffer row), step the stored agent actions of ``buffer``
+    again (:func:`haco_jax.training.episode.step`), each row's observation and takeover checked
+    against the stored ones (a divergence, or an episode longer than the buffer, is a
+    :class:`ResumeError`). Returns ``(the current observation, counters)``: the run's cumulative
+    ``counters`` (which hold the replayed steps already) with the replayed episode's part."""
+    replayed = Counters(**snapshot.counters)
+    obs = episode.reset(env, gate, snapshot.seed)
+    gate.load_state_dict(snapshot.gate)
+    first = snapshot.start_row
+    if buffer.total_added - first > buffer.capacity:
         raise ResumeError("the current episode is longer than the buffer; cannot replay it")
-    for row in range(first_row, buffer.total_added):
+    for row in range(first, buffer.total_added):
         stored = {k: v[row % buffer.capacity] for k, v in buffer.data.items()}
-        if not np.allclose(stored["obs"], current_obs(), atol=1e-6):
+        if not np.allclose(stored["obs"], obs, atol=1e-6):
             raise ResumeError(f"resume replay diverged at buffer row {row}: observation differs")
-        if bool(step(stored["agent_action"])) != bool(stored["takeover"]):
+        _, obs, *_, decision = episode.step(env, gate, obs, stored["agent_action"], replayed)
+        if bool(decision.takeover) != bool(stored["takeover"]):
             raise ResumeError(f"resume replay diverged at buffer row {row}: takeover differs")
+    return obs, dataclasses.replace(counters, **replayed.episode_part())
 
 
 @contextlib.contextmanager
