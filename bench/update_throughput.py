@@ -57,6 +57,7 @@ if sys.argv[1] == "inline":
     configure_dispatch()  # what the haco CLI does
 from haco_jax import train_state as haco
 from haco_jax.config import HACOConfig
+from haco_jax.learners import haco as haco_learner
 obs_dim, act_dim, calls = int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 state = haco_learner.create(HACOConfig(), obs_dim, act_dim, seed=0)
 obs = np.random.default_rng(1).normal(size=obs_dim).astype(np.float32)
