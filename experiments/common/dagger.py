@@ -48,20 +48,12 @@ def collect_round(env, expert, learner_act, beta: float, steps: int, rng: np.ran
     return np.stack(obs_rows), np.stack(labels), records, episode
 
 
-def train_steps(state, obs: np.ndarray, labels: np.ndarray, steps: int, block: int = 1000):
-    """``steps`` BC gradient steps on the aggregated data; returns ``(state, last block's metrics)``."""
-    import jax.numpy as jnp
-
+def train_steps(state, obs: np.ndarray, labels: np.ndarray, steps: int):
+    """``steps`` BC gradient steps on the aggregated data (:func:`haco_jax.learners.bc.fit`, in
+    blocks of the state's ``update_block``); returns ``(state, last block's metrics)``."""
     from haco_jax.learners import bc
 
-    obs_d, labels_d = jnp.asarray(obs), jnp.asarray(labels)
-    metrics = {}
-    done = 0
-    while done < steps:
-        n = min(block, steps - done)
-        state, metrics = bc._train_block(state, obs_d, labels_d, n)
-        done += n
-    return state, {k: float(v) for k, v in metrics.items()}
+    return bc.fit(state, obs, labels, steps)
 
 
 def test_metrics(state, env_config, episodes: int) -> dict:

@@ -127,15 +127,23 @@ def train_bc(
     the block) is appended per block."""
     obs, action = np.asarray(obs, np.float32), np.asarray(action, np.float32)
     state = create(config, obs.shape[1], action.shape[1], seed)
-    obs_d, act_d = jnp.asarray(obs), jnp.asarray(action)
-    done = 0
+    return fit(state, obs, action, steps, history)[0]
+
+
+def fit(state: BCState, obs, action, steps: int, history: Optional[list] = None) -> tuple:
+    """``steps`` more gradient steps of ``state`` on ``obs (N, O)``, ``action (N, A)`` (minibatches
+    drawn on device), in jitted blocks of ``state.config.update_block``; returns ``(state, the last
+    block's mean metrics as floats)``. ``history``: as :func:`train_bc`'s."""
+    obs_d, act_d = jnp.asarray(obs, jnp.float32), jnp.asarray(action, jnp.float32)
+    metrics, done = {}, 0
     while done < steps:
-        block = min(config.update_block, steps - done)
+        block = min(state.config.update_block, steps - done)
         state, metrics = _train_block(state, obs_d, act_d, block)
+        metrics = {k: float(v) for k, v in metrics.items()}
         done += block
         if history is not None:
-            history.append({"step": done, **{k: float(v) for k, v in metrics.items()}})
-    return state
+            history.append({"step": done, **metrics})
+    return state, metrics
 
 
 # ------------------------------------------------------------------- the trainer's learner
