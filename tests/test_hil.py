@@ -113,6 +113,21 @@ def test_experiment_config_sections():
         ILConfig(takeover_only=1)
 
 
+@pytest.mark.parametrize("cls", [hil.HGDAggerLearner, hil.IWRLearner])
+def test_training_action_mode_acts_by_the_mode_and_sample_by_a_draw(cls):
+    obs, key = np.random.default_rng(0).normal(size=(4, 5)).astype(np.float32), jax.random.PRNGKey(3)
+    config = ILConfig(hidden_sizes=(16, 16), matmul_dtype="float32")
+    state = hil.create(config, 5, 2, 0)
+    mode, _ = cls(config).act(state, obs, key, deterministic=True)
+    drawn, drawn_key = cls(config).act(state, obs, key)
+    by_mode, mode_key = cls(dataclasses.replace(config, training_action="mode")).act(state, obs, key)
+    np.testing.assert_array_equal(np.asarray(by_mode), np.asarray(mode))
+    assert np.abs(np.asarray(drawn) - np.asarray(mode)).max() > 1e-3  # log-std 0 at the start: a real draw
+    np.testing.assert_array_equal(np.asarray(mode_key), np.asarray(drawn_key))  # the key advances alike
+    with pytest.raises(ValueError, match="training_action"):
+        ILConfig(training_action="greedy")
+
+
 def _config(tmp_path, method, name, total_steps=60):
     run = RunConfig(
         name=name,

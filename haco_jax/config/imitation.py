@@ -26,7 +26,7 @@ from haco_jax.config.validation import check_range as _check_range
 #: ``__post_init__``; ``haco --help`` prints them: :func:`haco_jax.config.validation.field_choices`).
 CHOICES: dict[str, dict[str, tuple]] = {
     "BCConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
-    "ILConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
+    "ILConfig": {"loss": BC_LOSSES, "training_action": ("sample", "mode"), "matmul_dtype": MATMUL_DTYPES},
     "GAILConfig": {"reward": GAIL_REWARDS, "matmul_dtype": MATMUL_DTYPES},
 }
 
@@ -125,6 +125,10 @@ class ILConfig:
         takeover_only: weight the loss by the takeover flag, so only the human's actions are
             imitated and a batch without takeover rows gives zero gradient (HG-DAgger: True);
             False imitates every executed action, the agent's accepted ones too (IWR).
+        training_action: how the novice acts while it trains: ``"sample"`` (a draw of its
+            tanh-Gaussian, as HACO's actor explores) or ``"mode"`` (the deterministic ``tanh(mu)``
+            it is tested with, Kelly et al.'s novice); with ``loss="mse"`` the log-std is
+            untrained, so its draws stay as noisy as at the start and the copilot takes them over.
         buffer_capacity: replay buffer rows.
         matmul_dtype: dtype of the operands of every matrix product in the actor (as in
             :class:`HACOConfig`: ``"auto"``, bfloat16 with f32 accumulation where the hardware
@@ -154,6 +158,7 @@ class ILConfig:
     loss: str = "mle"
     takeover_fraction: float = 1.0
     takeover_only: bool = True
+    training_action: str = "sample"
     buffer_capacity: int = 1_000_000
     matmul_dtype: str = "auto"
     warmup_demos: str = ""
@@ -176,6 +181,7 @@ class ILConfig:
         _check_choice(self, "loss", BC_LOSSES)
         _check_range(self, "takeover_fraction", 0.0, 1.0)
         check_bools(self, "takeover_only")
+        _check_choice(self, "training_action", CHOICES["ILConfig"]["training_action"])
         _check_range(self, "buffer_capacity", 1, 1 << 40)
         check_matmul_dtype(self)
 
