@@ -12,13 +12,12 @@ on-policy learners update once every rollout on exactly its rows). Its driver (p
 signals, finish) is :mod:`haco_jax.training.drive`; one env step through the gate,
 :mod:`haco_jax.training.episode`; the run's default env and gate, :mod:`haco_jax.training.setup`.
 
-The trainer owns its carry: what its steps change lives in one
-:class:`~haco_jax.training.loop_state.Carry` (``Trainer.carry``: counters, the policy's key, the
-observation, the episode's start, the last update metrics, wall-clock); :meth:`Trainer.state_dict`
-is the :class:`~haco_jax.training.loop_state.LoopState` a checkpoint holds beside the train state
-and the buffer, :meth:`Trainer.load_state_dict` puts one back. The modules around the loop take
-what they use and return what they build; only this module assigns the trainer's fields (the
-real-time learner thread hands its updates back through :meth:`Trainer.receive_update`).
+The trainer owns its carry (``Trainer.carry``, a :class:`~haco_jax.training.loop_state.Carry`:
+counters, the policy's key, the observation, the episode's start, the last update metrics,
+wall-clock); :meth:`Trainer.state_dict` / :meth:`Trainer.load_state_dict` give and take the
+:class:`~haco_jax.training.loop_state.LoopState` a checkpoint holds. The modules around the loop
+take what they use; only this module assigns the trainer's fields (the real-time learner thread
+hands its updates back through :meth:`Trainer.receive_update`).
 Resume (``Trainer(..., resume=True)``, :mod:`haco_jax.training.resume`) continues from the newest
 intact checkpoint and reproduces exactly the metrics an uninterrupted run would have. Real-time mode
 (``run.realtime``, a person at the keyboard / gamepad) is :mod:`haco_jax.training.realtime`. SIGTERM,
@@ -28,8 +27,9 @@ policy are saved (the exit status of each: :mod:`haco_jax.exit_codes`).
 
 from __future__ import annotations
 
+import contextlib
 import os
-from typing import Optional
+from typing import ContextManager, Optional
 
 import numpy as np
 
@@ -105,18 +105,6 @@ class Trainer:
         self.run_dir.append_metrics(row)
         self.run_dir.scalars("train", row, self.counters.env_steps, skip=("episode", "env_steps"))
 
-    def policy_action(self) -> np.ndarray:
-        c = self.carry
-        action, c.act_key = self.learner.act(self.state, c.obs, c.act_key)
-        return np.asarray(action, np.float32)
-
-    def env_step(self, agent_action: np.ndarray):
-        """Gate + env step + bookkeeping (:func:`haco_jax.training.episode.step`); returns (buffer
-        row, terminated, truncated, info, decision)."""
-        c = self.carry
-        row, c.obs, *outcome = episode.step(self.env, self.gate, c.obs, agent_action, c.counters)
-        return (row, *outcome)
-
     def _update(self, step: int) -> int:
         """The update schedule after ``step``; returns the updates it ran."""
         self.state, done = self.schedule.after_step(self.state, step)
@@ -168,10 +156,14 @@ class Trainer:
         more in this call, which then saves as an interruption would). Returns the run summary."""
         run, online = self.config.run, not self.learner.offline
         stop_at = run.total_steps if max_steps is None else min(run.total_steps, self.progress_steps() + max_steps)
+        start = self.begin_episode if online and self.carry.obs is None else None
         if run.realtime and online:
-            from haco_jax.training.realtime import run_realtime
+            from haco_jax.training.realtime import BackgroundLearner, run_realtime
 
-            return run_realtime(self, stop_at)
+            bg = BackgroundLearner(self.schedule, self.counters, self.gate, lambda: self.state, self.receive_update)
+            return run_realtime(
+                run, stop_at, self.step_once, self.gate, self.counters, bg, self.render, self.finish, start
+            )
 
         def more() -> bool:
             return self.progress_steps() < stop_at and not (online and self.gate.quit_requested)
@@ -183,26 +175,35 @@ class Trainer:
             return drive.progress_postfix(self.counters, self.evals.last_success(), self.wall_seconds())
 
         tick, unit, shown = (self.step_once, "step", postfix) if online else (self.update_tick, "update", None)
-        start = self.begin_episode if online and self.carry.obs is None else None
         return drive.drive_to_end(run, tick, more, self.progress_steps, self.wall_seconds(), finish, unit, start, shown)
 
-    def step_once(self) -> None:
-        """One env step of the simulated loop, with the updates and evaluations it triggers."""
-        row, terminated, truncated, info, _ = self.env_step(self.policy_action())
-        self.buffer.add(**row)
-        self.train_after_step()
-        if self.window is not None or self.config.run.render:
+    def step_once(self, lock: Optional[ContextManager] = None) -> None:
+        """One env step (policy, gate, env, buffer row: :func:`haco_jax.training.episode.step`)
+        and what it triggers. Simulated mode: the updates, evaluations and checkpoints. Real-time
+        mode (``lock``: the learner thread's, held while the step touches the gate, env and
+        buffer, and while it checkpoints): the window and checkpoints, no updates."""
+        c, realtime = self.carry, lock is not None
+        action, c.act_key = self.learner.act(self.state, c.obs, c.act_key)
+        with lock or contextlib.nullcontext():
+            row, c.obs, terminated, truncated, info, _ = episode.step(
+                self.env, self.gate, c.obs, np.asarray(action, np.float32), c.counters
+            )
+            self.buffer.add(**row)
+        if not realtime:
+            self.train_after_step()
+        if realtime or self.window is not None or self.config.run.render:
             self.render(row)
         if terminated or truncated:
             self.end_episode(info)
             self.begin_episode()
-        self.periodic()
+        with lock or contextlib.nullcontext():
+            self.periodic(evaluations=not realtime)
 
-    def periodic(self, steps: Optional[int] = None) -> None:
+    def periodic(self, steps: Optional[int] = None, evaluations: bool = True) -> None:
         run, steps = self.config.run, self.counters.env_steps if steps is None else steps
-        if run.eval_every and steps % run.eval_every == 0:
+        if evaluations and run.eval_every and steps % run.eval_every == 0:
             self.evaluate(run.eval_episodes)
-        if steps in run.report_at and steps < run.total_steps and run.final_eval_episodes:
+        if evaluations and steps in run.report_at and steps < run.total_steps and run.final_eval_episodes:
             self.evaluate(run.final_eval_episodes, kind="report")
         if run.checkpoint_every and steps % run.checkpoint_every == 0:
             self.save_checkpoint()

@@ -13,103 +13,117 @@ from __future__ import annotations
 import signal
 import threading
 import time
+from typing import Any, Callable, Optional
 
 import jax
 import numpy as np
 
 
 class BackgroundLearner:
-    """Updates the trainer's state in a thread, one batch per update, within the update budget;
-    each update goes back through :meth:`~haco_jax.loop.Trainer.receive_update`."""
+    """Runs the learner's updates in a thread, one batch per update, within the update budget.
 
-    def __init__(self, trainer, lock: threading.Lock):
-        self.trainer, self.lock = trainer, lock
+    Args:
+        schedule: the run's :class:`~haco_jax.training.schedule.UpdateScheduler`: the learner,
+            the buffer and the sampling RNG the batches are drawn with.
+        counters: the run's :class:`~haco_jax.training.loop_state.Counters` (env steps and
+            updates so far: the budget).
+        gate: the human gate; no updates while the person has paused the drive.
+        current_state: returns the train state to update (the latest one handed back).
+        receive_update: takes each update's ``(state, metrics)`` back
+            (:meth:`~haco_jax.loop.Trainer.receive_update`); called without the lock.
+
+    ``lock`` is held while a batch is drawn; the actor holds it while it adds rows and checkpoints.
+    """
+
+    def __init__(
+        self, schedule, counters, gate, current_state: Callable[[], Any], receive_update: Callable[[Any, dict], None]
+    ):
+        self.schedule, self.counters, self.gate, self.lock = schedule, counters, gate, threading.Lock()
+        self.current_state, self.receive_update = current_state, receive_update
         self.stop = threading.Event()
         self.errors: list[BaseException] = []
         self.thread = threading.Thread(target=self._loop, name="haco-learner", daemon=True)
 
     def budget(self) -> int:
         """Updates allowed so far: ``updates_per_step`` per env step after ``learning_starts``."""
-        t = self.trainer
-        learner = t.learner
-        return max(0, t.counters.env_steps - learner.learning_starts + 1) * learner.updates_per_step
+        learner = self.schedule.learner
+        return max(0, self.counters.env_steps - learner.learning_starts + 1) * learner.updates_per_step
+
+    def _next_batch(self) -> Optional[dict]:
+        """One batch of buffer rows, or ``None`` while no update is due (call under the lock)."""
+        learner, buffer, c = self.schedule.learner, self.schedule.buffer, self.counters
+        ready = not self.gate.paused and len(buffer) > 0 and learner.learning_starts <= c.env_steps
+        if not ready or c.updates >= self.budget():
+            return None
+        rows = buffer.sample_indices(learner.batch_size, self.schedule.sample_rng, learner.takeover_fraction)
+        return learner.gather(buffer, rows)
 
     def _loop(self) -> None:
-        t = self.trainer
-        learner = t.learner
         try:
             while not self.stop.is_set():
                 with self.lock:
-                    ready = (
-                        not t.gate.paused
-                        and len(t.buffer) > 0
-                        and t.counters.env_steps >= learner.learning_starts
-                        and t.counters.updates < self.budget()
-                    )
-                    rows = (
-                        t.buffer.sample_indices(learner.batch_size, t.schedule.sample_rng, learner.takeover_fraction)
-                        if ready
-                        else None
-                    )
-                    batch = None if rows is None else learner.gather(t.buffer, rows)
+                    batch = self._next_batch()
                 if batch is None:
                     time.sleep(0.005)
                     continue
-                state, metrics = learner.update(t.state, batch)
+                state, metrics = self.schedule.learner.update(self.current_state(), batch)
                 jax.block_until_ready(metrics)
-                t.receive_update(state, metrics)  # the actor picks the new state up next frame
+                self.receive_update(state, metrics)  # the actor picks the new state up next frame
         except BaseException as err:  # surfaced in the main thread
             self.errors.append(err)
 
     def warm_up(self) -> None:
         """Compile the update before the person starts driving (the result is discarded)."""
-        t = self.trainer
-        dummy = t.learner.gather(t.buffer, np.zeros(t.learner.batch_size, np.int64))  # rows of zeros if empty
-        jax.block_until_ready(t.learner.update(t.state, dummy)[1])
+        learner = self.schedule.learner
+        dummy = learner.gather(self.schedule.buffer, np.zeros(learner.batch_size, np.int64))  # zeros if empty
+        jax.block_until_ready(learner.update(self.current_state(), dummy)[1])
 
 
-def run_realtime(trainer, stop_at: int) -> dict:
-    """Drive at ``run.policy_hz`` until ``stop_at`` env steps, the person quits, or a signal
-    (Ctrl-C, SIGTERM, SIGHUP: deferred to the end of the frame); then ``trainer.finish`` with the
-    signal and the frame statistics."""
+def run_realtime(
+    run,
+    stop_at: int,
+    frame: Callable[[threading.Lock], None],
+    gate,
+    counters,
+    background: BackgroundLearner,
+    render: Callable[[], None],
+    finish: Callable[..., dict],
+    start: Optional[Callable[[], None]] = None,
+) -> dict:
+    """Drive at ``run.policy_hz`` (``run``: the :class:`~haco_jax.config.RunConfig`) until
+    ``stop_at`` env steps, the person quits, or a signal (Ctrl-C, SIGTERM, SIGHUP: deferred to
+    the end of the frame), with ``background`` training; then ``finish(interrupted, signum=...,
+    frame_stats=...)``, whose summary it returns.
+
+    ``frame(background.lock)`` runs one env step (holding the lock while it touches what the
+    learner thread reads), ``render`` draws the window while the drive is paused, ``start`` (if given)
+    begins the first episode; ``gate`` is polled for pause and quit, ``counters`` give the steps.
+    """
     from haco_jax.training.signals import graceful_shutdown
 
-    run = trainer.config.run
     period = 1.0 / run.policy_hz
-    lock = threading.Lock()
-    learner = BackgroundLearner(trainer, lock)
-    learner.warm_up()
+    background.warm_up()
     frame_times, late_frames, interrupted, signum = [], 0, False, None
-    if trainer.carry.obs is None:
-        trainer.begin_episode()
-    learner.thread.start()
+    if start is not None:
+        start()
+    background.thread.start()
     next_tick = time.perf_counter()
     # Ctrl-C / SIGTERM / SIGHUP take effect between two frames: the step's buffer row is written
     with graceful_shutdown(defer=True) as shutdown:
         try:
-            while trainer.counters.env_steps < stop_at and not learner.errors:
+            while counters.env_steps < stop_at and not background.errors:
                 shutdown.raise_if_requested()
-                if trainer.gate.quit_requested:
+                if gate.quit_requested:
                     interrupted = True
                     break
-                if trainer.gate.paused:
-                    trainer.gate.poll()
-                    trainer.render()
+                if gate.paused:
+                    gate.poll()
+                    render()
                     time.sleep(period)
                     next_tick = time.perf_counter()
                     continue
                 frame_start = time.perf_counter()
-                agent_action = trainer.policy_action()
-                with lock:
-                    row, terminated, truncated, info, _ = trainer.env_step(agent_action)
-                    trainer.buffer.add(**row)
-                trainer.render(row)
-                if terminated or truncated:
-                    trainer.end_episode(info)
-                    trainer.begin_episode()
-                if run.checkpoint_every and trainer.counters.env_steps % run.checkpoint_every == 0:
-                    with lock:
-                        trainer.save_checkpoint()
+                frame(background.lock)
                 frame_times.append(time.perf_counter() - frame_start)
                 next_tick += period
                 delay = next_tick - time.perf_counter()
@@ -122,25 +136,30 @@ def run_realtime(trainer, stop_at: int) -> dict:
             interrupted = True
             signum = getattr(err, "signum", signal.SIGINT)
         finally:
-            learner.stop.set()
-            learner.thread.join()
-        if learner.errors:
-            raise learner.errors[0]
-        ft = np.asarray(frame_times) if frame_times else np.zeros(1)
-        frame_stats = {
-            "policy_hz": run.policy_hz,
-            "frame_ms_mean": float(ft.mean() * 1e3),
-            "frame_ms_p95": float(np.percentile(ft, 95) * 1e3),
-            "frame_ms_max": float(ft.max() * 1e3),
-            "late_frames": int(late_frames),
-            "updates_per_env_step": trainer.counters.updates / max(trainer.counters.env_steps, 1),
-        }
+            background.stop.set()
+            background.thread.join()
+        if background.errors:
+            raise background.errors[0]
+        stats = frame_stats(run.policy_hz, frame_times, late_frames, counters)
         print(
-            "real-time: "
-            + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in frame_stats.items())
+            "real-time: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in stats.items())
         )
-        done = trainer.counters.env_steps >= run.total_steps
-        return trainer.finish(interrupted or not done, signum=signum, frame_stats=frame_stats)
+        done = counters.env_steps >= run.total_steps
+        return finish(interrupted or not done, signum=signum, frame_stats=stats)
+
+
+def frame_stats(policy_hz: float, frame_times: list, late_frames: int, counters) -> dict:
+    """``summary.json["realtime"]``: the frame times (ms; mean, p95, max) of ``frame_times``
+    (seconds), the frames that ran late, the updates per env step of ``counters``."""
+    ft = np.asarray(frame_times) if frame_times else np.zeros(1)
+    return {
+        "policy_hz": policy_hz,
+        "frame_ms_mean": float(ft.mean() * 1e3),
+        "frame_ms_p95": float(np.percentile(ft, 95) * 1e3),
+        "frame_ms_max": float(ft.max() * 1e3),
+        "late_frames": int(late_frames),
+        "updates_per_env_step": counters.updates / max(counters.env_steps, 1),
+    }
 
 
 def render(window, env, counters, gate, row=None):
