@@ -113,19 +113,27 @@ def test_experiment_config_sections():
         ILConfig(takeover_only=1)
 
 
-@pytest.mark.parametrize("cls", [hil.HGDAggerLearner, hil.IWRLearner])
-def test_training_action_mode_acts_by_the_mode_and_sample_by_a_draw(cls):
+@pytest.mark.parametrize("method", ["hg-dagger", "iwr", "haco"])
+def test_training_action_mode_acts_by_the_mode_and_sample_by_a_draw(method):
+    from haco_jax.learners import make_learner
+
     obs, key = np.random.default_rng(0).normal(size=(4, 5)).astype(np.float32), jax.random.PRNGKey(3)
-    config = ILConfig(hidden_sizes=(16, 16), matmul_dtype="float32")
-    state = hil.create(config, 5, 2, 0)
-    mode, _ = cls(config).act(state, obs, key, deterministic=True)
-    drawn, drawn_key = cls(config).act(state, obs, key)
-    by_mode, mode_key = cls(dataclasses.replace(config, training_action="mode")).act(state, obs, key)
+    exp = ExperimentConfig.for_method(method)
+    config = dataclasses.replace(exp.learner, hidden_sizes=(16, 16), matmul_dtype="float32")
+    section = SECTION.get(method, method)
+
+    def learner(**changes):
+        return make_learner(dataclasses.replace(exp, **{section: dataclasses.replace(config, **changes)}))
+
+    state = learner().create(5, 2, 0)
+    mode, _ = learner().act(state, obs, key, deterministic=True)
+    drawn, drawn_key = learner().act(state, obs, key)
+    by_mode, mode_key = learner(training_action="mode").act(state, obs, key)
     np.testing.assert_array_equal(np.asarray(by_mode), np.asarray(mode))
-    assert np.abs(np.asarray(drawn) - np.asarray(mode)).max() > 1e-3  # log-std 0 at the start: a real draw
+    assert np.abs(np.asarray(drawn) - np.asarray(mode)).max() > 1e-3  # a real draw
     np.testing.assert_array_equal(np.asarray(mode_key), np.asarray(drawn_key))  # the key advances alike
     with pytest.raises(ValueError, match="training_action"):
-        ILConfig(training_action="greedy")
+        dataclasses.replace(config, training_action="greedy")
 
 
 def _config(tmp_path, method, name, total_steps=60):

@@ -23,6 +23,8 @@ MATMUL_DTYPES = ("auto", "bfloat16", "float32")
 TD_LOSSES = ("mse", "huber")
 BC_LOSSES = ("mle", "mse")
 GAIL_REWARDS = ("logit", "softplus")
+#: How a tanh-Gaussian learner acts while it trains: a draw of its policy, or the mode it is tested with.
+TRAINING_ACTIONS = ("sample", "mode")
 
 
 @functools.lru_cache(maxsize=None)

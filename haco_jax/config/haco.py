@@ -12,6 +12,7 @@ from haco_jax.config.common import (
     COST_FNS,
     MATMUL_DTYPES,
     TD_LOSSES,
+    TRAINING_ACTIONS,
     OnlineSoftActorCriticFields,
     check_bools,
 )
@@ -25,6 +26,7 @@ CHOICES: dict[str, dict[str, tuple]] = {
         "cost_fn": COST_FNS,
         "q_int_aggregation": AGGREGATIONS,
         "td_loss": TD_LOSSES,
+        "training_action": TRAINING_ACTIONS,
         "matmul_dtype": MATMUL_DTYPES,
     },
 }
@@ -76,6 +78,10 @@ class HACOConfig(OnlineSoftActorCriticFields):
             ``int_q/loss`` are the Huber values; ``proxy_q/td_mse`` and ``int_q/mse`` report
             the MSE-form terms as well.
         huber_delta: the Huber threshold (in Q units; read only when ``td_loss="huber"``).
+        training_action: how the agent acts while it trains: ``"sample"`` (the paper: a draw of
+            the tanh-Gaussian, SAC's exploration) or ``"mode"`` (the deterministic ``tanh(mu)``
+            it is tested with; then the copilot's takeovers are its only exploration, and the
+            entropy term still shapes the log-std it no longer acts with).
     """
 
     batch_size: int = 1024
@@ -90,6 +96,7 @@ class HACOConfig(OnlineSoftActorCriticFields):
     grad_clip_norm: Optional[float] = 10.0
     td_loss: str = "mse"
     huber_delta: float = 1.0
+    training_action: str = "sample"
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -104,3 +111,4 @@ class HACOConfig(OnlineSoftActorCriticFields):
         _check_choice(self, "td_loss", TD_LOSSES)
         _check_range(self, "huber_delta", 0.0, 1e6, lo_open=True)
         object.__setattr__(self, "huber_delta", float(self.huber_delta))
+        _check_choice(self, "training_action", TRAINING_ACTIONS)

@@ -11,6 +11,7 @@ from haco_jax.config.common import (
     BC_LOSSES,
     GAIL_REWARDS,
     MATMUL_DTYPES,
+    TRAINING_ACTIONS,
     OnlineSoftActorCriticFields,
     check_actor,
     check_bools,
@@ -26,7 +27,7 @@ from haco_jax.config.validation import check_range as _check_range
 #: ``__post_init__``; ``haco --help`` prints them: :func:`haco_jax.config.validation.field_choices`).
 CHOICES: dict[str, dict[str, tuple]] = {
     "BCConfig": {"loss": BC_LOSSES, "matmul_dtype": MATMUL_DTYPES},
-    "ILConfig": {"loss": BC_LOSSES, "training_action": ("sample", "mode"), "matmul_dtype": MATMUL_DTYPES},
+    "ILConfig": {"loss": BC_LOSSES, "training_action": TRAINING_ACTIONS, "matmul_dtype": MATMUL_DTYPES},
     "GAILConfig": {"reward": GAIL_REWARDS, "matmul_dtype": MATMUL_DTYPES},
 }
 
@@ -181,7 +182,7 @@ class ILConfig:
         _check_choice(self, "loss", BC_LOSSES)
         _check_range(self, "takeover_fraction", 0.0, 1.0)
         check_bools(self, "takeover_only")
-        _check_choice(self, "training_action", CHOICES["ILConfig"]["training_action"])
+        _check_choice(self, "training_action", TRAINING_ACTIONS)
         _check_range(self, "buffer_capacity", 1, 1 << 40)
         check_matmul_dtype(self)
 

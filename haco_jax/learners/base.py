@@ -78,7 +78,10 @@ class Learner:
         return self.pure.update_many(state, batches)
 
     def act(self, state: Any, obs, key, deterministic: bool = False):
-        return train_state.act(state, obs, key, deterministic)
+        """The tanh-Gaussian's action; its mode when ``deterministic`` or when the config's
+        ``training_action`` (HACO, HG-DAgger, IWR) is ``"mode"``."""
+        mode = deterministic or getattr(self.config, "training_action", "sample") == "mode"
+        return train_state.act(state, obs, key, mode)
 
     def policy(self, state: Any):
         """The deterministic policy ``obs (O,) -> action (A,)`` (numpy) of ``state``."""

@@ -158,10 +158,6 @@ class _ImitationLearner(Learner):
         super().__init__(config)
         self._warmup_rows = None
 
-    def act(self, state, obs, key, deterministic: bool = False):
-        """The base's action, the mode also in training when ``config.training_action="mode"``."""
-        return super().act(state, obs, key, deterministic or self.config.training_action == "mode")
-
     def warmup_rows(self, obs_dim: int, act_dim: int):
         """The warm-up rows (every buffer field, ``(N, ...)`` arrays; loaded once), or ``None``
         without ``config.warmup_demos``. ``ValueError`` when the file holds fewer rows."""
