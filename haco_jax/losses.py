@@ -81,11 +81,25 @@ def bc_row_losses(params: Params, actor: TanhGaussianActor, obs: jax.Array, acti
     return (sq_err if loss == "mse" else -tanh_gaussian_log_prob(mean, log_std, action)), sq_err
 
 
+def pushed_down_q(q_agent: jax.Array, q_policy, how: str) -> jax.Array:
+    """The proxy Q the conservative term pushes down, ``(M, B)``: ``Q_i(s, a_n)`` (``how="agent"``,
+    the paper's), ``Q_i(s, sg(a~pi))`` (``"policy"``) or their mean (``"both"``); ``q_policy`` may
+    be ``None`` for ``"agent"`` (``HACOConfig.conservative_action``)."""
+    if how == "agent":
+        return q_agent
+    if how == "policy":
+        return q_policy
+    if how == "both":
+        return 0.5 * (q_agent + q_policy)
+    raise ValueError(f"conservative action {how!r}: expected one of ('agent', 'policy', 'both')")
+
+
 def _proxy_terms(
     q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma, cql_weight, td_loss="mse", huber_delta=1.0
 ):
-    """Proxy-Q loss from critic outputs: ``q_behavior``/``q_agent`` (M, B) = Q_i(s, a_b)/Q_i(s, a_n),
-    ``q_next`` (B,) = min_j Qtarg_j(s', a'). Returns ``(loss, metrics)``."""
+    """Proxy-Q loss from critic outputs: ``q_behavior`` (M, B) = Q_i(s, a_b), ``q_agent`` (M, B)
+    the pushed-down Q (:func:`pushed_down_q`; the paper: Q_i(s, a_n)), ``q_next`` (B,) =
+    min_j Qtarg_j(s', a'). Returns ``(loss, metrics)``."""
     not_done = 1.0 - batch["terminated"].astype(jnp.float32)
     takeover = batch["takeover"].astype(jnp.float32)
     target = sg(gamma * not_done * (q_next - alpha * next_log_prob))  # (B,), no reward
@@ -128,22 +142,30 @@ def proxy_q_loss(
     cql_weight: float,
     td_loss: str = "mse",
     huber_delta: float = 1.0,
+    policy_action_sample: jax.Array | None = None,
+    conservative_action: str = "agent",
 ) -> tuple[jax.Array, dict]:
     """Twin proxy-Q loss: reward-free soft TD backup + conservative takeover ranking.
 
     ``y = gamma * (1 - d) * (min_j Qtarg_j(s', a') - alpha * log pi(a'|s'))`` (no reward),
     ``L = sum_i [0.5 * mean((Q_i(s, a_b) - y)^2) + w * mean(I * (Q_i(s, a_n) - Q_i(s, a_b)))]``
     (with ``td_loss="huber"`` the squared TD term is the Huber penalty, :func:`td_regression`;
-    the conservative term is the same either way).
+    the conservative term is the same either way). With ``conservative_action`` ``"policy"`` /
+    ``"both"``, ``Q_i(s, a_n)`` there is :func:`pushed_down_q` of it and of
+    ``Q_i(s, sg(policy_action_sample))``.
 
     Args:
         next_action: ``a' ~ pi(.|s')`` (B, A); next_log_prob: ``log pi(a'|s')`` (B,).
         alpha: entropy temperature (scalar; treated as a constant).
+        policy_action_sample: ``a ~ pi(.|s)`` (B, A), needed unless ``conservative_action="agent"``.
     """
-    actions = jnp.stack([batch["behavior_action"], batch["agent_action"]])  # (2, B, A)
-    q = critic.apply(q_params, batch["obs"], actions)  # (M, 2, B)
+    slots = [batch["behavior_action"], batch["agent_action"]]
+    if conservative_action != "agent":
+        slots.append(sg(policy_action_sample))
+    q = critic.apply(q_params, batch["obs"], jnp.stack(slots))  # (M, 2 or 3, B)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
-    return _proxy_terms(q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, gamma, cql_weight, td_loss, huber_delta)
+    pushed = pushed_down_q(q[:, 1], q[:, 2] if conservative_action != "agent" else None, conservative_action)
+    return _proxy_terms(q[:, 0], pushed, q_next, batch, next_log_prob, alpha, gamma, cql_weight, td_loss, huber_delta)
 
 
 def intervention_q_loss(
@@ -219,6 +241,7 @@ class ObjectiveSettings:
         target_entropy: the temperature loss's entropy target (nats).
         use_intervention_q: ``False`` drops Q_int (ablation c).
         td_loss, huber_delta: the TD regression penalty of both critics (:func:`td_regression`).
+        conservative_action: the pushed-down action of the conservative term (:func:`pushed_down_q`).
     """
 
     gamma: float = struct.field(pytree_node=False)
@@ -228,12 +251,14 @@ class ObjectiveSettings:
     use_intervention_q: bool = struct.field(pytree_node=False, default=True)
     td_loss: str = struct.field(pytree_node=False, default="mse")
     huber_delta: float = struct.field(pytree_node=False, default=1.0)
+    conservative_action: str = struct.field(pytree_node=False, default="agent")
 
     @classmethod
     def from_config(cls, config: Any, act_dim: int) -> "ObjectiveSettings":
         """The settings of a :class:`~haco_jax.config.HACOConfig` for ``act_dim`` actions."""
         return cls(config.gamma, config.cql_weight, config.q_int_aggregation, config.resolved_target_entropy(act_dim),
-                   config.use_intervention_q, config.td_loss, config.huber_delta)  # fmt: skip
+                   config.use_intervention_q, config.td_loss, config.huber_delta,
+                   config.conservative_action)  # fmt: skip
 
 
 @struct.dataclass
@@ -262,7 +287,8 @@ def haco_objective(
     Equal in value and in gradient to the sum of :func:`proxy_q_loss`,
     :func:`intervention_q_loss`, :func:`policy_loss` and :func:`temperature_loss` (tested), but
     each critic scores all its actions in **one** call, so the state projection of ``s`` is
-    computed once: the proxy Q at ``[a_b, a_n, a_pi]`` and Q_int at ``[a_n, a_pi]``, where the
+    computed once: the proxy Q at ``[a_b, a_n, a_pi]`` (``[a_b, a_n, sg(a_pi), a_pi]`` when the
+    conservative term pushes the policy's action down) and Q_int at ``[a_n, a_pi]``, where the
     ``a_pi`` slot is scored with frozen critic parameters (``trainable`` slots of
     :class:`~haco_jax.networks.CriticEnsemble`) and is the only slot whose action gradient is
     computed (``action_grad_from``).
@@ -275,13 +301,19 @@ def haco_objective(
     next_action, next_log_prob, noise = samples.next_action, samples.next_log_prob, samples.noise
     action, log_prob = policy_action(actor, params["actor"], obs, noise)
 
-    behavior_agent_policy = jnp.stack([batch["behavior_action"], batch["agent_action"], action])
-    q = critic.apply(params["proxy_q"], obs, behavior_agent_policy, trainable=2, action_grad_from=2)  # (M, 3, B)
+    # data slots [a_b, a_n] (+ sg(a_pi) for a policy push-down) train the critic; the last slot a_pi
+    # is scored with frozen parameters and is the only one whose action gradient is computed
+    data = [batch["behavior_action"], batch["agent_action"]]
+    if st.conservative_action != "agent":
+        data.append(sg(action))
+    k = len(data)
+    q = critic.apply(params["proxy_q"], obs, jnp.stack([*data, action]), trainable=k, action_grad_from=k)  # (M, k+1, B)
     q_next = jnp.min(critic.apply(targets["proxy_q"], batch["next_obs"], next_action), axis=0)
+    pushed = pushed_down_q(q[:, 1], q[:, 2] if k == 3 else None, st.conservative_action)
     total, metrics = _proxy_terms(
-        q[:, 0], q[:, 1], q_next, batch, next_log_prob, alpha, st.gamma, st.cql_weight, st.td_loss, st.huber_delta
+        q[:, 0], pushed, q_next, batch, next_log_prob, alpha, st.gamma, st.cql_weight, st.td_loss, st.huber_delta
     )
-    q_policy = jnp.min(q[:, 2], axis=0)
+    q_policy = jnp.min(q[:, k], axis=0)
     objective = alpha * log_prob - q_policy
     metrics.update({"policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q_policy)})
     if st.use_intervention_q:

@@ -180,8 +180,26 @@ def test_one_sgd_step_raises_human_over_agent_gap(setup):
     assert gap(stepped) > gap(params["q"]) + 1e-4
 
 
-@pytest.mark.parametrize("use_int", [True, False])
-def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_int):
+@pytest.mark.parametrize("pushed", ["policy", "both"])
+def test_proxy_q_loss_pushing_the_policy_action_down_matches_reference(setup, pushed):
+    _, critic, params, batch, noise = setup
+    next_action, next_log_prob = (
+        x.astype(np.float32) for x in ref.policy_sample(params["actor"], batch["next_obs"], noise)
+    )
+    a_pi = ref.policy_sample(params["actor"], batch["obs"], noise[::-1].copy())[0].astype(np.float32)
+    loss, metrics = losses.proxy_q_loss(params["q"], params["q_t"], critic, batch, next_action, next_log_prob, 0.37,
+                                        0.99, 10.0, policy_action_sample=a_pi, conservative_action=pushed)  # fmt: skip
+    expected = ref.proxy_q_loss(params["q"], params["q_t"], batch, next_action, next_log_prob, 0.37, 0.99, 10.0,
+                                policy_action=a_pi, pushed=pushed)  # fmt: skip
+    agent_only = ref.proxy_q_loss(params["q"], params["q_t"], batch, next_action, next_log_prob, 0.37, 0.99, 10.0)
+    np.testing.assert_allclose(loss, expected, rtol=1e-4)
+    assert abs(expected - agent_only) > 1e-3  # the pushed-down action matters
+    with pytest.raises(ValueError, match="conservative_action"):
+        HACOConfig(conservative_action="human")
+
+
+@pytest.mark.parametrize("use_int,pushed", [(True, "agent"), (False, "agent"), (True, "policy"), (True, "both")])
+def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_int, pushed):
     actor, critic, params, batch, noise = setup
     rng = np.random.default_rng(7)
     next_noise = rng.normal(size=noise.shape).astype(np.float32)
@@ -193,7 +211,9 @@ def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_i
         trainable["int_q"] = params["qc"]
 
     def separate(p):
-        total, _ = losses.proxy_q_loss(p["proxy_q"], params["q_t"], critic, batch, na, nl, alpha, 0.99, 10.0)
+        a_pi = losses.policy_action(actor, p["actor"], batch["obs"], noise)[0]  # the policy loss's sample
+        total, _ = losses.proxy_q_loss(p["proxy_q"], params["q_t"], critic, batch, na, nl, alpha, 0.99, 10.0,
+                                       policy_action_sample=a_pi, conservative_action=pushed)  # fmt: skip
         if use_int:
             total += losses.intervention_q_loss(p["int_q"], params["qc_t"], critic, batch, na, 0.99, "min")[0]
         pi, m = losses.policy_loss(
@@ -210,7 +230,7 @@ def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_i
             batch,
             losses.PolicySamples(na, nl, noise),
             alpha,
-            losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, use_int),
+            losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, use_int, conservative_action=pushed),
         )[0]
 
     np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)

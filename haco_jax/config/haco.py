@@ -9,6 +9,7 @@ from typing import Optional
 
 from haco_jax.config.common import (
     AGGREGATIONS,
+    CONSERVATIVE_ACTIONS,
     COST_FNS,
     MATMUL_DTYPES,
     TD_LOSSES,
@@ -27,6 +28,7 @@ CHOICES: dict[str, dict[str, tuple]] = {
         "q_int_aggregation": AGGREGATIONS,
         "td_loss": TD_LOSSES,
         "training_action": TRAINING_ACTIONS,
+        "conservative_action": CONSERVATIVE_ACTIONS,
         "matmul_dtype": MATMUL_DTYPES,
     },
 }
@@ -82,6 +84,14 @@ class HACOConfig(OnlineSoftActorCriticFields):
             the tanh-Gaussian, SAC's exploration) or ``"mode"`` (the deterministic ``tanh(mu)``
             it is tested with; then the copilot's takeovers are its only exploration, and the
             entropy term still shapes the log-std it no longer acts with).
+        conservative_action: the action whose proxy Q the conservative term pushes down on
+            takeover rows, against the human's: ``"agent"`` (the paper and the official code:
+            the agent action stored in the row), ``"policy"`` (a sample of the current policy at
+            the row's state, as CQL pushes down the learned policy's actions; stop-gradient to
+            the actor) or ``"both"`` (the mean of the two Q values). The stored action leaves the
+            actor free to move where the critic extrapolates high: on v2 the final HACO
+            critics rank the actor's own mode above the human's label on 65-72% of the takeover
+            rows (``results/obs-v2/label-fit/``).
     """
 
     batch_size: int = 1024
@@ -97,6 +107,7 @@ class HACOConfig(OnlineSoftActorCriticFields):
     td_loss: str = "mse"
     huber_delta: float = 1.0
     training_action: str = "sample"
+    conservative_action: str = "agent"
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -112,3 +123,4 @@ class HACOConfig(OnlineSoftActorCriticFields):
         _check_range(self, "huber_delta", 0.0, 1e6, lo_open=True)
         object.__setattr__(self, "huber_delta", float(self.huber_delta))
         _check_choice(self, "training_action", TRAINING_ACTIONS)
+        _check_choice(self, "conservative_action", CONSERVATIVE_ACTIONS)
