@@ -39,7 +39,7 @@ def random_batch(rng, batch_size, obs_dim, act_dim, leading=()):
 def separate_losses_step(state, batch):
     """HACO update that differentiates the four separate pure losses (each critic call scores
     its own actions, so the state projection of ``s`` is computed per loss): the unfused
-    reference for :func:`haco_jax.losses.haco_objective`."""
+    reference for :func:`haco_jax.learners.haco.haco_objective`."""
     from haco_jax import losses
     from haco_jax.train_state import apply_all_gradients, networks, trainable
 

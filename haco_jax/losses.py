@@ -9,6 +9,8 @@ Batch fields used (``B`` rows, ``O`` obs dim, ``A`` action dim):
 
 Notation follows docs/design.md §3; ``sg`` is ``jax.lax.stop_gradient``; the twin critics are a
 :class:`~haco_jax.networks.CriticEnsemble` (member axis first). :func:`bc_row_losses`: BC's row loss.
+The update differentiates all four in one pass, :func:`haco_jax.learners.haco.haco_objective`
+(equal in value and gradient to their sum, tested against float64 references of each).
 
 ``td_loss`` / ``huber_delta`` (``HACOConfig``, static) pick both critics' TD regression penalty:
 ``"mse"`` (default) ``0.5 * e^2`` or ``"huber"`` (:func:`td_regression`).
@@ -18,7 +20,6 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-import flax.struct as struct
 import jax
 import jax.numpy as jnp
 import optax
@@ -94,7 +95,7 @@ def pushed_down_q(q_agent: jax.Array, q_policy, how: str) -> jax.Array:
     raise ValueError(f"conservative action {how!r}: expected one of ('agent', 'policy', 'both')")
 
 
-def _proxy_terms(
+def proxy_terms(
     q_behavior, q_agent, q_next, batch, next_log_prob, alpha, gamma, cql_weight, td_loss="mse", huber_delta=1.0
 ):
     """Proxy-Q loss from critic outputs: ``q_behavior`` (M, B) = Q_i(s, a_b), ``q_agent`` (M, B)
@@ -118,7 +119,7 @@ def _proxy_terms(
     return td + cql_loss, metrics
 
 
-def _intervention_terms(qc_agent, qc_next, batch, gamma, td_loss="mse", huber_delta=1.0):
+def intervention_terms(qc_agent, qc_next, batch, gamma, td_loss="mse", huber_delta=1.0):
     """Intervention-Q loss from critic outputs: ``qc_agent`` (M, B) = Qc_i(s, a_n),
     ``qc_next`` (B,) = agg_j Qctarg_j(s', a'). Returns ``(loss, metrics)``."""
     not_done = 1.0 - batch["terminated"].astype(jnp.float32)
@@ -165,7 +166,7 @@ def proxy_q_loss(
     q = critic.apply(q_params, batch["obs"], jnp.stack(slots))  # (M, 2 or 3, B)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
     pushed = pushed_down_q(q[:, 1], q[:, 2] if conservative_action != "agent" else None, conservative_action)
-    return _proxy_terms(q[:, 0], pushed, q_next, batch, next_log_prob, alpha, gamma, cql_weight, td_loss, huber_delta)
+    return proxy_terms(q[:, 0], pushed, q_next, batch, next_log_prob, alpha, gamma, cql_weight, td_loss, huber_delta)
 
 
 def intervention_q_loss(
@@ -187,7 +188,7 @@ def intervention_q_loss(
     """
     qc = critic.apply(qc_params, batch["obs"], batch["agent_action"])  # (M, B)
     qc_next = aggregate_members(critic.apply(qc_target_params, batch["next_obs"], next_action), aggregation)
-    return _intervention_terms(qc, qc_next, batch, gamma, td_loss, huber_delta)
+    return intervention_terms(qc, qc_next, batch, gamma, td_loss, huber_delta)
 
 
 def policy_loss(
@@ -228,105 +229,3 @@ def temperature_loss(temperature_params: Params, log_prob: jax.Array, target_ent
     log_alpha = temperature_params["params"]["log_alpha"]
     loss = -jnp.mean(log_alpha * sg(log_prob + target_entropy))
     return loss, {"alpha/loss": loss, "alpha/value": jnp.exp(log_alpha)}
-
-
-@struct.dataclass
-class ObjectiveSettings:
-    """The static hyper-parameters of :func:`haco_objective` (from :class:`HACOConfig`).
-
-    Attributes:
-        gamma: discount factor.
-        cql_weight: weight of the conservative term.
-        aggregation: ``"min"``/``"max"`` over the twin intervention critics.
-        target_entropy: the temperature loss's entropy target (nats).
-        use_intervention_q: ``False`` drops Q_int (ablation c).
-        td_loss, huber_delta: the TD regression penalty of both critics (:func:`td_regression`).
-        conservative_action: the pushed-down action of the conservative term (:func:`pushed_down_q`).
-    """
-
-    gamma: float = struct.field(pytree_node=False)
-    cql_weight: float = struct.field(pytree_node=False)
-    aggregation: str = struct.field(pytree_node=False, default="min")
-    target_entropy: float = struct.field(pytree_node=False, default=-2.0)
-    use_intervention_q: bool = struct.field(pytree_node=False, default=True)
-    td_loss: str = struct.field(pytree_node=False, default="mse")
-    huber_delta: float = struct.field(pytree_node=False, default=1.0)
-    conservative_action: str = struct.field(pytree_node=False, default="agent")
-
-    @classmethod
-    def from_config(cls, config: Any, act_dim: int) -> "ObjectiveSettings":
-        """The settings of a :class:`~haco_jax.config.HACOConfig` for ``act_dim`` actions."""
-        return cls(config.gamma, config.cql_weight, config.q_int_aggregation, config.resolved_target_entropy(act_dim),
-                   config.use_intervention_q, config.td_loss, config.huber_delta,
-                   config.conservative_action)  # fmt: skip
-
-
-@struct.dataclass
-class PolicySamples:
-    """The policy samples of one update, drawn before the objective (shapes ``B`` rows, ``A``
-    action dims): ``next_action`` ``a' ~ pi(.|s')`` (B, A) and ``next_log_prob`` (B,)
-    (stop-gradient), ``noise`` (B, A) standard normal for ``a ~ pi(.|s)``."""
-
-    next_action: jax.Array
-    next_log_prob: jax.Array
-    noise: jax.Array
-
-
-def haco_objective(
-    params: Mapping[str, Params],
-    targets: Mapping[str, Params],
-    actor: TanhGaussianActor,
-    critic: CriticEnsemble,
-    batch: Batch,
-    samples: PolicySamples,
-    alpha: jax.Array,
-    settings: ObjectiveSettings,
-) -> tuple[jax.Array, dict]:
-    """All four HACO objectives in one pass: ``L_Q + L_C + L_pi + L_alpha``.
-
-    Equal in value and in gradient to the sum of :func:`proxy_q_loss`,
-    :func:`intervention_q_loss`, :func:`policy_loss` and :func:`temperature_loss` (tested), but
-    each critic scores all its actions in **one** call, so the state projection of ``s`` is
-    computed once: the proxy Q at ``[a_b, a_n, a_pi]`` (``[a_b, a_n, sg(a_pi), a_pi]`` when the
-    conservative term pushes the policy's action down) and Q_int at ``[a_n, a_pi]``, where the
-    ``a_pi`` slot is scored with frozen critic parameters (``trainable`` slots of
-    :class:`~haco_jax.networks.CriticEnsemble`) and is the only slot whose action gradient is
-    computed (``action_grad_from``).
-
-    ``params`` holds ``actor``, ``proxy_q``, ``temperature`` and (if ``use_intervention_q``)
-    ``int_q``; ``targets`` the target parameters ``proxy_q`` and ``int_q``.
-    """
-    obs = batch["obs"]
-    st = settings
-    next_action, next_log_prob, noise = samples.next_action, samples.next_log_prob, samples.noise
-    action, log_prob = policy_action(actor, params["actor"], obs, noise)
-
-    # data slots [a_b, a_n] (+ sg(a_pi) for a policy push-down) train the critic; the last slot a_pi
-    # is scored with frozen parameters and is the only one whose action gradient is computed
-    data = [batch["behavior_action"], batch["agent_action"]]
-    if st.conservative_action != "agent":
-        data.append(sg(action))
-    k = len(data)
-    q = critic.apply(params["proxy_q"], obs, jnp.stack([*data, action]), trainable=k, action_grad_from=k)  # (M, k+1, B)
-    q_next = jnp.min(critic.apply(targets["proxy_q"], batch["next_obs"], next_action), axis=0)
-    pushed = pushed_down_q(q[:, 1], q[:, 2] if k == 3 else None, st.conservative_action)
-    total, metrics = _proxy_terms(
-        q[:, 0], pushed, q_next, batch, next_log_prob, alpha, st.gamma, st.cql_weight, st.td_loss, st.huber_delta
-    )
-    q_policy = jnp.min(q[:, k], axis=0)
-    objective = alpha * log_prob - q_policy
-    metrics.update({"policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q_policy)})
-    if st.use_intervention_q:
-        qc = critic.apply(
-            params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1, action_grad_from=1
-        )
-        qc_next = aggregate_members(critic.apply(targets["int_q"], batch["next_obs"], next_action), st.aggregation)
-        qc_loss, qc_metrics = _intervention_terms(qc[:, 0], qc_next, batch, st.gamma, st.td_loss, st.huber_delta)
-        qc_policy = aggregate_members(qc[:, 1], st.aggregation)
-        objective = objective + qc_policy
-        total = total + qc_loss
-        metrics.update({**qc_metrics, "policy/q_int": jnp.mean(qc_policy)})
-    pi_loss = jnp.mean(objective)
-    alpha_loss, alpha_metrics = temperature_loss(params["temperature"], sg(jnp.mean(log_prob)), st.target_entropy)
-    metrics.update({"policy/loss": pi_loss, **alpha_metrics})
-    return total + pi_loss + alpha_loss, metrics

@@ -56,7 +56,7 @@ def run_with_update_spy(t, env, run_dir, method):
 
     t.learner.update = spy
     try:
-        assert t.buffer.capacity == 20 and type(t.gate).__name__ == "NullGate"
+        assert t.learning.buffer.capacity == 20 and type(t.gate).__name__ == "NullGate"
         summary = t.run()
     finally:
         t.close()

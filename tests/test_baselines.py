@@ -148,7 +148,7 @@ def test_sac_rs_runs_through_the_one_trainer_and_resumes(tmp_path):
     assert summary["env_steps"] == 250 and summary["updates"] == 201 and summary["takeover_steps"] == 0
     assert set(summary["test"]) == set(TEST_KEYS)
     assert summary["test"]["safe_success_rate"] <= summary["test"]["success_rate"]
-    _check_policy_file(run_dir / "policy.msgpack", trainer.state, "sac-rs")
+    _check_policy_file(run_dir / "policy.msgpack", trainer.learning.state, "sac-rs")
     rep = summary["reports"]["150"]
     assert rep["env_steps"] == 150 and rep["total_safety_violations"] <= summary["total_safety_violations"]
     ev = json.loads((run_dir / "eval.json").read_text())

@@ -140,11 +140,11 @@ def test_cpo_trainer_updates_on_rollout_boundaries(tmp_path):
     t = trainer(cpo_config(tmp_path), env=env)
     run_dir = tmp_path / "cpo"
     run_with_update_spy(t, env, run_dir, "cpo")
-    _check_policy_file(run_dir / "policy.msgpack", t.state, "cpo")
+    _check_policy_file(run_dir / "policy.msgpack", t.learning.state, "cpo")
     last = metrics_rows(str(run_dir))[-1]
     assert last["cpo/kl"] != "" and float(last["cpo/kl"]) <= 0.01 * (1 + 1e-5)
     assert float(last["rollout/episode_length"]) == 7.0  # TinyDriveEnv(7) truncates every 7 steps
-    assert float(t.state.penalty) == 0.0 and "lagrange/penalty" not in last
+    assert float(t.learning.state.penalty) == 0.0 and "lagrange/penalty" not in last
 
 
 @pytest.mark.slow
@@ -153,8 +153,8 @@ def test_cpo_resume_matches_an_uninterrupted_run(tmp_path):
         return trainer(cpo_config(root, total_steps=50, checkpoint_every=10), resume=resume)
 
     full, resumed = full_and_resumed(make, tmp_path, "cpo")
-    chex.assert_trees_all_close(jax.device_get(full.state.actor.params), jax.device_get(resumed.state.actor.params))
-    chex.assert_trees_all_close(jax.device_get(full.state.cost_value.params),
-                                jax.device_get(resumed.state.cost_value.params))  # fmt: skip
-    assert float(full.state.length_carry) == float(resumed.state.length_carry)
-    assert float(full.state.episode_length) == float(resumed.state.episode_length)
+    a, b = full.learning.state, resumed.learning.state
+    chex.assert_trees_all_close(jax.device_get(a.actor.params), jax.device_get(b.actor.params))
+    chex.assert_trees_all_close(jax.device_get(a.cost_value.params), jax.device_get(b.cost_value.params))
+    assert float(a.length_carry) == float(b.length_carry)
+    assert float(a.episode_length) == float(b.episode_length)

@@ -198,7 +198,7 @@ def test_evaluation_records_the_intervention_q_diagnostics(tmp_path):
     assert (periodic["int_diag_rows"], periodic["int_diag_episodes"], periodic["int_diag_start_rows"]) == (10, 2, 3)
     # Final (step 15): episodes ending in the last 10 steps, rows 5-14; starts at 5 and 12.
     assert (final["int_diag_rows"], final["int_diag_episodes"], final["int_diag_start_rows"]) == (10, 2, 2)
-    costs = trainer.buffer.data["intervention_cost"][:15]
+    costs = trainer.learning.buffer.data["intervention_cost"][:15]
     ends = np.isin(np.arange(15), [4, 9, 14])
     mc = reference_future_cost(costs, ends, haco.gamma)
     np.testing.assert_allclose(periodic["mc_int_cost_start"], mc[[0, 3, 5]].mean(), rtol=1e-6)

@@ -355,7 +355,7 @@ def test_tiny_run_writes_outputs_keeps_demos_out_of_checkpoints_and_resumes(tmp_
         assert (run_dir / name).exists(), name
     assert full_summary["method"] == "gail" and full_summary["takeover_steps"] == 0
     assert full_summary["updates"] == 120 - 20 + 1 - (120 - 20 + 1) % 5
-    _check_policy_file(run_dir / "policy.msgpack", full.state, "gail")
+    _check_policy_file(run_dir / "policy.msgpack", full.learning.state, "gail")
     rows = metrics_rows(run_dir)
     keys = {"gail/disc_loss", "gail/grad_penalty", "gail/d_expert", "gail/d_agent", "gail/reward", "sac/q_loss"}
     assert rows and keys <= set(rows[0])
@@ -367,12 +367,12 @@ def test_tiny_run_writes_outputs_keeps_demos_out_of_checkpoints_and_resumes(tmp_
     # the checkpoint holds no demonstration rows (the learner reads them from the path)
     ckpt = Checkpointer(run_dir / "checkpoints", writer=False)
     try:
-        _, state, _, arrays = ckpt.restore_latest(full.state)
+        _, state, _, arrays = ckpt.restore_latest(full.learning.state)
     finally:
         ckpt.close()
     assert all(N_DEMOS not in np.shape(x) for x in jax.tree_util.tree_leaves(state))
     assert all(N_DEMOS not in np.shape(x) for x in arrays.values())
-    chex.assert_trees_all_equal(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(full.state))
+    chex.assert_trees_all_equal(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(full.learning.state))
 
     part = _trainer(_config(tmp_path, "part", demos))
     stopped = part.run(max_steps=53)  # mid-episode, mid-block
@@ -384,7 +384,8 @@ def test_tiny_run_writes_outputs_keeps_demos_out_of_checkpoints_and_resumes(tmp_
     assert metrics_rows(tmp_path / "part") == rows
     for key in ("env_steps", "updates", "takeover_steps", "total_safety_violations", "test"):
         assert summary[key] == full_summary[key], key
-    chex.assert_trees_all_equal(jax.tree_util.tree_leaves(resumed.state), jax.tree_util.tree_leaves(full.state))
+    leaves = jax.tree_util.tree_leaves
+    chex.assert_trees_all_equal(leaves(resumed.learning.state), leaves(full.learning.state))
 
 
 def _train_args(root, demos_flags):

@@ -165,7 +165,7 @@ def test_tiny_run_writes_outputs_and_resumes_to_the_same_metrics(tmp_path, metho
     assert full_summary["updates"] == 60 - 4 + 1
     from tests.test_baselines import _check_policy_file
 
-    _check_policy_file(run_dir / "policy.msgpack", full.state, method)
+    _check_policy_file(run_dir / "policy.msgpack", full.learning.state, method)
     rows = metrics_rows(run_dir)
     assert rows and {"il/loss", "il/mse", "il/takeover_rows"} <= set(rows[0])
     share = [float(r["il/takeover_rows"]) for r in rows if r["il/takeover_rows"] not in ("", "nan")]
@@ -320,9 +320,9 @@ def test_warm_started_run_resumes_to_the_same_metrics_without_warming_up_again(t
     full_summary = full.run()
     full.close()
     assert full_summary["env_steps"] == 60 and full_summary["takeover_steps"] == len(SCHEDULE)  # demos not counted
-    assert len(full.buffer) == 100 + 60
+    assert len(full.learning.buffer) == 100 + 60
     part = scripted_trainer(config("part"))
-    assert int(part.state.step) == 40  # warmed up before the first env step
+    assert int(part.learning.state.step) == 40  # warmed up before the first env step
     part.run(max_steps=32)
     part.close()
     assert len(calls) == 2

@@ -165,3 +165,22 @@ def test_only_package_faces_reexport():
         with open(path, encoding="utf-8") as f:
             offenders += [f"{module}:{i}" for i, line in enumerate(f, 1) if "noqa: F401" in line and "haco_jax" in line]
     assert offenders == []
+
+
+#: Issue 31's size bar: files stay readable in one sitting, classes stay one job.
+MAX_MODULE_LINES, MAX_CLASS_LINES = 300, 200
+
+
+def test_no_module_or_class_over_the_size_bar():
+    """No module of the package over :data:`MAX_MODULE_LINES` lines, no class (``class`` line to
+    its last line) over :data:`MAX_CLASS_LINES`."""
+    too_long = []
+    for module, path in modules().items():
+        with open(path, encoding="utf-8") as f:
+            source = f.read()
+        if source.count("\n") > MAX_MODULE_LINES:
+            too_long.append(f"{module}: {source.count(chr(10))} lines")
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_CLASS_LINES:
+                too_long.append(f"{module}.{node.name}: {node.end_lineno - node.lineno + 1} lines")
+    assert too_long == []

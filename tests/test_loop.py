@@ -38,8 +38,8 @@ def test_buffer_rows_and_first_step_cost(tmp_path):
     schedule = {0, 1, 3, 4, 5, 6, 12}
     trainer = tiny_trainer(tmp_path, schedule)
     trainer.run()
-    data = {k: v[: len(trainer.buffer)] for k, v in trainer.buffer.data.items()}
-    assert len(trainer.buffer) == 15
+    data = {k: v[: len(trainer.learning.buffer)] for k, v in trainer.learning.buffer.data.items()}
+    assert len(trainer.learning.buffer) == 15
     takeover = data["takeover"] > 0
     np.testing.assert_array_equal(np.flatnonzero(takeover), sorted(schedule))
     np.testing.assert_array_equal(data["behavior_action"][takeover], np.tile(HUMAN, (takeover.sum(), 1)))
@@ -62,7 +62,7 @@ def test_buffer_rows_and_first_step_cost(tmp_path):
 def test_constant_cost_ablation(tmp_path):
     trainer = tiny_trainer(tmp_path, {0, 1, 3, 4, 5}, cost_fn="constant")
     trainer.run()
-    costs = trainer.buffer.data["intervention_cost"][:15]
+    costs = trainer.learning.buffer.data["intervention_cost"][:15]
     assert costs.tolist().count(1.0) == 3 and costs.sum() == 3.0  # starts at 0, 3, 5
     trainer.close()
 
@@ -78,7 +78,7 @@ def test_outputs_and_metrics(tmp_path):
     assert {"success_rate", "safe_success_rate", "mean_cost", "collisions_per_episode"} <= set(summary["test"])
     from tests.test_baselines import _check_policy_file
 
-    _check_policy_file(os.path.join(run_dir, "policy.msgpack"), trainer.state, "haco")
+    _check_policy_file(os.path.join(run_dir, "policy.msgpack"), trainer.learning.state, "haco")
     assert sorted(os.listdir(os.path.join(run_dir, "checkpoints"))) == ["10", "15"]
     rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
     assert [int(r["env_steps"]) for r in rows] == [5, 10, 15]
@@ -127,7 +127,7 @@ def test_realtime_mode_trains_in_background(tmp_path):
     assert summary["updates"] <= (40 - TINY_HACO.learning_starts + 1) * TINY_HACO.updates_per_step
     assert stats["updates_per_env_step"] > 0 and stats["frame_ms_max"] >= stats["frame_ms_mean"] > 0
     assert summary["wall_s"] >= 39 / 50  # the loop holds the policy rate: never faster than 50 Hz
-    assert trainer.buffer.data["takeover"][:40].sum() == 5
+    assert trainer.learning.buffer.data["takeover"][:40].sum() == 5
 
 
 @pytest.mark.parametrize("stop_after,update_block", [(333, 1), (333, 7)])
@@ -261,3 +261,18 @@ def test_cli_crash_terminates_flag_restores_the_strict_protocol():
     for text, strict in (("true", True), ("false", False), ("1", True), ("no", False)):
         config = config_from_args(parser.parse_args(["train", "--env.crash_terminates", text]))
         assert config.env.crash_terminates is strict
+
+
+def test_evaluations_due_periodic_and_reports_before_the_end():
+    """A periodic evaluation every ``eval_every``; a report at each ``report_at`` step short of the
+    end (the final evaluation reports the end's); none without episodes to run."""
+    from haco_jax.training.eval_log import evaluations_due
+
+    run = RunConfig(total_steps=100, eval_every=20, eval_episodes=3, final_eval_episodes=7, report_at=(40, 50, 100))
+    assert evaluations_due(run, 40) == [(3, "periodic"), (7, "report")]
+    assert evaluations_due(run, 50) == [(7, "report")]
+    assert evaluations_due(run, 60) == [(3, "periodic")]
+    assert evaluations_due(run, 100) == [(3, "periodic")]  # the end's report comes with the final one
+    assert evaluations_due(run, 33) == []
+    quiet = RunConfig(total_steps=100, eval_every=0, final_eval_episodes=0, report_at=(50,))
+    assert evaluations_due(quiet, 50) == []

@@ -222,15 +222,15 @@ def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_i
         return total + pi + losses.temperature_loss(p["temperature"], losses.sg(m["policy/log_prob"]), -2.0)[0]
 
     def fused(p):
-        return losses.haco_objective(
+        return haco_learner.haco_objective(
             p,
             {"proxy_q": params["q_t"], "int_q": params["qc_t"]},
             actor,
             critic,
             batch,
-            losses.PolicySamples(na, nl, noise),
+            haco_learner.PolicySamples(na, nl, noise),
             alpha,
-            losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, use_int, conservative_action=pushed),
+            haco_learner.ObjectiveSettings(0.99, 10.0, "min", -2.0, use_int, conservative_action=pushed),
         )[0]
 
     np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)
@@ -311,15 +311,15 @@ def test_fused_objective_with_huber_equals_sum_of_losses(setup):
         return total + pi + losses.temperature_loss(p["temperature"], losses.sg(m["policy/log_prob"]), -2.0)[0]
 
     def fused(p):
-        return losses.haco_objective(
+        return haco_learner.haco_objective(
             p,
             {"proxy_q": params["q_t"], "int_q": params["qc_t"]},
             actor,
             critic,
             batch,
-            losses.PolicySamples(na, nl, noise),
+            haco_learner.PolicySamples(na, nl, noise),
             alpha,
-            losses.ObjectiveSettings(0.99, 10.0, "min", -2.0, True, **huber),
+            haco_learner.ObjectiveSettings(0.99, 10.0, "min", -2.0, True, **huber),
         )[0]
 
     np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)

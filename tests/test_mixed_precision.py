@@ -91,15 +91,15 @@ def objectives(dtype, params, targets, batch, noise, next_noise):
             params["actor"],
         ),
         "fused": (
-            lambda p: losses.haco_objective(
+            lambda p: haco_learner.haco_objective(
                 p,
                 {"proxy_q": targets["q"], "int_q": targets["qc"]},
                 actor,
                 critic,
                 batch,
-                losses.PolicySamples(na, nl, noise),
+                haco_learner.PolicySamples(na, nl, noise),
                 alpha,
-                losses.ObjectiveSettings(0.99, 10.0),
+                haco_learner.ObjectiveSettings(0.99, 10.0),
             )[0],
             params,
         ),
@@ -215,7 +215,7 @@ def test_copilot_task_learns_with_both_dtypes(tmp_path, dtype):
     )
     trainer = Trainer(ExperimentConfig(haco=haco, run=run), env=OneStepEnv(), eval_env=OneStepEnv(), gate=TargetGate())
     trainer.run()
-    takeover = trainer.buffer.data["takeover"][: len(trainer.buffer)]
+    takeover = trainer.learning.buffer.data["takeover"][: len(trainer.learning.buffer)]
     trainer.close()
     early, late = takeover[:200].mean(), takeover[-200:].mean()
     assert early > 0.7, early  # the untrained policy is mostly taken over

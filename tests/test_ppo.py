@@ -219,7 +219,7 @@ def test_ppo_trainer_updates_on_rollout_boundaries_with_the_rollouts_rows(tmp_pa
     t = trainer(ppo_config(method, tmp_path), env=env)
     run_dir = tmp_path / method
     run_with_update_spy(t, env, run_dir, method)
-    _check_policy_file(run_dir / "policy.msgpack", t.state, method)
+    _check_policy_file(run_dir / "policy.msgpack", t.learning.state, method)
     rows_ = metrics_rows(str(run_dir))
     assert "ppo/kl" in rows_[-1] and rows_[-1]["ppo/kl"] != ""
     if method == "ppo-lag":
@@ -232,8 +232,9 @@ def test_ppo_lag_resume_matches_an_uninterrupted_run(tmp_path):
         return trainer(ppo_config("ppo-lag", root, total_steps=50, checkpoint_every=10), resume=resume)
 
     full, resumed = full_and_resumed(make, tmp_path, "ppo-lag")
-    chex.assert_trees_all_close(jax.device_get(full.state.actor.params), jax.device_get(resumed.state.actor.params))
-    assert float(full.state.penalty) == float(resumed.state.penalty)
+    a, b = full.learning.state, resumed.learning.state
+    chex.assert_trees_all_close(jax.device_get(a.actor.params), jax.device_get(b.actor.params))
+    assert float(a.penalty) == float(b.penalty)
 
 
 @pytest.mark.slow

@@ -289,7 +289,7 @@ def test_tiny_run_writes_outputs_and_resumes_to_the_same_metrics(tmp_path):
     from tests.test_baselines import _check_policy_file
 
     full = scripted_trainer(_config(tmp_path, "full"))
-    assert type(full.state).__name__ == "PVPState"
+    assert type(full.learning.state).__name__ == "PVPState"
     summary = full.run()
     full.close()
     run_dir = tmp_path / "full"
@@ -297,7 +297,7 @@ def test_tiny_run_writes_outputs_and_resumes_to_the_same_metrics(tmp_path):
         assert (run_dir / name).exists(), name
     assert summary["method"] == "pvp" and summary["takeover_steps"] == len(SCHEDULE)
     assert summary["updates"] == 60 - 4 + 1 - (60 - 4 + 1) % 3
-    _check_policy_file(run_dir / "policy.msgpack", full.state, "pvp")
+    _check_policy_file(run_dir / "policy.msgpack", full.learning.state, "pvp")
     rows = metrics_rows(run_dir)
     assert rows and {"pvp/td_loss", "pvp/pv_loss", "pvp/q_human", "pvp/q_novice", "policy/loss"} <= set(rows[0])
     pv = [float(r["pvp/pv_loss"]) for r in rows if r["pvp/pv_loss"] not in ("", "nan")]
@@ -347,7 +347,7 @@ def test_copilot_task_learns_to_stop_being_taken_over(tmp_path, dtype):
     trainer = Trainer(ExperimentConfig.for_method("pvp", pvp=cfg, run=run), env=OneStepEnv(), eval_env=OneStepEnv(),
                       gate=TargetGate())  # fmt: skip
     trainer.run()
-    takeover = trainer.buffer.data["takeover"][: len(trainer.buffer)]
+    takeover = trainer.learning.buffer.data["takeover"][: len(trainer.learning.buffer)]
     trainer.close()
     early, late = takeover[:200].mean(), takeover[-200:].mean()
     assert early > 0.7, early  # the untrained policy is mostly taken over

@@ -110,7 +110,7 @@ def test_resume_refuses_another_network_shape_and_records_other_changes(tmp_path
     assert override["env_step"] == 12
     assert override["changes"]["haco.batch_size"] == [8, 4] and override["changes"]["run.total_steps"] == [60, 80]
     assert ExperimentConfig.from_dict(saved).haco.batch_size == 4
-    assert resumed.buffer.capacity >= 81  # grown, not wrapped over the oldest rows
+    assert resumed.learning.buffer.capacity >= 81  # grown, not wrapped over the oldest rows
     summary = json.load(open(tmp_path / "run" / "summary.json"))
     assert summary["run_dir"] == "." and summary["env_steps"] == 80
     raw = open(tmp_path / "run" / "metrics.csv", "rb").read()
@@ -247,7 +247,7 @@ def test_ctrl_c_and_sigterm_mid_step_resume_to_the_uninterrupted_policy(
     part = t.run()
     t.close()
     assert part["interrupted"] and part["env_steps"] == 32 and t.interrupt_signal == sig
-    assert len(t.buffer) == 32 and os.path.isdir(tmp_path / "part" / "checkpoints" / "32")
+    assert len(t.learning.buffer) == 32 and os.path.isdir(tmp_path / "part" / "checkpoints" / "32")
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
     resumed = scripted_trainer(cfg, resume=True)
     resumed.run()
@@ -283,7 +283,7 @@ def test_realtime_mode_finishes_the_frame_a_signal_lands_in(tmp_path, sig, ctrl_
     summary = t.run()
     t.close()
     assert summary["interrupted"] and t.interrupt_signal == sig
-    assert summary["env_steps"] == 10 and len(t.buffer) == 10
+    assert summary["env_steps"] == 10 and len(t.learning.buffer) == 10
     assert os.path.isdir(tmp_path / "rt" / "checkpoints" / "10")
 
 

@@ -230,7 +230,7 @@ def test_sac_lag_runs_through_the_one_trainer(tmp_path):
     sac_cfg = SACLagConfig(hidden_sizes=(16, 16), batch_size=16, learning_starts=30, cost_limit=1.0, horizon=7)
     cfg = ExperimentConfig.for_method("sac-lag", sac_lag=sac_cfg, run=_run(tmp_path, "lag", 120, eval_every=60))
     trainer = _trainer(cfg)
-    assert type(trainer.gate).__name__ == "NullGate" and type(trainer.state).__name__ == "SACLagState"
+    assert type(trainer.gate).__name__ == "NullGate" and type(trainer.learning.state).__name__ == "SACLagState"
     summary = _finish(trainer)
     run_dir = tmp_path / "lag"
     _check_run_folder(run_dir, "sac-lag")
@@ -277,8 +277,8 @@ def test_cql_trains_offline_and_resumes_exactly(tmp_path):
     part = _finish(first, max_steps=118)  # mid-block: 3 updates owed and a prefetched block in the checkpoint
     assert part["interrupted"] and part["updates"] == 115
     resumed = _trainer(_cql_config(tmp_path, "cut", demos), resume=True)
-    assert resumed.progress_steps() == 118 and len(resumed.buffer) == 120
-    final_state = resumed.state
+    assert resumed.progress_steps() == 118 and len(resumed.learning.buffer) == 120
+    final_state = resumed.learning.state
     cut = _finish(resumed)
 
     whole_dir, cut_dir = tmp_path / "whole", tmp_path / "cut"

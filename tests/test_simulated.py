@@ -23,21 +23,17 @@ class FakeTrainer:
     def wall_seconds(self) -> float:
         return 0.0
 
-    def finish(self, interrupted: bool) -> dict:
+    def finish(self, interrupted: bool, signum=None) -> dict:
         self.finished.append(interrupted)
         return {"interrupted": interrupted, "steps": self.steps}
 
 
 def drive_to_end(trainer, tick, more, unit, start=None, postfix=None) -> dict:
-    """:func:`drive.drive_to_end` with the fake trainer's parts, finished as the trainer does:
-    an interruption when a signal ended the ticks or ``total_steps`` is not reached."""
+    """:func:`drive.drive_to_end` with the fake trainer's parts (its finish: an interruption
+    when a signal ended the ticks or ``total_steps`` is not reached)."""
     run = trainer.config.run
-
-    def finish(signum):
-        return trainer.finish(signum is not None or trainer.progress_steps() < run.total_steps)
-
     return drive.drive_to_end(
-        run, tick, more, trainer.progress_steps, trainer.wall_seconds(), finish, unit, start, postfix
+        run, tick, more, trainer.progress_steps, trainer.wall_seconds(), trainer.finish, unit, start, postfix
     )
 
 

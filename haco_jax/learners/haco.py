@@ -7,7 +7,7 @@ Public API:
     HACOLearner                                         the trainer's learner
 
 All four losses are evaluated at the parameters the step starts from and differentiated in one
-``value_and_grad`` of :func:`haco_jax.losses.haco_objective` (their sum, with each critic
+``value_and_grad`` of :func:`haco_objective` (below: their sum, with each critic
 scoring all its actions in one call so the state projection of ``s`` is computed once; the
 policy's action is scored with frozen critic parameters). The whole step is one XLA program.
 The ablation switches in :class:`~haco_jax.config.HACOConfig` are static: they change the
@@ -31,6 +31,7 @@ from haco_jax import losses
 from haco_jax import train_state as ts
 from haco_jax.config import HACOConfig
 from haco_jax.learners.base import Learner, Pure
+from haco_jax.networks import CriticEnsemble, TanhGaussianActor
 from haco_jax.train_state import TargetTrainState, critic_state, jitted_updates, networks, optimizers, train_state
 
 BATCH_KEYS = (
@@ -86,6 +87,112 @@ def create(config: HACOConfig, obs_dim: int, act_dim: int, seed: int) -> HACOSta
     )
 
 
+@struct.dataclass
+class ObjectiveSettings:
+    """The static hyper-parameters of :func:`haco_objective` (from :class:`HACOConfig`).
+
+    Attributes:
+        gamma: discount factor.
+        cql_weight: weight of the conservative term.
+        aggregation: ``"min"``/``"max"`` over the twin intervention critics.
+        target_entropy: the temperature loss's entropy target (nats).
+        use_intervention_q: ``False`` drops Q_int (ablation c).
+        td_loss, huber_delta: the TD regression penalty of both critics (``losses.td_regression``).
+        conservative_action: the pushed-down action of the conservative term (``losses.pushed_down_q``).
+    """
+
+    gamma: float = struct.field(pytree_node=False)
+    cql_weight: float = struct.field(pytree_node=False)
+    aggregation: str = struct.field(pytree_node=False, default="min")
+    target_entropy: float = struct.field(pytree_node=False, default=-2.0)
+    use_intervention_q: bool = struct.field(pytree_node=False, default=True)
+    td_loss: str = struct.field(pytree_node=False, default="mse")
+    huber_delta: float = struct.field(pytree_node=False, default=1.0)
+    conservative_action: str = struct.field(pytree_node=False, default="agent")
+
+    @classmethod
+    def from_config(cls, config: Any, act_dim: int) -> "ObjectiveSettings":
+        """The settings of a :class:`~haco_jax.config.HACOConfig` for ``act_dim`` actions."""
+        return cls(config.gamma, config.cql_weight, config.q_int_aggregation, config.resolved_target_entropy(act_dim),
+                   config.use_intervention_q, config.td_loss, config.huber_delta,
+                   config.conservative_action)  # fmt: skip
+
+
+@struct.dataclass
+class PolicySamples:
+    """The policy samples of one update, drawn before the objective (shapes ``B`` rows, ``A``
+    action dims): ``next_action`` ``a' ~ pi(.|s')`` (B, A) and ``next_log_prob`` (B,)
+    (stop-gradient), ``noise`` (B, A) standard normal for ``a ~ pi(.|s)``."""
+
+    next_action: jax.Array
+    next_log_prob: jax.Array
+    noise: jax.Array
+
+
+def haco_objective(
+    params: Mapping[str, losses.Params],
+    targets: Mapping[str, losses.Params],
+    actor: TanhGaussianActor,
+    critic: CriticEnsemble,
+    batch: losses.Batch,
+    samples: PolicySamples,
+    alpha: jax.Array,
+    settings: ObjectiveSettings,
+) -> tuple[jax.Array, dict]:
+    """All four HACO objectives in one pass: ``L_Q + L_C + L_pi + L_alpha``.
+
+    Equal in value and in gradient to the sum of :mod:`haco_jax.losses`' ``proxy_q_loss``,
+    ``intervention_q_loss``, ``policy_loss`` and ``temperature_loss`` (tested), but
+    each critic scores all its actions in **one** call, so the state projection of ``s`` is
+    computed once: the proxy Q at ``[a_b, a_n, a_pi]`` (``[a_b, a_n, sg(a_pi), a_pi]`` when the
+    conservative term pushes the policy's action down) and Q_int at ``[a_n, a_pi]``, where the
+    ``a_pi`` slot is scored with frozen critic parameters (``trainable`` slots of
+    :class:`~haco_jax.networks.CriticEnsemble`) and is the only slot whose action gradient is
+    computed (``action_grad_from``).
+
+    ``params`` holds ``actor``, ``proxy_q``, ``temperature`` and (if ``use_intervention_q``)
+    ``int_q``; ``targets`` the target parameters ``proxy_q`` and ``int_q``.
+    """
+    obs = batch["obs"]
+    st = settings
+    next_action, next_log_prob, noise = samples.next_action, samples.next_log_prob, samples.noise
+    action, log_prob = losses.policy_action(actor, params["actor"], obs, noise)
+
+    # data slots [a_b, a_n] (+ sg(a_pi) for a policy push-down) train the critic; the last slot a_pi
+    # is scored with frozen parameters and is the only one whose action gradient is computed
+    data = [batch["behavior_action"], batch["agent_action"]]
+    if st.conservative_action != "agent":
+        data.append(losses.sg(action))
+    k = len(data)
+    q = critic.apply(params["proxy_q"], obs, jnp.stack([*data, action]), trainable=k, action_grad_from=k)  # (M, k+1, B)
+    q_next = jnp.min(critic.apply(targets["proxy_q"], batch["next_obs"], next_action), axis=0)
+    pushed = losses.pushed_down_q(q[:, 1], q[:, 2] if k == 3 else None, st.conservative_action)
+    total, metrics = losses.proxy_terms(
+        q[:, 0], pushed, q_next, batch, next_log_prob, alpha, st.gamma, st.cql_weight, st.td_loss, st.huber_delta
+    )
+    q_policy = jnp.min(q[:, k], axis=0)
+    objective = alpha * log_prob - q_policy
+    metrics.update({"policy/log_prob": jnp.mean(log_prob), "policy/q": jnp.mean(q_policy)})
+    if st.use_intervention_q:
+        qc = critic.apply(
+            params["int_q"], obs, jnp.stack([batch["agent_action"], action]), trainable=1, action_grad_from=1
+        )
+        qc_next = losses.aggregate_members(
+            critic.apply(targets["int_q"], batch["next_obs"], next_action), st.aggregation
+        )
+        qc_loss, qc_metrics = losses.intervention_terms(qc[:, 0], qc_next, batch, st.gamma, st.td_loss, st.huber_delta)
+        qc_policy = losses.aggregate_members(qc[:, 1], st.aggregation)
+        objective = objective + qc_policy
+        total = total + qc_loss
+        metrics.update({**qc_metrics, "policy/q_int": jnp.mean(qc_policy)})
+    pi_loss = jnp.mean(objective)
+    alpha_loss, alpha_metrics = losses.temperature_loss(
+        params["temperature"], losses.sg(jnp.mean(log_prob)), st.target_entropy
+    )
+    metrics.update({"policy/loss": pi_loss, **alpha_metrics})
+    return total + pi_loss + alpha_loss, metrics
+
+
 def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACOState, dict]:
     """One HACO gradient step (traced; see :func:`update`)."""
     config = state.config
@@ -98,7 +205,7 @@ def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACO
     noise_now = jax.random.normal(k_now, (batch_size, state.act_dim), jnp.float32)
     alpha = jnp.exp(state.temperature.params["params"]["log_alpha"])
     next_action, next_log_prob = losses.policy_action(actor, state.actor.params, batch["next_obs"], noise_next)
-    samples = losses.PolicySamples(losses.sg(next_action), losses.sg(next_log_prob), noise_now)
+    samples = PolicySamples(losses.sg(next_action), losses.sg(next_log_prob), noise_now)
 
     trainable = {
         "actor": state.actor.params,
@@ -108,7 +215,7 @@ def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACO
     if use_int:
         trainable["int_q"] = state.int_q.params
     targets = {"proxy_q": state.proxy_q.target_params, "int_q": state.int_q.target_params}
-    (_, metrics), grads = jax.value_and_grad(losses.haco_objective, has_aux=True)(
+    (_, metrics), grads = jax.value_and_grad(haco_objective, has_aux=True)(
         trainable,
         targets,
         actor,
@@ -116,7 +223,7 @@ def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACO
         batch,
         samples,
         alpha,
-        losses.ObjectiveSettings.from_config(config, state.act_dim),
+        ObjectiveSettings.from_config(config, state.act_dim),
     )
     if config.grad_clip_norm is not None:  # pre-clip norms (the clip computes them anyway)
         for name in trainable:

@@ -6,7 +6,7 @@ Layout of ``runs/<name>/``:
   changed on resume are listed under ``"overrides"`` with the env step they took effect;
 * ``metrics.csv``: one row per training episode (``\\n`` line endings, one header);
 * ``eval.json``: ``{"history": [...], "final": {...}, "reports": {step: {...}}, "wall_s": [...]}``;
-* ``summary.json``: the run's totals (:meth:`haco_jax.loop.Trainer.summary`);
+* ``summary.json``: the run's totals (:meth:`haco_jax.loop.Trainer.finish`);
 * ``checkpoints/<step>/``, ``policy.msgpack``, ``critics.msgpack`` (HACO: what ``haco plot
   --q-map`` reads where no checkpoint is kept), ``curves.png``, ``tb/`` (TensorBoard), ``.lock``.
 
@@ -196,8 +196,12 @@ class RunDir:
             },
         )
 
-    def write_summary(self, summary: dict) -> None:
+    def write_final(self, summary: dict) -> None:
+        """A run's last files (at its end or interruption): ``summary.json``, the TensorBoard
+        events flushed, ``curves.png``."""
         write_json_atomic(self.file(SUMMARY_FILE), summary)
+        self.flush()
+        self.plot()
 
     def plot(self) -> None:
         """``curves.png``; a plotting error is a warning, never a lost run."""

@@ -21,7 +21,7 @@ def drive_to_end(
     more: Callable[[], bool],
     progress: Callable[[], int],
     elapsed_s: float,
-    finish: Callable[[Optional[int]], dict],
+    finish: Callable[[bool, Optional[int]], dict],
     unit: str,
     start: Optional[Callable[[], None]] = None,
     postfix: Optional[Callable[[], dict]] = None,
@@ -31,9 +31,10 @@ def drive_to_end(
     starts ``elapsed_s`` back, a resumed run's earlier sessions; ``postfix()`` its live numbers
     every :data:`POSTFIX_EVERY` ticks). A ``KeyboardInterrupt`` (Ctrl-C, SIGTERM, SIGHUP:
     ``signals.RunInterrupted``, taking effect between two ticks) ends the ticks. Then
-    ``finish(signal number or None)``, still with the signals deferred; its result (the run
-    summary) is returned. A second Ctrl-C (``signals.RunAborted``) propagates at once, without
-    the finish."""
+    ``finish(interrupted, signal number or None)``, still with the signals deferred, where
+    ``interrupted``: a signal ended the ticks or ``progress()`` is short of ``run.total_steps`` (a
+    run stopped after ``max_steps``); its result (the run summary) is returned. A second Ctrl-C
+    (``signals.RunAborted``) propagates at once, without the finish."""
     from haco_jax.training.signals import graceful_shutdown, safe_progress
 
     bar = safe_progress(run.total_steps, run.name, run.progress, initial=progress(), unit=unit, dynamic_ncols=True)
@@ -56,7 +57,7 @@ def drive_to_end(
             signum = getattr(err, "signum", signal.SIGINT)
         finally:
             bar.close()
-        return finish(signum)
+        return finish(signum is not None or progress() < run.total_steps, signum)
 
 
 def progress_postfix(counters, last_success: float, wall_s: float) -> dict:

@@ -87,6 +87,19 @@ class EvalLog:
         self.history, self.reports = list(saved.eval_history), dict(saved.reports)
 
 
+def evaluations_due(run, steps: int) -> list[tuple[int, str]]:
+    """The evaluations due at ``steps`` (what ``run.total_steps`` counts) of ``run`` (a
+    :class:`~haco_jax.config.RunConfig`), as ``(episodes, kind)``: a periodic one every
+    ``run.eval_every``, a report at each ``run.report_at`` step before the end (the final
+    evaluation reports the steps at or beyond it: :meth:`EvalLog.report_final_at`)."""
+    due = []
+    if run.eval_every and steps % run.eval_every == 0:
+        due.append((run.eval_episodes, "periodic"))
+    if steps in run.report_at and steps < run.total_steps and run.final_eval_episodes:
+        due.append((run.final_eval_episodes, "report"))
+    return due
+
+
 def report_entry(counters, result: dict) -> dict:
     """A ``reports`` entry: the training counters at the evaluation and its test metrics."""
     return {

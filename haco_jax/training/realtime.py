@@ -13,7 +13,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from typing import Any, Callable, Optional
+from typing import Callable, Optional
 
 import jax
 import numpy as np
@@ -23,39 +23,35 @@ class BackgroundLearner:
     """Runs the learner's updates in a thread, one batch per update, within the update budget.
 
     Args:
-        schedule: the run's :class:`~haco_jax.training.schedule.UpdateScheduler`: the learner,
-            the buffer and the sampling RNG the batches are drawn with.
+        learning: the run's :class:`~haco_jax.training.learning.Learning`: the learner, its
+            current state, the buffer and the schedule's sampling RNG the batches are drawn with;
+            each update goes back through its ``receive_update`` (without the lock; the actor picks
+            the new state up next frame) and is counted in ``counters.updates``.
         counters: the run's :class:`~haco_jax.training.loop_state.Counters` (env steps and
             updates so far: the budget).
         gate: the human gate; no updates while the person has paused the drive.
-        current_state: returns the train state to update (the latest one handed back).
-        receive_update: takes each update's ``(state, metrics)`` back
-            (:meth:`~haco_jax.loop.Trainer.receive_update`); called without the lock.
 
     ``lock`` is held while a batch is drawn; the actor holds it while it adds rows and checkpoints.
     """
 
-    def __init__(
-        self, schedule, counters, gate, current_state: Callable[[], Any], receive_update: Callable[[Any, dict], None]
-    ):
-        self.schedule, self.counters, self.gate, self.lock = schedule, counters, gate, threading.Lock()
-        self.current_state, self.receive_update = current_state, receive_update
+    def __init__(self, learning, counters, gate):
+        self.learning, self.counters, self.gate, self.lock = learning, counters, gate, threading.Lock()
         self.stop = threading.Event()
         self.errors: list[BaseException] = []
         self.thread = threading.Thread(target=self._loop, name="haco-learner", daemon=True)
 
     def budget(self) -> int:
         """Updates allowed so far: ``updates_per_step`` per env step after ``learning_starts``."""
-        learner = self.schedule.learner
+        learner = self.learning.learner
         return max(0, self.counters.env_steps - learner.learning_starts + 1) * learner.updates_per_step
 
     def _next_batch(self) -> Optional[dict]:
         """One batch of buffer rows, or ``None`` while no update is due (call under the lock)."""
-        learner, buffer, c = self.schedule.learner, self.schedule.buffer, self.counters
+        learner, buffer, c = self.learning.learner, self.learning.buffer, self.counters
         ready = not self.gate.paused and len(buffer) > 0 and learner.learning_starts <= c.env_steps
         if not ready or c.updates >= self.budget():
             return None
-        rows = buffer.sample_indices(learner.batch_size, self.schedule.sample_rng, learner.takeover_fraction)
+        rows = buffer.sample_indices(learner.batch_size, self.learning.schedule.sample_rng, learner.takeover_fraction)
         return learner.gather(buffer, rows)
 
     def _loop(self) -> None:
@@ -66,17 +62,18 @@ class BackgroundLearner:
                 if batch is None:
                     time.sleep(0.005)
                     continue
-                state, metrics = self.schedule.learner.update(self.current_state(), batch)
+                state, metrics = self.learning.learner.update(self.learning.state, batch)
                 jax.block_until_ready(metrics)
-                self.receive_update(state, metrics)  # the actor picks the new state up next frame
+                self.learning.receive_update(state, metrics)  # the actor picks the new state up next frame
+                self.counters.updates += 1
         except BaseException as err:  # surfaced in the main thread
             self.errors.append(err)
 
     def warm_up(self) -> None:
         """Compile the update before the person starts driving (the result is discarded)."""
-        learner = self.schedule.learner
-        dummy = learner.gather(self.schedule.buffer, np.zeros(learner.batch_size, np.int64))  # zeros if empty
-        jax.block_until_ready(learner.update(self.current_state(), dummy)[1])
+        learner = self.learning.learner
+        dummy = learner.gather(self.learning.buffer, np.zeros(learner.batch_size, np.int64))  # zeros if empty
+        jax.block_until_ready(learner.update(self.learning.state, dummy)[1])
 
 
 def run_realtime(
@@ -85,23 +82,25 @@ def run_realtime(
     frame: Callable[[threading.Lock], None],
     gate,
     counters,
-    background: BackgroundLearner,
+    learning,
     render: Callable[[], None],
     finish: Callable[..., dict],
     start: Optional[Callable[[], None]] = None,
 ) -> dict:
     """Drive at ``run.policy_hz`` (``run``: the :class:`~haco_jax.config.RunConfig`) until
     ``stop_at`` env steps, the person quits, or a signal (Ctrl-C, SIGTERM, SIGHUP: deferred to
-    the end of the frame), with ``background`` training; then ``finish(interrupted, signum=...,
+    the end of the frame), with a :class:`BackgroundLearner` training ``learning`` (the run's
+    :class:`~haco_jax.training.learning.Learning`); then ``finish(interrupted, signum=...,
     frame_stats=...)``, whose summary it returns.
 
-    ``frame(background.lock)`` runs one env step (holding the lock while it touches what the
+    ``frame(lock)`` (the learner thread's lock) runs one env step (holding the lock while it touches what the
     learner thread reads), ``render`` draws the window while the drive is paused, ``start`` (if given)
     begins the first episode; ``gate`` is polled for pause and quit, ``counters`` give the steps.
     """
     from haco_jax.training.signals import graceful_shutdown
 
     period = 1.0 / run.policy_hz
+    background = BackgroundLearner(learning, counters, gate)
     background.warm_up()
     frame_times, late_frames, interrupted, signum = [], 0, False, None
     if start is not None:
