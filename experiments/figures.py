@@ -42,7 +42,10 @@ matplotlib.use("Agg")
 COLORS = {"HACO": "tab:blue", "SAC-RS": "tab:orange"}
 #: (family title, ((label, run-name prefix, colour), ...)) of the Table 1 figure's columns.
 TABLE1_FAMILIES = (
-    ("Human-in-the-loop (same simulated human)", (("HG-DAgger", "hg-dagger", "tab:red"), ("IWR", "iwr", "tab:green"))),
+    (
+        "Human-in-the-loop (same simulated human)",
+        (("PVP", "pvp", "tab:gray"), ("HG-DAgger", "hg-dagger", "tab:red"), ("IWR", "iwr", "tab:green")),
+    ),
     (
         "RL and safe RL (env reward and cost)",
         (
