@@ -210,7 +210,7 @@ class Trainer:
 
     def state_dict(self) -> LoopState:
         """The loop's carry: everything a checkpoint holds beside the train state and the buffer."""
-        parts = {**self.carry.state_dict(), **self.learning.schedule.state_dict(), **self.evals.state_dict()}
+        parts = {**self.carry.state_dict(), **self.learning.state_dict(), **self.evals.state_dict()}
         return LoopState(**parts, metrics_rows=self.run_dir.metrics_rows)
 
     def load_state_dict(self, saved: LoopState) -> None:

@@ -166,7 +166,8 @@ def haco_objective(
     k = len(data)
     q = critic.apply(params["proxy_q"], obs, jnp.stack([*data, action]), trainable=k, action_grad_from=k)  # (M, k+1, B)
     q_next = jnp.min(critic.apply(targets["proxy_q"], batch["next_obs"], next_action), axis=0)
-    pushed = losses.pushed_down_q(q[:, 1], q[:, 2] if k == 3 else None, st.conservative_action)
+    q_policy_pushed = q[:, 2] if st.conservative_action != "agent" else None
+    pushed = losses.pushed_down_q(q[:, 1], q_policy_pushed, st.conservative_action)
     total, metrics = losses.proxy_terms(
         q[:, 0], pushed, q_next, batch, next_log_prob, alpha, st.gamma, st.cql_weight, st.td_loss, st.huber_delta
     )

@@ -80,6 +80,12 @@ class Learning:
             return summary
         return offline.offline_summary(summary, self.learner.config.demos, len(self.buffer))
 
+    def state_dict(self) -> dict:
+        """The learner side's :class:`~haco_jax.training.loop_state.LoopState` fields (the update
+        schedule's carry; the train state and the buffer travel as :meth:`checkpoint_arrays` and
+        the checkpoint's state). :meth:`load_state_dict` puts them back."""
+        return self.schedule.state_dict()
+
     def checkpoint_arrays(self) -> dict:
         """The arrays a checkpoint holds: the buffer's rows (not an offline learner's demo
         buffer) and the prefetched update block's row indices."""

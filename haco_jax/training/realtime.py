@@ -93,8 +93,8 @@ def run_realtime(
     :class:`~haco_jax.training.learning.Learning`); then ``finish(interrupted, signum=...,
     frame_stats=...)``, whose summary it returns.
 
-    ``frame(lock)`` (the learner thread's lock) runs one env step (holding the lock while it touches what the
-    learner thread reads), ``render`` draws the window while the drive is paused, ``start`` (if given)
+    ``frame(lock)`` runs one env step, holding the learner thread's ``lock`` while it touches what
+    that thread reads; ``render`` draws the window while the drive is paused, ``start`` (if given)
     begins the first episode; ``gate`` is polled for pause and quit, ``counters`` give the steps.
     """
     from haco_jax.training.signals import graceful_shutdown
