@@ -82,17 +82,35 @@ def bc_row_losses(params: Params, actor: TanhGaussianActor, obs: jax.Array, acti
     return (sq_err if loss == "mse" else -tanh_gaussian_log_prob(mean, log_std, action)), sq_err
 
 
-def pushed_down_q(q_agent: jax.Array, q_policy, how: str) -> jax.Array:
-    """The proxy Q the conservative term pushes down, ``(M, B)``: ``Q_i(s, a_n)`` (``how="agent"``,
-    the paper's), ``Q_i(s, sg(a~pi))`` (``"policy"``) or their mean (``"both"``); ``q_policy`` may
-    be ``None`` for ``"agent"`` (``HACOConfig.conservative_action``)."""
+def pushed_down_q(q_agent: jax.Array, q_extra, how: str) -> jax.Array:
+    """The proxy Q the conservative term pushes down, ``(M, B)`` (``HACOConfig.conservative_action``).
+
+    ``q_agent`` (M, B) is ``Q_i(s, a_n)``; ``q_extra`` (M, C, B) the proxy Q at the extra pushed
+    actions (``None`` for ``"agent"``): ``"agent"`` -> ``Q_i(s, a_n)`` (the paper's); ``"policy"`` ->
+    ``Q_i(s, sg(a~pi))`` (``C = 1``); ``"both"`` -> their mean; ``"logsumexp"`` -> the soft maximum
+    ``log sum_j exp Q_i(s, a_j) - log(C + 1)`` over ``a_n`` and the ``C`` candidates
+    (:func:`conservative_candidates`), whose gradient pushes down the highest-scored one most."""
     if how == "agent":
         return q_agent
     if how == "policy":
-        return q_policy
+        return q_extra[:, 0]
     if how == "both":
-        return 0.5 * (q_agent + q_policy)
-    raise ValueError(f"conservative action {how!r}: expected one of ('agent', 'policy', 'both')")
+        return 0.5 * (q_agent + q_extra[:, 0])
+    if how == "logsumexp":
+        stacked = jnp.concatenate([q_agent[:, None], q_extra], axis=1)  # (M, C + 1, B)
+        return jax.nn.logsumexp(stacked, axis=1) - jnp.log(float(stacked.shape[1]))
+    raise ValueError(f"conservative action {how!r}: expected one of ('agent', 'policy', 'both', 'logsumexp')")
+
+
+def conservative_candidates(
+    actor: TanhGaussianActor, actor_params: Params, obs: jax.Array, uniform: jax.Array, noise: jax.Array
+) -> jax.Array:
+    """The stop-gradient candidate actions of the ``"logsumexp"`` push-down, ``(2N, B, A)``: the
+    ``N`` uniform draws ``uniform`` (N, B, A) in [-1, 1], then ``N`` samples ``a ~ pi(.|s)`` of
+    the current policy from standard-normal ``noise`` (N, B, A); ``obs`` (B, O)."""
+    mean, log_std = actor.apply(actor_params, obs)
+    sampled = jax.vmap(lambda n: sample_tanh_gaussian(mean, log_std, n)[0])(noise)
+    return sg(jnp.concatenate([uniform, sampled.astype(uniform.dtype)], axis=0))
 
 
 def proxy_terms(
@@ -145,6 +163,7 @@ def proxy_q_loss(
     huber_delta: float = 1.0,
     policy_action_sample: jax.Array | None = None,
     conservative_action: str = "agent",
+    candidate_actions: jax.Array | None = None,
 ) -> tuple[jax.Array, dict]:
     """Twin proxy-Q loss: reward-free soft TD backup + conservative takeover ranking.
 
@@ -158,14 +177,18 @@ def proxy_q_loss(
     Args:
         next_action: ``a' ~ pi(.|s')`` (B, A); next_log_prob: ``log pi(a'|s')`` (B,).
         alpha: entropy temperature (scalar; treated as a constant).
-        policy_action_sample: ``a ~ pi(.|s)`` (B, A), needed unless ``conservative_action="agent"``.
+        policy_action_sample: ``a ~ pi(.|s)`` (B, A), needed for ``conservative_action`` ``"policy"``
+            / ``"both"``; candidate_actions: (C, B, A) (:func:`conservative_candidates`), needed
+            for ``"logsumexp"``.
     """
     slots = [batch["behavior_action"], batch["agent_action"]]
-    if conservative_action != "agent":
+    if conservative_action in ("policy", "both"):
         slots.append(sg(policy_action_sample))
-    q = critic.apply(q_params, batch["obs"], jnp.stack(slots))  # (M, 2 or 3, B)
+    elif conservative_action == "logsumexp":
+        slots.extend(sg(candidate_actions))
+    q = critic.apply(q_params, batch["obs"], jnp.stack(slots))  # (M, 2 + C, B)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
-    pushed = pushed_down_q(q[:, 1], q[:, 2] if conservative_action != "agent" else None, conservative_action)
+    pushed = pushed_down_q(q[:, 1], q[:, 2:] if len(slots) > 2 else None, conservative_action)
     return proxy_terms(q[:, 0], pushed, q_next, batch, next_log_prob, alpha, gamma, cql_weight, td_loss, huber_delta)
 
 

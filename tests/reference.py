@@ -62,16 +62,20 @@ def td_penalty(error, td_loss="mse", delta=1.0):
 
 
 def proxy_q_loss(q, q_target, batch, next_action, next_log_prob, alpha, gamma, w_cql, td_loss="mse", delta=1.0,
-                 policy_action=None, pushed="agent"):  # fmt: skip
+                 policy_action=None, pushed="agent", candidates=None):  # fmt: skip
     d = np.asarray(batch["terminated"], np.float64)
     I = np.asarray(batch["takeover"], np.float64)
     q_next = critic_forward(q_target, batch["next_obs"], next_action).min(0)
     y = gamma * (1 - d) * (q_next - alpha * np.asarray(next_log_prob, np.float64))
     q_b = critic_forward(q, batch["obs"], batch["behavior_action"])
     q_n = critic_forward(q, batch["obs"], batch["agent_action"])
-    if pushed != "agent":  # the conservative term pushes the policy's action down (or the mean of both)
+    if pushed in ("policy", "both"):  # the conservative term pushes the policy's action down (or the mean of both)
         q_pi = critic_forward(q, batch["obs"], policy_action)
         q_n = q_pi if pushed == "policy" else 0.5 * (q_n + q_pi)
+    elif pushed == "logsumexp":  # a soft maximum over a_n and the candidates, log-mean-exp form
+        every = np.stack([q_n] + [critic_forward(q, batch["obs"], c) for c in candidates], axis=1)  # (M, C+1, B)
+        top = every.max(axis=1)
+        q_n = top + np.log(np.mean(np.exp(every - top[:, None]), axis=1))
     loss = 0.0
     for i in range(q_b.shape[0]):
         loss += np.mean(td_penalty(q_b[i] - y, td_loss, delta)) + w_cql * np.mean(I * (q_n[i] - q_b[i]))

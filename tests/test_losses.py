@@ -198,7 +198,47 @@ def test_proxy_q_loss_pushing_the_policy_action_down_matches_reference(setup, pu
         HACOConfig(conservative_action="human")
 
 
-@pytest.mark.parametrize("use_int,pushed", [(True, "agent"), (False, "agent"), (True, "policy"), (True, "both")])
+def _candidates(actor, params, batch, n=3, seed=11):
+    rng = np.random.default_rng(seed)
+    uniform = rng.uniform(-1, 1, size=(n, *batch["agent_action"].shape)).astype(np.float32)
+    noise = rng.normal(size=uniform.shape).astype(np.float32)
+    return losses.conservative_candidates(actor, params["actor"], batch["obs"], uniform, noise), uniform, noise
+
+
+def test_conservative_candidates_are_the_uniform_draws_then_policy_samples(setup):
+    actor, _, params, batch, _ = setup
+    cand, uniform, noise = _candidates(actor, params, batch)
+    chex.assert_shape(cand, (6, *batch["agent_action"].shape))
+    np.testing.assert_array_equal(cand[:3], uniform)
+    for j in range(3):
+        expected = ref.policy_sample(params["actor"], batch["obs"], noise[j])[0]
+        np.testing.assert_allclose(cand[3 + j], expected, rtol=1e-4, atol=1e-5)
+
+
+def test_proxy_q_loss_logsumexp_push_down_matches_reference_and_hits_the_top_candidate(setup):
+    actor, critic, params, batch, noise = setup
+    na, nl = (x.astype(np.float32) for x in ref.policy_sample(params["actor"], batch["next_obs"], noise))
+    cand = np.asarray(_candidates(actor, params, batch)[0])
+    loss, _ = losses.proxy_q_loss(params["q"], params["q_t"], critic, batch, na, nl, 0.37, 0.99, 10.0,
+                                  conservative_action="logsumexp", candidate_actions=cand)  # fmt: skip
+    expected = ref.proxy_q_loss(params["q"], params["q_t"], batch, na, nl, 0.37, 0.99, 10.0,
+                                pushed="logsumexp", candidates=list(cand))  # fmt: skip
+    np.testing.assert_allclose(loss, expected, rtol=1e-4)
+    agent_only = ref.proxy_q_loss(params["q"], params["q_t"], batch, na, nl, 0.37, 0.99, 10.0)
+    assert abs(expected - agent_only) > 1e-3
+    # on a takeover row the gradient w.r.t. the candidates' Q values is a softmax: the candidate
+    # the critic scores highest is pushed down hardest, and every weight is positive
+    q_every = jnp.asarray(np.random.default_rng(3).normal(size=(2, 4, 5)) * 3.0)
+    weights = jax.grad(lambda q: jnp.sum(losses.pushed_down_q(q[:, 0], q[:, 1:], "logsumexp")))(q_every)
+    np.testing.assert_allclose(jnp.sum(weights, axis=1), 1.0, rtol=1e-6)
+    assert bool(jnp.all(jnp.argmax(weights, axis=1) == jnp.argmax(q_every, axis=1)))
+    with pytest.raises(ValueError, match="logsumexp_samples"):
+        HACOConfig(conservative_action="logsumexp", logsumexp_samples=0)
+
+
+@pytest.mark.parametrize(
+    "use_int,pushed", [(True, "agent"), (False, "agent"), (True, "policy"), (True, "both"), (True, "logsumexp")]
+)
 def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_int, pushed):
     actor, critic, params, batch, noise = setup
     rng = np.random.default_rng(7)
@@ -210,10 +250,13 @@ def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_i
     if use_int:
         trainable["int_q"] = params["qc"]
 
+    cand = _candidates(actor, params, batch)[0] if pushed == "logsumexp" else None
+
     def separate(p):
         a_pi = losses.policy_action(actor, p["actor"], batch["obs"], noise)[0]  # the policy loss's sample
         total, _ = losses.proxy_q_loss(p["proxy_q"], params["q_t"], critic, batch, na, nl, alpha, 0.99, 10.0,
-                                       policy_action_sample=a_pi, conservative_action=pushed)  # fmt: skip
+                                       policy_action_sample=a_pi, conservative_action=pushed,
+                                       candidate_actions=cand)  # fmt: skip
         if use_int:
             total += losses.intervention_q_loss(p["int_q"], params["qc_t"], critic, batch, na, 0.99, "min")[0]
         pi, m = losses.policy_loss(
@@ -228,7 +271,7 @@ def test_fused_objective_equals_sum_of_losses_in_value_and_gradient(setup, use_i
             actor,
             critic,
             batch,
-            haco_learner.PolicySamples(na, nl, noise),
+            haco_learner.PolicySamples(na, nl, noise, cand),
             alpha,
             haco_learner.ObjectiveSettings(0.99, 10.0, "min", -2.0, use_int, conservative_action=pushed),
         )[0]

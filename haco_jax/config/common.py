@@ -24,8 +24,9 @@ TD_LOSSES = ("mse", "huber")
 BC_LOSSES = ("mle", "mse")
 GAIL_REWARDS = ("logit", "softplus")
 #: Which action HACO's conservative term pushes down on takeover rows: the stored agent action (the
-#: paper), a sample of the current policy (CQL's push-down), or the mean of the two.
-CONSERVATIVE_ACTIONS = ("agent", "policy", "both")
+#: paper), a sample of the current policy (CQL's push-down), the mean of the two, or a soft maximum
+#: (log-sum-exp) over the stored action and uniform and policy candidates (CQL(H)'s push-down).
+CONSERVATIVE_ACTIONS = ("agent", "policy", "both", "logsumexp")
 #: How a tanh-Gaussian learner acts while it trains: a draw of its policy, or the mode it is tested with.
 TRAINING_ACTIONS = ("sample", "mode")
 

@@ -18,6 +18,7 @@ from haco_jax.config.common import (
     check_bools,
 )
 from haco_jax.config.validation import check_choice as _check_choice
+from haco_jax.config.validation import check_int
 from haco_jax.config.validation import check_range as _check_range
 
 #: The allowed values of this module's choice fields, by class and field (checked in
@@ -88,10 +89,16 @@ class HACOConfig(OnlineSoftActorCriticFields):
             takeover rows, against the human's: ``"agent"`` (the paper and the official code:
             the agent action stored in the row), ``"policy"`` (a sample of the current policy at
             the row's state, as CQL pushes down the learned policy's actions; stop-gradient to
-            the actor) or ``"both"`` (the mean of the two Q values). The stored action leaves the
+            the actor), ``"both"`` (the mean of the two Q values) or ``"logsumexp"`` (a soft
+            maximum, ``logsumexp_j Q(s, a_j) - log n``, over the stored action and
+            ``logsumexp_samples`` uniform and as many policy candidates, all stop-gradient: the
+            push-down lands on whichever candidate the critic scores highest, as in CQL(H),
+            without its importance weights). The stored action leaves the
             actor free to move where the critic extrapolates high: on v2 the final HACO
             critics rank the actor's own mode above the human's label on 65-72% of the takeover
             rows (``results/obs-v2/label-fit/``).
+        logsumexp_samples: uniform candidates, and policy candidates, per row for
+            ``conservative_action="logsumexp"`` (read only then).
     """
 
     batch_size: int = 1024
@@ -108,6 +115,7 @@ class HACOConfig(OnlineSoftActorCriticFields):
     huber_delta: float = 1.0
     training_action: str = "sample"
     conservative_action: str = "agent"
+    logsumexp_samples: int = 2
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -124,3 +132,4 @@ class HACOConfig(OnlineSoftActorCriticFields):
         object.__setattr__(self, "huber_delta", float(self.huber_delta))
         _check_choice(self, "training_action", TRAINING_ACTIONS)
         _check_choice(self, "conservative_action", CONSERVATIVE_ACTIONS)
+        check_int(self, "logsumexp_samples", 1)

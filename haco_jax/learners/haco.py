@@ -122,11 +122,14 @@ class ObjectiveSettings:
 class PolicySamples:
     """The policy samples of one update, drawn before the objective (shapes ``B`` rows, ``A``
     action dims): ``next_action`` ``a' ~ pi(.|s')`` (B, A) and ``next_log_prob`` (B,)
-    (stop-gradient), ``noise`` (B, A) standard normal for ``a ~ pi(.|s)``."""
+    (stop-gradient), ``noise`` (B, A) standard normal for ``a ~ pi(.|s)``; ``candidates``
+    (C, B, A) the stop-gradient actions of the ``"logsumexp"`` push-down
+    (:func:`haco_jax.losses.conservative_candidates`; ``None`` otherwise)."""
 
     next_action: jax.Array
     next_log_prob: jax.Array
     noise: jax.Array
+    candidates: Optional[jax.Array] = None
 
 
 def haco_objective(
@@ -145,7 +148,8 @@ def haco_objective(
     ``intervention_q_loss``, ``policy_loss`` and ``temperature_loss`` (tested), but
     each critic scores all its actions in **one** call, so the state projection of ``s`` is
     computed once: the proxy Q at ``[a_b, a_n, a_pi]`` (``[a_b, a_n, sg(a_pi), a_pi]`` when the
-    conservative term pushes the policy's action down) and Q_int at ``[a_n, a_pi]``, where the
+    conservative term pushes the policy's action down, ``[a_b, a_n, *candidates, a_pi]`` for its
+    ``"logsumexp"`` push-down) and Q_int at ``[a_n, a_pi]``, where the
     ``a_pi`` slot is scored with frozen critic parameters (``trainable`` slots of
     :class:`~haco_jax.networks.CriticEnsemble`) and is the only slot whose action gradient is
     computed (``action_grad_from``).
@@ -158,16 +162,18 @@ def haco_objective(
     next_action, next_log_prob, noise = samples.next_action, samples.next_log_prob, samples.noise
     action, log_prob = losses.policy_action(actor, params["actor"], obs, noise)
 
-    # data slots [a_b, a_n] (+ sg(a_pi) for a policy push-down) train the critic; the last slot a_pi
-    # is scored with frozen parameters and is the only one whose action gradient is computed
+    # data slots [a_b, a_n] (+ sg(a_pi) for a policy push-down, + the candidates for a log-sum-exp
+    # one) train the critic; the last slot a_pi is scored with frozen parameters and is the only
+    # one whose action gradient is computed
     data = [batch["behavior_action"], batch["agent_action"]]
-    if st.conservative_action != "agent":
+    if st.conservative_action in ("policy", "both"):
         data.append(losses.sg(action))
+    elif st.conservative_action == "logsumexp":
+        data.extend(losses.sg(samples.candidates))
     k = len(data)
     q = critic.apply(params["proxy_q"], obs, jnp.stack([*data, action]), trainable=k, action_grad_from=k)  # (M, k+1, B)
     q_next = jnp.min(critic.apply(targets["proxy_q"], batch["next_obs"], next_action), axis=0)
-    q_policy_pushed = q[:, 2] if st.conservative_action != "agent" else None
-    pushed = losses.pushed_down_q(q[:, 1], q_policy_pushed, st.conservative_action)
+    pushed = losses.pushed_down_q(q[:, 1], q[:, 2:k] if k > 2 else None, st.conservative_action)
     total, metrics = losses.proxy_terms(
         q[:, 0], pushed, q_next, batch, next_log_prob, alpha, st.gamma, st.cql_weight, st.td_loss, st.huber_delta
     )
@@ -206,7 +212,15 @@ def _update_step(state: HACOState, batch: Mapping[str, jax.Array]) -> tuple[HACO
     noise_now = jax.random.normal(k_now, (batch_size, state.act_dim), jnp.float32)
     alpha = jnp.exp(state.temperature.params["params"]["log_alpha"])
     next_action, next_log_prob = losses.policy_action(actor, state.actor.params, batch["next_obs"], noise_next)
-    samples = PolicySamples(losses.sg(next_action), losses.sg(next_log_prob), noise_now)
+    candidates = None
+    if config.conservative_action == "logsumexp":  # its own keys: the default path's stream is unchanged
+        k_uniform, k_candidate = jax.random.split(jax.random.fold_in(k_now, 1))
+        shape = (config.logsumexp_samples, batch_size, state.act_dim)
+        uniform = jax.random.uniform(k_uniform, shape, jnp.float32, -1.0, 1.0)
+        candidates = losses.conservative_candidates(
+            actor, state.actor.params, batch["obs"], uniform, jax.random.normal(k_candidate, shape, jnp.float32)
+        )
+    samples = PolicySamples(losses.sg(next_action), losses.sg(next_log_prob), noise_now, candidates)
 
     trainable = {
         "actor": state.actor.params,
