@@ -1,7 +1,7 @@
 """Figures from the run folders of main.py (and optionally ablations.py).
 
     python experiments/figures.py [--main results/main] [--ablations results/ablations] \
-        [--out results/figures]
+        [--variant DIR:PREFIX:LABEL ...] [--out results/figures]
 
 Writes into ``--out``:
 
@@ -10,8 +10,10 @@ Writes into ``--out``:
   panel: HACO's budget (``--budget`` steps), right panel: the whole SAC-RS run;
 * ``train_safety_violations.png``: cumulative training safety violations vs env steps
   (symmetric-log y, so that zero stays on the axis), HACO and SAC-RS, same two panels;
+* ``--variant DIR:PREFIX:LABEL`` (repeatable): the runs ``DIR/runs/PREFIX-s<k>`` of a HACO
+  variant, drawn beside HACO in ``test_success.png`` and ``takeover.png``;
 * ``takeover.png`` (Figure 3B analog): per-episode takeover rate and episodic intervention cost
-  of HACO vs env steps (10-episode moving average per seed, then mean ± std over seeds);
+  of HACO (and each variant) vs env steps (10-episode moving average per seed, then mean ± std over seeds);
 * ``table1_curves.png`` (when any Table 1 baseline has runs): test success (top) and cumulative
   training safety violations (bottom) vs env steps on a log axis, one column per family of
   :data:`TABLE1_FAMILIES` (human-in-the-loop, RL and safe RL, IL), HACO in each. CQL trains
@@ -59,6 +61,16 @@ TABLE1_FAMILIES = (
     ("Imitation (36K expert transitions)", (("GAIL", "gail", "tab:cyan"),)),
 )
 ABLATION_COLORS = {"rare-long": "tab:green", "constant-cost": "tab:purple", "no-int-q": "tab:brown"}
+#: Colours of the ``--variant`` runs, in the order given.
+VARIANT_COLORS = ("tab:red", "tab:olive", "tab:cyan", "tab:pink")
+
+
+def parse_variant(spec: str) -> tuple:
+    """``"DIR:PREFIX:LABEL"`` -> ``(DIR, PREFIX, LABEL)``; ``ValueError`` naming the form otherwise."""
+    parts = spec.split(":", 2)
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f"--variant {spec!r}: expected DIR:PREFIX:LABEL, e.g. results/x:haco-lse:'HACO, log-sum-exp'")
+    return tuple(parts)
 
 
 def band(curves: Sequence[tuple], grid: Optional[np.ndarray] = None, points: int = 200):
@@ -181,10 +193,14 @@ def finish_panels(fig, axes, budget: int, ylabel: str, path: str) -> str:
     return path
 
 
-def fig_test_success(main_dir: str, ablation_dir, out: str, budget: int) -> str:
+def fig_test_success(main_dir: str, ablation_dir, out: str, budget: int, variants: Sequence[tuple] = ()) -> str:
     bands = [
         ([eval_curve(d) for d in dirs], method, COLORS[method], "-")
         for method, dirs in runs_by_method(main_dir).items()
+    ]
+    bands += [
+        ([eval_curve(d) for d in seed_dirs(root, prefix)], label, color, "-")
+        for (root, prefix, label), color in zip(variants, VARIANT_COLORS)
     ]
     if ablation_dir:
         bands += [
@@ -215,14 +231,16 @@ def fig_violations(main_dir: str, out: str, budget: int) -> str:
     )
 
 
-def fig_takeover(main_dir: str, out: str, window: int = 10) -> str:
-    dirs = seed_dirs(main_dir, "haco")
+def fig_takeover(main_dir: str, out: str, window: int = 10, variants: Sequence[tuple] = ()) -> str:
+    groups = [("HACO", seed_dirs(main_dir, "haco"), COLORS["HACO"])]
+    groups += [(label, seed_dirs(root, prefix), c) for (root, prefix, label), c in zip(variants, VARIANT_COLORS)]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    plot_band(axes[0], [metric_curve(d, "takeover_rate", window) for d in dirs], "HACO", COLORS["HACO"])
+    for label, dirs, color in groups:
+        plot_band(axes[0], [metric_curve(d, "takeover_rate", window) for d in dirs], label, color)
+        plot_band(axes[1], [metric_curve(d, "intervention_cost", window) for d in dirs], label, color)
     axes[0].set_ylim(-0.03, 1.03)
     axes[0].set_ylabel("takeover rate per episode")
     axes[0].set_title(f"Takeover rate ({window}-episode moving average)")
-    plot_band(axes[1], [metric_curve(d, "intervention_cost", window) for d in dirs], "HACO", COLORS["HACO"])
     axes[1].set_ylabel("episodic intervention cost")
     axes[1].set_title(f"Episodic intervention cost ({window}-episode moving average)")
     for ax in axes:
@@ -276,12 +294,20 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="results/figures")
     p.add_argument("--window", type=int, default=10, help="episodes in the takeover moving average")
     p.add_argument("--budget", type=int, default=30_000, help="HACO's env-step budget (zoom panel)")
+    p.add_argument("--variant", action="append", default=[], metavar="DIR:PREFIX:LABEL",
+                   help="a HACO variant's runs DIR/runs/PREFIX-s<k>, drawn beside HACO (repeatable)")  # fmt: skip
     args = p.parse_args(argv)
+    try:
+        variants = [parse_variant(v) for v in args.variant]
+    except ValueError as e:
+        p.error(str(e))
+    if len(variants) > len(VARIANT_COLORS):
+        p.error(f"at most {len(VARIANT_COLORS)} --variant")
     os.makedirs(args.out, exist_ok=True)
     for path in (
-        fig_test_success(args.main, args.ablations, args.out, args.budget),
+        fig_test_success(args.main, args.ablations, args.out, args.budget, variants),
         fig_violations(args.main, args.out, args.budget),
-        fig_takeover(args.main, args.out, args.window),
+        fig_takeover(args.main, args.out, args.window, variants),
         fig_table1(args.main, args.out),
     ):
         if path:

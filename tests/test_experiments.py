@@ -149,6 +149,14 @@ def test_figures_from_fake_runs(tmp_path):
     _write_fake_run(str(root / "runs" / "ppo-lag-s0"), [100, 5000, 90000], [0.0, 0.1, 0.6], with_takeover=False)
     assert figures.main(["--main", str(root), "--out", str(out)]) == 0
     assert (out / "table1_curves.png").stat().st_size > 10_000
+    variant = tmp_path / "variant"
+    _write_fake_run(str(variant / "runs" / "haco-lse-s0"), [100, 200, 300], [0.5, 0.6, 0.9])
+    before = (out / "test_success.png").read_bytes()
+    assert figures.main(["--main", str(root), "--out", str(out), "--variant", f"{variant}:haco-lse:HACO, LSE"]) == 0
+    assert (out / "test_success.png").read_bytes() != before  # the variant's band is drawn
+    assert figures.parse_variant("a/b:haco-lse:HACO, x: y") == ("a/b", "haco-lse", "HACO, x: y")
+    with pytest.raises(ValueError, match="DIR:PREFIX:LABEL"):
+        figures.parse_variant("a/b:haco-lse")
 
 
 def test_figure_curves_hold_cumulative_counts_and_prefer_the_final_eval(tmp_path):
