@@ -11,7 +11,8 @@ Variants (each ``haco train`` with the paper's defaults plus):
 * (b) ``constant-cost``: ``--haco.cost_fn constant`` (no cosine-similarity intervention cost);
 * (c) ``no-int-q``: ``--haco.use_intervention_q false`` (no intervention minimisation);
 * ``haco``: the baseline row. Reuses ``<main-out>/runs/haco-s<k>`` when it finished with the same
-  ``--steps`` (from ``experiments/main.py``); otherwise runs it under ``<out>/runs``.
+  ``--steps`` (from ``experiments/main.py``) and no ``--extra`` flags are given (those runs had
+  none); otherwise runs it under ``<out>/runs``.
 
 Same seeds / budget / skip-if-done / resume and the same runner (Ray when installed:
 ``--parallel`` / ``--cpus-per-trial`` / ``--address``; else ``--sequential``) as ``main.py``. Writes
@@ -64,7 +65,11 @@ def parse_args(argv=None):
 
 
 def reusable_main_run(args, seed: int):
-    """``<main-out>/runs/haco-s<seed>`` if finished with ``--steps`` env steps, else None."""
+    """``<main-out>/runs/haco-s<seed>`` if finished with ``--steps`` env steps and ``--extra`` is
+    empty (main.py's HACO runs have the defaults: with extra flags the baseline must run with
+    them too), else None."""
+    if split_flags(args.extra):
+        return None
     run_dir = haco_run_dir(args.main_out, "haco", seed)
     summary = load_summary(run_dir)
     if summary is None:

@@ -298,6 +298,15 @@ def test_main_expert_only_and_ablation_table(tmp_path):
         )
         == []
     )
+    # with --extra flags main's default-config runs are not the baseline: HACO runs with the flags
+    extra = ["--extra", "--haco.conservative_action logsumexp"]
+    jobs = ablations.build_jobs(
+        ablations.parse_args(
+            ["--steps", "200", "--seeds", "1", "--only", "haco", "--main-out", str(out), "--out", str(abl), *extra]
+        ),
+        [0],
+    )
+    assert len(jobs) == 1 and "logsumexp" in " ".join(map(str, jobs[0].cmd))
 
 
 @pytest.mark.slow
