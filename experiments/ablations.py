@@ -10,9 +10,9 @@ Variants (each ``haco train`` with the paper's defaults plus):
 * (a) ``rare-long``: ``--gate.style rare-long`` (the human intervenes less often, for longer);
 * (b) ``constant-cost``: ``--haco.cost_fn constant`` (no cosine-similarity intervention cost);
 * (c) ``no-int-q``: ``--haco.use_intervention_q false`` (no intervention minimisation);
-* ``haco``: the baseline row. Reuses ``<main-out>/runs/haco-s<k>`` when it finished with the same
-  ``--steps`` (from ``experiments/main.py``) and no ``--extra`` flags are given (those runs had
-  none); otherwise runs it under ``<out>/runs``.
+* ``haco``: the baseline row. Reuses ``<main-out>/runs/<main-prefix>-s<k>`` (default ``haco-s<k>``,
+  from ``experiments/main.py``) when it finished with the same ``--steps`` and its
+  ``config.json`` holds every ``--extra`` flag's value; otherwise runs it under ``<out>/runs``.
 
 Same seeds / budget / skip-if-done / resume and the same runner (Ray when installed:
 ``--parallel`` / ``--cpus-per-trial`` / ``--address``; else ``--sequential``) as ``main.py``. Writes
@@ -53,6 +53,7 @@ def parse_args(argv=None):
     add_runner_args(p)
     p.add_argument("--out", default="results/ablations")
     p.add_argument("--main-out", default="results/main", help="where main.py's HACO runs live (reused)")
+    p.add_argument("--main-prefix", default="haco", help="run-name prefix of the reused HACO runs (<prefix>-s<k>)")
     p.add_argument("--extra", default="", help="extra flags for every `haco train` (one quoted string)")
     p.add_argument("--tiny", action="store_true")
     p.add_argument("--table-only", action="store_true")
@@ -64,18 +65,41 @@ def parse_args(argv=None):
     return args
 
 
+def _flag_text(value) -> str:
+    """A config value as the CLI spells it: ``none``, ``true``/``false`` or ``str(value)``."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def config_holds(config: dict, flags: list) -> bool:
+    """Whether a run's ``config.json`` dict has every ``--section.field value`` pair of ``flags``
+    (compared as text, case-insensitive); any other flag shape counts as a mismatch."""
+    if len(flags) % 2:
+        return False
+    for flag, value in zip(flags[::2], flags[1::2]):
+        if not flag.startswith("--") or "." not in flag:
+            return False
+        section, field = flag[2:].split(".", 1)
+        held = config.get(section)
+        if not isinstance(held, dict) or field not in held or _flag_text(held[field]).lower() != value.lower():
+            return False
+    return True
+
+
 def reusable_main_run(args, seed: int):
-    """``<main-out>/runs/haco-s<seed>`` if finished with ``--steps`` env steps and ``--extra`` is
-    empty (main.py's HACO runs have the defaults: with extra flags the baseline must run with
-    them too), else None."""
-    if split_flags(args.extra):
-        return None
-    run_dir = haco_run_dir(args.main_out, "haco", seed)
+    """``<main-out>/runs/<main-prefix>-s<seed>`` if it finished with ``--steps`` env steps and its
+    config holds the ``--extra`` flags (:func:`config_holds`), else None."""
+    run_dir = haco_run_dir(args.main_out, args.main_prefix, seed)
     summary = load_summary(run_dir)
     if summary is None:
         return None
     config = read_json(os.path.join(run_dir, "config.json")) or {}
     if config.get("run", {}).get("total_steps") != args.steps or summary.get("env_steps") != args.steps:
+        return None
+    if not config_holds(config, split_flags(args.extra)):
         return None
     return run_dir
 
@@ -125,7 +149,7 @@ def main(argv=None) -> int:
         "reports single numbers for (a)-(c) and no safe success."
     )
     if reused:
-        footer += f"\nHACO row reuses {args.main_out}/runs/haco-s{{{','.join(map(str, reused))}}}."
+        footer += f"\nHACO row reuses {args.main_out}/runs/{args.main_prefix}-s{{{','.join(map(str, reused))}}}."
     md = write_table(args.out, rows, TABLE2_COLUMNS, "Table 2: ablations, simulated human", footer)
     with open(os.path.join(args.out, "runs.json"), "w") as f:
         json.dump({v: [run_dir_for(args, v, s) for s in seeds] for v in VARIANTS}, f, indent=2)

@@ -307,6 +307,20 @@ def test_main_expert_only_and_ablation_table(tmp_path):
         [0],
     )
     assert len(jobs) == 1 and "logsumexp" in " ".join(map(str, jobs[0].cmd))
+    # ... and a run under --main-prefix whose config holds the flags is reused
+    lse_dir = out / "runs" / "haco-lse-s0"
+    lse_dir.mkdir(parents=True)
+    lse_config = {"run": {"total_steps": 200}, "haco": {"conservative_action": "logsumexp", "use_intervention_q": True}}
+    (lse_dir / "config.json").write_text(json.dumps(lse_config))
+    (lse_dir / "summary.json").write_text(json.dumps(fake))
+    base = ["--steps", "200", "--seeds", "1", "--only", "haco", "--main-out", str(out), "--out", str(abl)]
+    reused = ablations.parse_args([*base, "--main-prefix", "haco-lse", *extra])
+    assert ablations.build_jobs(reused, [0]) == [] and ablations.reusable_main_run(reused, 0) == str(lse_dir)
+    other = ["--extra", "--haco.conservative_action logsumexp --haco.use_intervention_q false"]
+    assert len(ablations.build_jobs(ablations.parse_args([*base, "--main-prefix", "haco-lse", *other]), [0])) == 1
+    assert ablations.config_holds({"haco": {"use_intervention_q": True}}, ["--haco.use_intervention_q", "true"])
+    assert not ablations.config_holds({"haco": {}}, ["--haco.cost_fn", "constant"])
+    assert not ablations.config_holds({"haco": {"cost_fn": "constant"}}, ["--haco.cost_fn"])
 
 
 @pytest.mark.slow
