@@ -65,28 +65,25 @@ def parse_args(argv=None):
     return args
 
 
-def _flag_text(value) -> str:
-    """A config value as the CLI spells it: ``none``, ``true``/``false`` or ``str(value)``."""
-    if value is None:
-        return "none"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return str(value)
-
-
 def config_holds(config: dict, flags: list) -> bool:
-    """Whether a run's ``config.json`` dict has every ``--section.field value`` pair of ``flags``
-    (compared as text, case-insensitive); any other flag shape counts as a mismatch."""
-    if len(flags) % 2:
+    """Whether a run's ``config.json`` dict holds the value of every ``--method`` /
+    ``--<section>.<field>`` flag in ``flags``, each parsed as ``haco train`` parses it
+    (:func:`haco_jax.config.flags.train_flag_parser`, ``section_changes``); flags that do not parse
+    count as a mismatch."""
+    from haco_jax.config.flags import CLIError, section_changes, section_classes, train_flag_parser
+
+    try:
+        args = train_flag_parser().parse_args(flags)
+        given = {section: section_changes(args, section, cls) for section, cls in section_classes().items()}
+    except CLIError:
         return False
-    for flag, value in zip(flags[::2], flags[1::2]):
-        if not flag.startswith("--") or "." not in flag:
-            return False
-        section, field = flag[2:].split(".", 1)
-        held = config.get(section)
-        if not isinstance(held, dict) or field not in held or _flag_text(held[field]).lower() != value.lower():
-            return False
-    return True
+    if args.method is not None and config.get("method") != args.method:
+        return False
+    return all(
+        field in (config.get(section) or {}) and json.loads(json.dumps(value)) == config[section][field]
+        for section, changes in given.items()
+        for field, value in changes.items()
+    )
 
 
 def reusable_main_run(args, seed: int):
