@@ -102,6 +102,18 @@ def pushed_down_q(q_agent: jax.Array, q_extra, how: str) -> jax.Array:
     raise ValueError(f"conservative action {how!r}: expected one of ('agent', 'policy', 'both', 'logsumexp')")
 
 
+def pushed_down_actions(how: str, policy_action=None, candidates=None) -> list:
+    """The actions besides ``a_n`` whose proxy Q the conservative term pushes down, stop-gradient
+    (``HACOConfig.conservative_action``): ``[sg(policy_action)]`` (B, A) for ``"policy"`` /
+    ``"both"``, the ``C`` rows of ``candidates`` (C, B, A) for ``"logsumexp"``, none otherwise.
+    The critic scores them after ``[a_b, a_n]``; :func:`pushed_down_q` combines the scores."""
+    if how in ("policy", "both"):
+        return [sg(policy_action)]
+    if how == "logsumexp":
+        return list(sg(candidates))
+    return []
+
+
 def conservative_candidates(
     actor: TanhGaussianActor, actor_params: Params, obs: jax.Array, uniform: jax.Array, noise: jax.Array
 ) -> jax.Array:
@@ -182,10 +194,7 @@ def proxy_q_loss(
             for ``"logsumexp"``.
     """
     slots = [batch["behavior_action"], batch["agent_action"]]
-    if conservative_action in ("policy", "both"):
-        slots.append(sg(policy_action_sample))
-    elif conservative_action == "logsumexp":
-        slots.extend(sg(candidate_actions))
+    slots += pushed_down_actions(conservative_action, policy_action_sample, candidate_actions)
     q = critic.apply(q_params, batch["obs"], jnp.stack(slots))  # (M, 2 + C, B)
     q_next = jnp.min(critic.apply(q_target_params, batch["next_obs"], next_action), axis=0)
     pushed = pushed_down_q(q[:, 1], q[:, 2:] if len(slots) > 2 else None, conservative_action)

@@ -166,10 +166,7 @@ def haco_objective(
     # one) train the critic; the last slot a_pi is scored with frozen parameters and is the only
     # one whose action gradient is computed
     data = [batch["behavior_action"], batch["agent_action"]]
-    if st.conservative_action in ("policy", "both"):
-        data.append(losses.sg(action))
-    elif st.conservative_action == "logsumexp":
-        data.extend(losses.sg(samples.candidates))
+    data += losses.pushed_down_actions(st.conservative_action, action, samples.candidates)
     k = len(data)
     q = critic.apply(params["proxy_q"], obs, jnp.stack([*data, action]), trainable=k, action_grad_from=k)  # (M, k+1, B)
     q_next = jnp.min(critic.apply(targets["proxy_q"], batch["next_obs"], next_action), axis=0)
