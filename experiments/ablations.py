@@ -33,7 +33,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository r
 from experiments.common.jobs import TINY_HACO, add_runner_args, haco_job, haco_run_dir, seeds_from_args, split_flags
 from experiments.common.log import run_and_log
 from experiments.common.paper import PAPER_TABLE2
-from experiments.common.tables import TABLE2_COLUMNS, Row, aggregate, load_summary, paper_row, read_json, write_table
+from experiments.common.tables import (
+    TABLE2_COLUMNS,
+    Row,
+    aggregate,
+    load_summary,
+    paper_row,
+    read_json,
+    table_seeds,
+    write_table,
+)
 
 VARIANTS = {
     "rare-long": ("(a) Human intervenes less frequently", ["--gate.style", "rare-long"]),
@@ -138,6 +147,7 @@ def main(argv=None) -> int:
     os.makedirs(os.path.join(args.out, "runs"), exist_ok=True)
     jobs = build_jobs(args, seeds)
     run_and_log(jobs, args, args.out, "experiments/ablations.py", argv, args.table_only)
+    seeds = table_seeds(seeds, os.path.join(args.out, "runs"), os.path.join(args.main_out, "runs"))
     rows = build_rows(args, seeds)
     reused = [s for s in seeds if reusable_main_run(args, s)]
     footer = (
@@ -149,7 +159,8 @@ def main(argv=None) -> int:
         footer += f"\nHACO row reuses {args.main_out}/runs/{args.main_prefix}-s{{{','.join(map(str, reused))}}}."
     md = write_table(args.out, rows, TABLE2_COLUMNS, "Table 2: ablations, simulated human", footer)
     with open(os.path.join(args.out, "runs.json"), "w") as f:
-        json.dump({v: [run_dir_for(args, v, s) for s in seeds] for v in VARIANTS}, f, indent=2)
+        read = {v: [run_dir_for(args, v, s) for s in seeds] for v in VARIANTS}
+        json.dump({v: [d for d in dirs if load_summary(d) is not None] for v, dirs in read.items()}, f, indent=2)
     print(md)
     return 0
 

@@ -65,7 +65,7 @@ from experiments.common.jobs import (
 from experiments.common.log import run_and_log
 from experiments.common.paths import DEFAULT_DEMOS, repo_path, section
 from experiments.common.table1 import FOOTER, NO_HUMAN, ON_DEMOS, build_rows
-from experiments.common.tables import TABLE1_COLUMNS, load_summary, write_table
+from experiments.common.tables import TABLE1_COLUMNS, load_summary, table_seeds, write_table
 
 METHODS = ("expert", "sac", "haco", "pvp", "hg-dagger", "iwr", *NO_HUMAN, *ON_DEMOS)
 #: PVP's tiny-run flags (the smoke tests).
@@ -194,7 +194,7 @@ def main(argv=None) -> int:
     run_and_log(jobs, args, args.out, "experiments/main.py", argv, args.table_only, notes)
     md = write_table(
         args.out,
-        build_rows(args.out, args.steps, seeds),
+        build_rows(args.out, args.steps, table_seeds(seeds, os.path.join(args.out, "runs"))),
         TABLE1_COLUMNS,
         "Table 1: SafeDriving, simulated human",
         FOOTER,

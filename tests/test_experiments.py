@@ -607,3 +607,34 @@ def test_dagger_ceiling_writes_its_rounds_policy_and_curve_and_skips_when_finish
     with pytest.raises(SystemExit):
         dagger_ceiling.main(["--eval-rounds", "9"])
     assert dagger_ceiling.main(["--out", str(tmp_path / "x"), "--env.observation", "v9"]) == 2
+
+
+def test_tables_read_every_seed_on_disk_not_only_the_invocations(tmp_path):
+    """A ``--table-only`` (or any) invocation with ``--seeds 1`` still counts the runs earlier
+    invocations left under other seeds; a folder without a ``-s<k>`` suffix adds none."""
+    from experiments import ablations
+    from experiments import main as main_script
+    from experiments.common.tables import table_seeds
+
+    out = tmp_path / "main"
+    for seed, success in ((0, 0.25), (3, 0.75)):
+        run_dir = out / "runs" / f"haco-s{seed}"
+        run_dir.mkdir(parents=True)
+        (run_dir / "config.json").write_text(json.dumps({"run": {"total_steps": 200}}))
+        (run_dir / "summary.json").write_text(json.dumps(_fake_summary(1, 200, 50, 100.0, 0.5, success)))
+    (out / "runs" / "expert").mkdir()
+    (out / "runs" / "sac-s7.log").write_text("")  # a file, not a run folder
+    assert table_seeds([1], str(out / "runs"), str(tmp_path / "absent")) == [0, 1, 3]
+    table_only = ["--only", "haco", "--seeds", "1", "--steps", "200", "--table-only"]
+    assert main_script.main([*table_only, "--out", str(out)]) == 0
+    assert (
+        "| HACO | ours | 2 | 1.00 ± 0.00 | 200 ± 0 | 50 ± 0 | 100.00 ± 0.00 | 0.50 ± 0.00 | 0.50 ± 0.25 |"
+        in (out / "table.md").read_text()
+    )
+    abl = tmp_path / "abl"
+    base = ["--steps", "200", "--seeds", "1", "--only", "haco", "--main-out", str(out), "--out", str(abl)]
+    assert ablations.main([*base, "--table-only"]) == 0
+    assert "| HACO | ours | 2 |" in (abl / "table.md").read_text()
+    assert "haco-s{0,3}" in (abl / "table.md").read_text()
+    read = [str(out / "runs" / "haco-s0"), str(out / "runs" / "haco-s3")]
+    assert json.loads((abl / "runs.json").read_text())["haco"] == read

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import sys
 from typing import Iterable, Optional, Sequence
 
@@ -45,6 +46,21 @@ def load_summary(run_dir: str) -> Optional[dict]:
     if s is None or s.get("interrupted"):
         return None
     return {**s, "wall_min": s["wall_s"] / 60.0} if isinstance(s.get("wall_s"), (int, float)) else s
+
+
+def table_seeds(seeds: Sequence[int], *runs_dirs: str) -> list:
+    """The seeds a table reads: ``seeds`` (the invocation's) and every seed ``k`` of a run folder
+    ``<name>-s<k>`` in ``runs_dirs``, sorted. A table so counts every run on disk, also those an
+    earlier invocation ran with other ``--seeds`` / ``--seed-start``; the Seeds column says how
+    many finished runs each row holds."""
+    found = set(seeds)
+    for runs_dir in runs_dirs:
+        if os.path.isdir(runs_dir):
+            for name in os.listdir(runs_dir):
+                m = re.fullmatch(r".+-s(\d+)", name)
+                if m and os.path.isdir(os.path.join(runs_dir, name)):
+                    found.add(int(m.group(1)))
+    return sorted(found)
 
 
 def get_path(d: Optional[dict], dotted: str):
