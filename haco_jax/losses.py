@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from haco_jax.config.common import AGGREGATIONS, CONSERVATIVE_ACTIONS, TD_LOSSES
 from haco_jax.networks import (
     ACTION_CLIP,
     CriticEnsemble,
@@ -44,7 +45,7 @@ def aggregate_members(q: jax.Array, how: str) -> jax.Array:
         return jnp.min(q, axis=0)
     if how == "max":
         return jnp.max(q, axis=0)
-    raise ValueError(f"unknown aggregation {how!r}; expected 'min' or 'max'")
+    raise ValueError(f"unknown aggregation {how!r}; expected one of {AGGREGATIONS}")
 
 
 def td_regression(pred: jax.Array, target: jax.Array, td_loss: str = "mse", huber_delta: float = 1.0) -> jax.Array:
@@ -59,7 +60,7 @@ def td_regression(pred: jax.Array, target: jax.Array, td_loss: str = "mse", hube
         return jnp.sum(0.5 * jnp.mean((pred - target) ** 2, axis=-1))
     if td_loss == "huber":
         return jnp.sum(jnp.mean(optax.huber_loss(pred, target, delta=huber_delta), axis=-1))
-    raise ValueError(f"unknown td_loss {td_loss!r}; expected 'mse' or 'huber'")
+    raise ValueError(f"unknown td_loss {td_loss!r}; expected one of {TD_LOSSES}")
 
 
 def policy_action(
@@ -99,7 +100,7 @@ def pushed_down_q(q_agent: jax.Array, q_extra, how: str) -> jax.Array:
     if how == "logsumexp":
         stacked = jnp.concatenate([q_agent[:, None], q_extra], axis=1)  # (M, C + 1, B)
         return jax.nn.logsumexp(stacked, axis=1) - jnp.log(float(stacked.shape[1]))
-    raise ValueError(f"conservative action {how!r}: expected one of ('agent', 'policy', 'both', 'logsumexp')")
+    raise ValueError(f"conservative action {how!r}: expected one of {CONSERVATIVE_ACTIONS}")
 
 
 def pushed_down_actions(how: str, policy_action=None, candidates=None) -> list:

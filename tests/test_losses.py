@@ -367,3 +367,18 @@ def test_fused_objective_with_huber_equals_sum_of_losses(setup):
 
     np.testing.assert_allclose(fused(trainable), separate(trainable), rtol=1e-5)
     chex.assert_trees_all_close(jax.grad(fused)(trainable), jax.grad(separate)(trainable), rtol=2e-4, atol=1e-5)
+
+
+def test_the_pure_losses_name_the_configs_choices_for_an_unknown_one():
+    """The one-line errors list the choices from config.common, the one source of truth."""
+    from haco_jax.config.common import AGGREGATIONS, CONSERVATIVE_ACTIONS, TD_LOSSES
+
+    q = jnp.zeros((2, 3))
+    for call, choices in (
+        (lambda: losses.aggregate_members(q, "mean"), AGGREGATIONS),
+        (lambda: losses.td_regression(q, q[0], td_loss="l1"), TD_LOSSES),
+        (lambda: losses.pushed_down_q(q, None, "label"), CONSERVATIVE_ACTIONS),
+    ):
+        with pytest.raises(ValueError) as err:
+            call()
+        assert all(repr(c) in str(err.value) for c in choices)
