@@ -193,15 +193,18 @@ def finish_panels(fig, axes, budget: int, ylabel: str, path: str) -> str:
     return path
 
 
+def variant_groups(variants: Sequence[tuple]) -> list:
+    """``[(label, seed run folders, colour), ...]`` of the ``--variant`` runs ``(root, prefix,
+    label)``, each coloured from :data:`VARIANT_COLORS` in order."""
+    return [(label, seed_dirs(root, prefix), c) for (root, prefix, label), c in zip(variants, VARIANT_COLORS)]
+
+
 def fig_test_success(main_dir: str, ablation_dir, out: str, budget: int, variants: Sequence[tuple] = ()) -> str:
     bands = [
         ([eval_curve(d) for d in dirs], method, COLORS[method], "-")
         for method, dirs in runs_by_method(main_dir).items()
     ]
-    bands += [
-        ([eval_curve(d) for d in seed_dirs(root, prefix)], label, color, "-")
-        for (root, prefix, label), color in zip(variants, VARIANT_COLORS)
-    ]
+    bands += [([eval_curve(d) for d in dirs], label, color, "-") for label, dirs, color in variant_groups(variants)]
     if ablation_dir:
         bands += [
             ([eval_curve(d) for d in seed_dirs(ablation_dir, variant)], f"HACO ablation: {variant}", color, "--")
@@ -233,7 +236,7 @@ def fig_violations(main_dir: str, out: str, budget: int) -> str:
 
 def fig_takeover(main_dir: str, out: str, window: int = 10, variants: Sequence[tuple] = ()) -> str:
     groups = [("HACO", seed_dirs(main_dir, "haco"), COLORS["HACO"])]
-    groups += [(label, seed_dirs(root, prefix), c) for (root, prefix, label), c in zip(variants, VARIANT_COLORS)]
+    groups += variant_groups(variants)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for label, dirs, color in groups:
         plot_band(axes[0], [metric_curve(d, "takeover_rate", window) for d in dirs], label, color)
