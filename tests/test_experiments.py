@@ -638,3 +638,27 @@ def test_tables_read_every_seed_on_disk_not_only_the_invocations(tmp_path):
     assert "haco-s{0,3}" in (abl / "table.md").read_text()
     read = [str(out / "runs" / "haco-s0"), str(out / "runs" / "haco-s3")]
     assert json.loads((abl / "runs.json").read_text())["haco"] == read
+
+
+def test_intervention_share_measures_how_much_q_int_moves_the_actor():
+    """Hand-made critics: a Q_int that is flat or tiny changes no choice; one that is the proxy
+    Q's negative twice over flips every choice and points with it; then a tiny HACO state."""
+    from experiments.probes.intervention_share import measure, share_numbers
+    from haco_jax.config import HACOConfig
+    from haco_jax.learners import haco as haco_learner
+
+    rng = np.random.default_rng(0)
+    q, grad = rng.normal(size=(50, 8)), rng.normal(size=(50, 2))
+    flat = share_numbers(q, np.zeros_like(q), grad, np.zeros_like(grad))
+    assert flat["q_int_spread"] == 0.0 and flat["spread_ratio"] == 0.0 and flat["choice_changed"] == 0.0
+    assert flat["grad_ratio"] == 0.0 and flat["actions_per_state"] == 8
+    small = share_numbers(q, 1e-6 * q, grad, 1e-6 * grad)
+    assert small["choice_changed"] == 0.0 and small["spread_ratio"] == pytest.approx(1e-6)
+    assert small["grad_agree"] == 0.0  # Q_int rising with Q: -dQc/da opposes dQ/da
+    flipped = share_numbers(q, 2 * q, grad, -2 * grad)  # Q - Qc = -Q: the worst becomes the best
+    assert flipped["choice_changed"] == 1.0 and flipped["grad_agree"] == 1.0
+    assert flipped["spread_ratio"] == pytest.approx(2.0) and flipped["grad_ratio"] == pytest.approx(2.0)
+    state = haco_learner.create(HACOConfig(hidden_sizes=(16, 16), batch_size=8, matmul_dtype="float32"), 5, 2, seed=1)
+    out = measure(state, rng.normal(size=(30, 5)).astype(np.float32), candidates=6)
+    assert out["rows"] == 30 and out["actions_per_state"] == 7
+    assert out["q_spread"] > 0 and out["q_int_spread"] > 0 and 0 <= out["choice_changed"] <= 1
