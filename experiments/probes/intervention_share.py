@@ -94,11 +94,8 @@ def measure(state, obs: np.ndarray, candidates: int, seed: int = 0) -> dict:
 
 def share_of(run_dir: str, step: int, rows: int, candidates: int) -> dict:
     """:func:`measure` on ``rows`` states of a finished run's buffer at checkpoint ``step``."""
-    from haco_jax.buffer import ReplayBuffer
-    from haco_jax.runs.checkpoint import Checkpointer
-    from haco_jax.runs.policy_file import load_policy
-    from haco_jax.runs.restore import _template, load_run_config
-    from haco_jax.training.resume import BUFFER_PREFIX
+    from experiments.common.run_state import state_and_buffer
+    from haco_jax.runs.restore import load_run_config
 
     config = load_run_config(run_dir)
     out = {"run": os.path.basename(os.path.normpath(run_dir)), "step": step}
@@ -106,13 +103,7 @@ def share_of(run_dir: str, step: int, rows: int, candidates: int) -> dict:
         raise SystemExit(f"{run_dir}: a {config.method} run; this probe reads HACO runs")
     if not config.haco.use_intervention_q:
         return {**out, "use_intervention_q": False}
-    policy = load_policy(os.path.join(run_dir, "policy.msgpack"))
-    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), writer=False)
-    try:
-        state, _, arrays = ckpt.restore(_template(config, policy.obs_dim, policy.act_dim), step)
-    finally:
-        ckpt.close()
-    buffer = ReplayBuffer.from_state_arrays(arrays, prefix=BUFFER_PREFIX)
+    _, state, buffer = state_and_buffer(run_dir, step)
     idx = np.sort(np.random.default_rng(0).choice(len(buffer), size=min(rows, len(buffer)), replace=False))
     obs = buffer.gather(idx, ("obs",))["obs"]
     return {**out, "use_intervention_q": True, "cost_fn": config.haco.cost_fn, **measure(state, obs, candidates)}

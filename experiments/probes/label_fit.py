@@ -36,21 +36,10 @@ def fit_of(run_dir: str, step: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from haco_jax.buffer import ReplayBuffer
-    from haco_jax.runs.checkpoint import Checkpointer
-    from haco_jax.runs.policy_file import load_policy
-    from haco_jax.runs.restore import _template, load_run_config
+    from experiments.common.run_state import state_and_buffer
     from haco_jax.train_state import act, networks
-    from haco_jax.training.resume import BUFFER_PREFIX
 
-    policy = load_policy(os.path.join(run_dir, "policy.msgpack"))
-    config = load_run_config(run_dir)
-    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"), writer=False)
-    try:
-        state, _, arrays = ckpt.restore(_template(config, policy.obs_dim, policy.act_dim), step)
-    finally:
-        ckpt.close()
-    buffer = ReplayBuffer.from_state_arrays(arrays, prefix=BUFFER_PREFIX)
+    config, state, buffer = state_and_buffer(run_dir, step)
     rows = buffer.gather(np.arange(len(buffer)))
     take = rows["takeover"] > 0.5
     obs, label = rows["obs"][take], rows["human_action"][take]
