@@ -130,13 +130,21 @@ def build_jobs(args, seeds) -> list:
     return jobs
 
 
-def build_rows(args, seeds) -> list:
-    rows = []
+def finished_runs(args, seeds) -> dict:
+    """``{variant: [(seed, run folder, summary), ...]}``: the finished runs the table reads."""
+    found = {}
     for variant in VARIANTS:
-        label = VARIANTS[variant][0]
-        found = [load_summary(run_dir_for(args, variant, s)) for s in seeds]
-        found = [f for f in found if f is not None]
-        rows.append(Row(label, "ours", aggregate(found, TABLE2_COLUMNS), len(found)))
+        read = [(s, d, load_summary(d)) for s, d in ((s, run_dir_for(args, variant, s)) for s in seeds)]
+        found[variant] = [run for run in read if run[2] is not None]
+    return found
+
+
+def build_rows(finished: dict) -> list:
+    """Table 2's rows (ours beside the paper's) from :func:`finished_runs`."""
+    rows = []
+    for variant, (label, _) in VARIANTS.items():
+        summaries = [summary for _, _, summary in finished[variant]]
+        rows.append(Row(label, "ours", aggregate(summaries, TABLE2_COLUMNS), len(summaries)))
         rows.append(paper_row(variant, PAPER_TABLE2, label))
     return rows
 
@@ -148,7 +156,7 @@ def main(argv=None) -> int:
     jobs = build_jobs(args, seeds)
     run_and_log(jobs, args, args.out, "experiments/ablations.py", argv, args.table_only)
     seeds = table_seeds(seeds, os.path.join(args.out, "runs"), os.path.join(args.main_out, "runs"))
-    rows = build_rows(args, seeds)
+    finished = finished_runs(args, seeds)
     reused = [s for s in seeds if reusable_main_run(args, s)]
     footer = (
         "Test columns: the deterministic policy alone on the test scenes (success = arrival, safe "
@@ -157,10 +165,9 @@ def main(argv=None) -> int:
     )
     if reused:
         footer += f"\nHACO row reuses {args.main_out}/runs/{args.main_prefix}-s{{{','.join(map(str, reused))}}}."
-    md = write_table(args.out, rows, TABLE2_COLUMNS, "Table 2: ablations, simulated human", footer)
+    md = write_table(args.out, build_rows(finished), TABLE2_COLUMNS, "Table 2: ablations, simulated human", footer)
     with open(os.path.join(args.out, "runs.json"), "w") as f:
-        read = {v: [run_dir_for(args, v, s) for s in seeds] for v in VARIANTS}
-        json.dump({v: [d for d in dirs if load_summary(d) is not None] for v, dirs in read.items()}, f, indent=2)
+        json.dump({v: [run_dir for _, run_dir, _ in runs] for v, runs in finished.items()}, f, indent=2)
     print(md)
     return 0
 
